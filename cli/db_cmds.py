@@ -1,0 +1,31 @@
+"""`autorl db upgrade|current`: schema migrations."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from typing import Any
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser("db", help="database schema migrations")
+    dsub = p.add_subparsers(dest="db_command", required=True)
+    for name, helptext in (("upgrade", "apply all migrations"), ("current", "show the revision")):
+        q = dsub.add_parser(name, help=helptext)
+        q.add_argument("--db", default=None, help="database URL (AUTORL_DATABASE_URL)")
+        q.set_defaults(func=run, action=name)
+
+
+def run(args: argparse.Namespace) -> int:
+    from autorl.server.config import Settings
+    from autorl.server.db import Database, current_revision, head_revision, upgrade
+
+    url = args.db or os.environ.get("AUTORL_DATABASE_URL") or Settings().database_url
+    db = Database(url)
+    try:
+        if args.action == "upgrade":
+            upgrade(db)
+        print(f"database revision: {current_revision(db)} (code head: {head_revision(db)})")
+    finally:
+        db.dispose()
+    return 0

@@ -1,0 +1,82 @@
+"""`autorl server`: run the study service."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from typing import Any
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser("server", help="run the study service (REST API)")
+    p.add_argument("--db", help="database URL (AUTORL_DATABASE_URL); default ./autorl.db")
+    p.add_argument("--host", help="address to listen on (AUTORL_HOST; default 127.0.0.1)")
+    p.add_argument("--port", type=int, help="port (AUTORL_PORT; default 8765)")
+    p.add_argument("--token", help="bearer token every /api/v1 call must carry (AUTORL_TOKEN)")
+    p.add_argument("--lease-seconds", type=float, help="trial lease (AUTORL_LEASE_SECONDS; 300)")
+    p.add_argument(
+        "--insecure", action="store_true", help="allow a non-loopback host without token"
+    )
+    p.add_argument("--workers", type=int, default=1, help="server processes (uvicorn --workers)")
+    p.add_argument("--log-level", default="info")
+    p.set_defaults(func=run)
+
+
+def settings_from(args: argparse.Namespace) -> Any:
+    from autorl.server.config import Settings
+
+    given = {
+        "database_url": args.db,
+        "host": args.host,
+        "port": args.port,
+        "token": args.token,
+        "lease_seconds": args.lease_seconds,
+        "insecure": args.insecure or None,
+    }
+    return Settings(**{k: v for k, v in given.items() if v is not None})
+
+
+def run(args: argparse.Namespace) -> int:
+    import uvicorn
+    from autorl.server.app import create_app
+    from autorl.server.errors import SchemaOutdatedError
+    from pydantic import ValidationError
+
+    try:
+        settings = settings_from(args)
+        settings.check_exposure()
+    except (ValidationError, ValueError) as exc:
+        print(f"autorl server: {exc}", file=sys.stderr)
+        return 2
+    common: dict[str, Any] = {
+        "host": settings.host,
+        "port": settings.port,
+        "log_level": args.log_level,
+        "timeout_graceful_shutdown": 10,
+    }
+    try:
+        if args.workers > 1:
+            # Child processes build their own app from the environment.
+            os.environ.update(_as_environment(settings))
+            create_app(settings)  # upgrade or refuse once, before forking
+            uvicorn.run(
+                "autorl.server.app:create_app", factory=True, workers=args.workers, **common
+            )
+        else:
+            uvicorn.run(create_app(settings), **common)
+    except SchemaOutdatedError as exc:
+        print(f"autorl server: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _as_environment(settings: Any) -> dict[str, str]:
+    env = {
+        "AUTORL_DATABASE_URL": settings.database_url,
+        "AUTORL_LEASE_SECONDS": str(settings.lease_seconds),
+        "AUTORL_MAX_ATTEMPTS": str(settings.max_attempts),
+    }
+    if settings.token is not None:
+        env["AUTORL_TOKEN"] = settings.token.get_secret_value()
+    return env

@@ -1,0 +1,29 @@
+"""The autorl Python SDK: `Client(url, token=...)`, typed models, and the exception tree."""
+
+from . import models
+from ._client import Client
+from ._errors import (
+    APIError,
+    AutorlClientError,
+    Conflict,
+    Invalid,
+    NotFound,
+    PayloadTooLarge,
+    ServerError,
+    ServerUnavailable,
+    Unauthorized,
+)
+
+__all__ = [
+    "APIError",
+    "AutorlClientError",
+    "Client",
+    "Conflict",
+    "Invalid",
+    "NotFound",
+    "PayloadTooLarge",
+    "ServerError",
+    "ServerUnavailable",
+    "Unauthorized",
+    "models",
+]

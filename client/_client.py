@@ -1,0 +1,254 @@
+"""A typed, retrying client over httpx for the autorl REST API."""
+
+from __future__ import annotations
+
+import logging
+import random
+import time
+from collections.abc import Mapping
+from typing import Any, TypeVar
+
+import httpx
+from pydantic import BaseModel
+
+from . import models as m
+from ._errors import APIError, ServerUnavailable, error_for
+
+log = logging.getLogger("autorl.client")
+T = TypeVar("T", bound=BaseModel)
+
+DEFAULT_TIMEOUT = httpx.Timeout(30.0, connect=5.0)
+API = "/api/v1"
+# 503 is the server's "the database was busy, nothing was done": always safe to repeat.
+_RETRY_ALWAYS = {503}
+_RETRY_IF_IDEMPOTENT = {500, 502, 504}
+
+
+class Client:
+    """One method per endpoint. Calls that are safe to repeat (reads, heartbeats, measurements,
+    completions, uploads) are retried with exponential backoff and jitter on connection errors
+    and 5xx; the others (create, suggest, work) only when the request never reached the server
+    or the server said it did nothing (503).
+
+    `transport` is injectable (e.g. `httpx.ASGITransport(app)` or `httpx.MockTransport`).
+    """
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        token: str | None = None,
+        timeout: float | httpx.Timeout = DEFAULT_TIMEOUT,
+        retries: int = 5,
+        backoff: float = 0.5,
+        max_backoff: float = 30.0,
+        transport: httpx.BaseTransport | None = None,
+    ) -> None:
+        headers = {"User-Agent": "autorl-client"}
+        if token:
+            headers["Authorization"] = f"Bearer {token}"
+        self.url = url.rstrip("/")
+        self.retries = retries
+        self.backoff = backoff
+        self.max_backoff = max_backoff
+        self._http = httpx.Client(
+            base_url=self.url, headers=headers, timeout=timeout, transport=transport
+        )
+
+    def close(self) -> None:
+        self._http.close()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- studies ------------------------------------------------------------------------------
+
+    def create_study(self, spec: m.StudySpec | Mapping[str, Any]) -> m.Study:
+        return self._call("POST", "/studies", m.Study, json=_body(spec), idempotent=False)
+
+    def list_studies(self, *, offset: int = 0, limit: int = 100) -> m.StudyPage:
+        return self._call("GET", "/studies", m.StudyPage, params={"offset": offset, "limit": limit})
+
+    def get_study(self, study_id: int) -> m.Study:
+        return self._call("GET", f"/studies/{study_id}", m.Study)
+
+    def find_study(self, name: str) -> m.Study | None:
+        """The study with this name, or None (walks the pages)."""
+        offset = 0
+        while True:
+            page = self.list_studies(offset=offset, limit=1000)
+            for study in page.studies:
+                if study.name == name:
+                    return study
+            offset += len(page.studies)
+            if not page.studies or offset >= page.total:
+                return None
+
+    def stop_study(self, study_id: int) -> m.Study:
+        return self._call("POST", f"/studies/{study_id}/stop", m.Study)
+
+    def add_trial(self, study_id: int, parameters: Mapping[str, Any]) -> m.Trial:
+        return self._call(
+            "POST",
+            f"/studies/{study_id}/trials",
+            m.Trial,
+            json={"parameters": dict(parameters)},
+            idempotent=False,
+        )
+
+    def list_trials(
+        self, study_id: int, *, state: str | None = None, offset: int = 0, limit: int = 1000
+    ) -> m.TrialPage:
+        params: dict[str, Any] = {"offset": offset, "limit": limit}
+        if state is not None:
+            params["state"] = state
+        return self._call("GET", f"/studies/{study_id}/trials", m.TrialPage, params=params)
+
+    def all_trials(self, study_id: int, *, state: str | None = None) -> list[m.Trial]:
+        out: list[m.Trial] = []
+        while True:
+            page = self.list_trials(study_id, state=state, offset=len(out))
+            out += page.trials
+            if not page.trials or len(out) >= page.total:
+                return out
+
+    def suggest(self, study_id: int, worker_id: str, count: int = 1) -> list[m.Trial]:
+        body = {"worker_id": worker_id, "count": count}
+        resp = self._call(
+            "POST", f"/studies/{study_id}/suggest", m.SuggestResponse, json=body, idempotent=False
+        )
+        return resp.trials
+
+    # --- work and trials ----------------------------------------------------------------------
+
+    def work(self, worker_id: str, executors: list[str] | None = None) -> m.Work | None:
+        """Lease one trial of any running study (meant for `executors`); None if there is none."""
+        body: dict[str, Any] = {"worker_id": worker_id}
+        if executors is not None:
+            body["executors"] = executors
+        resp = self._request("POST", f"{API}/work", json=body, idempotent=False)
+        return None if resp.status_code == 204 else m.Work.model_validate_json(resp.content)
+
+    def get_trial(self, trial_id: int) -> m.Trial:
+        return self._call("GET", f"/trials/{trial_id}", m.Trial)
+
+    def heartbeat(self, trial_id: int, worker_id: str) -> m.Lease:
+        return self._call(
+            "POST", f"/trials/{trial_id}/heartbeat", m.Lease, json={"worker_id": worker_id}
+        )
+
+    def add_measurement(
+        self, trial_id: int, worker_id: str, step: int, metrics: Mapping[str, float]
+    ) -> m.Lease:
+        body = {"worker_id": worker_id, "step": step, "metrics": dict(metrics)}
+        return self._call("POST", f"/trials/{trial_id}/measurements", m.Lease, json=body)
+
+    def complete(
+        self,
+        trial_id: int,
+        worker_id: str,
+        metrics: Mapping[str, float] | None = None,
+        *,
+        infeasible_reason: str | None = None,
+    ) -> m.Trial:
+        body: dict[str, Any] = {"worker_id": worker_id}
+        if metrics is not None:
+            body["metrics"] = dict(metrics)
+        if infeasible_reason is not None:
+            body["infeasible_reason"] = infeasible_reason
+        return self._call("POST", f"/trials/{trial_id}/complete", m.Trial, json=body)
+
+    def release(self, trial_id: int, worker_id: str) -> m.Trial:
+        return self._call(
+            "POST", f"/trials/{trial_id}/release", m.Trial, json={"worker_id": worker_id}
+        )
+
+    def upload_artifact(self, trial_id: int, worker_id: str, data: bytes) -> m.ArtifactInfo:
+        return self._call(
+            "PUT",
+            f"/trials/{trial_id}/artifact",
+            m.ArtifactInfo,
+            params={"worker_id": worker_id},
+            content=data,
+            headers={"Content-Type": "application/octet-stream"},
+        )
+
+    def download_artifact(self, trial_id: int) -> bytes:
+        return self._request("GET", f"{API}/trials/{trial_id}/artifact").content
+
+    # --- service ------------------------------------------------------------------------------
+
+    def status(self) -> m.Status:
+        return self._call("GET", "/status", m.Status)
+
+    def health(self) -> bool:
+        try:
+            return self._request("GET", "/healthz", retries=0).status_code == 200
+        except (ServerUnavailable, APIError):
+            return False
+
+    # --- plumbing -----------------------------------------------------------------------------
+
+    def _call(
+        self, method: str, path: str, model: type[T], *, idempotent: bool = True, **kw: Any
+    ) -> T:
+        resp = self._request(method, API + path, idempotent=idempotent, **kw)
+        return model.model_validate_json(resp.content)
+
+    def _request(
+        self,
+        method: str,
+        path: str,
+        *,
+        idempotent: bool = True,
+        retries: int | None = None,
+        **kw: Any,
+    ) -> httpx.Response:
+        attempts = (self.retries if retries is None else retries) + 1
+        for attempt in range(attempts):
+            last = attempt == attempts - 1
+            try:
+                resp = self._http.request(method, path, **kw)
+            except (httpx.ConnectError, httpx.ConnectTimeout) as exc:
+                # The request never reached the server: safe to repeat whatever it was.
+                if last:
+                    raise ServerUnavailable(f"cannot reach {self.url}: {exc}") from exc
+                self._sleep(attempt, f"{method} {path}: {exc}")
+                continue
+            except httpx.TransportError as exc:
+                if last or not idempotent:
+                    raise ServerUnavailable(f"{method} {path} to {self.url} failed: {exc}") from exc
+                self._sleep(attempt, f"{method} {path}: {exc}")
+                continue
+            retry = resp.status_code in _RETRY_ALWAYS or (
+                idempotent and resp.status_code in _RETRY_IF_IDEMPOTENT
+            )
+            if retry and not last:
+                self._sleep(attempt, f"{method} {path}: HTTP {resp.status_code}")
+                continue
+            if resp.status_code >= 400:
+                raise _api_error(resp)
+            return resp
+        raise AssertionError("unreachable")
+
+    def _sleep(self, attempt: int, why: str) -> None:
+        # Full jitter: a hundred workers that lost the server together do not return together.
+        delay = random.uniform(0, min(self.max_backoff, self.backoff * 2**attempt))
+        log.info("retrying in %.1fs after %s", delay, why)
+        time.sleep(delay)
+
+
+def _body(spec: BaseModel | Mapping[str, Any]) -> Any:
+    return spec.model_dump(mode="json") if isinstance(spec, BaseModel) else dict(spec)
+
+
+def _api_error(resp: httpx.Response) -> APIError:
+    try:
+        payload = resp.json()
+        message, code = str(payload.get("detail", resp.text)), payload.get("code")
+    except ValueError:
+        message, code = resp.text or resp.reason_phrase, None
+    return error_for(resp.status_code, message, code)

@@ -1,0 +1,72 @@
+"""The SDK's exception tree.
+
+AutorlClientError
+├── ServerUnavailable      the server could not be reached (after retries)
+└── APIError               the server answered with an error status
+    ├── Invalid            400/413/422: the request is wrong; fix it
+    │   └── PayloadTooLarge 413
+    ├── Unauthorized       401
+    ├── NotFound           404 (also a KeyError)
+    ├── Conflict           409: contradicts the stored state (e.g. a lost lease)
+    └── ServerError        5xx
+"""
+
+from __future__ import annotations
+
+
+class AutorlClientError(Exception):
+    pass
+
+
+class ServerUnavailable(AutorlClientError):
+    pass
+
+
+class APIError(AutorlClientError):
+    def __init__(self, status_code: int, message: str, code: str | None = None) -> None:
+        super().__init__(f"{status_code}: {message}")
+        self.status_code = status_code
+        self.message = message
+        self.code = code
+
+
+class Invalid(APIError, ValueError):
+    pass
+
+
+class PayloadTooLarge(Invalid):
+    pass
+
+
+class Unauthorized(APIError):
+    pass
+
+
+class NotFound(APIError, KeyError):
+    def __str__(self) -> str:
+        return Exception.__str__(self)
+
+
+class Conflict(APIError):
+    pass
+
+
+class ServerError(APIError):
+    pass
+
+
+def error_for(status_code: int, message: str, code: str | None) -> APIError:
+    cls: type[APIError]
+    if status_code == 401:
+        cls = Unauthorized
+    elif status_code == 404:
+        cls = NotFound
+    elif status_code == 409:
+        cls = Conflict
+    elif status_code == 413:
+        cls = PayloadTooLarge
+    elif 400 <= status_code < 500:
+        cls = Invalid
+    else:
+        cls = ServerError
+    return cls(status_code, message, code)

@@ -1,0 +1,18 @@
+from __future__ import annotations
+
+from autorl.client import models as wire
+from fastapi import APIRouter, Response
+from fastapi.concurrency import run_in_threadpool
+
+from ..deps import StoreDep, SuggesterDep
+
+router = APIRouter(tags=["work"])
+
+
+@router.post("/work", response_model=wire.Work, responses={204: {"description": "no work"}})
+async def work(
+    body: wire.WorkRequest, store: StoreDep, suggester: SuggesterDep
+) -> wire.Work | Response:
+    """Lease one trial of any running study meant for the worker, with its study."""
+    found = await run_in_threadpool(store.lease_any, body.worker_id, body.executors, suggester)
+    return Response(status_code=204) if found is None else found

@@ -1,0 +1,67 @@
+"""The ASGI application. `create_app()` is the factory for `uvicorn --factory`:
+
+    uvicorn --factory autorl.server.app:create_app --workers 4
+
+Settings come from AUTORL_* variables (or are passed in by `autorl server`).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import APIRouter, Depends, FastAPI
+
+from . import __version__
+from .api import errors
+from .api.deps import require_token
+from .api.limits import BodyLimitMiddleware
+from .api.routes import status, studies, trials, work
+from .config import Settings
+from .db import Database, ensure_schema
+from .store import Store
+from .suggestions import Suggester
+
+log = logging.getLogger(__name__)
+API_PREFIX = "/api/v1"
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or Settings()
+    db = Database(settings.database_url)
+    # Fail at start, not on the first request, when the schema is outdated.
+    ensure_schema(db, auto_upgrade=settings.auto_upgrade)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        yield
+        db.dispose()
+
+    app = FastAPI(
+        title="autorl",
+        version=__version__,
+        summary="Evolving rewards for reinforcement learning: a GP-bandit study service",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.store = Store(
+        db, lease_seconds=settings.lease_seconds, max_attempts=settings.max_attempts
+    )
+    app.state.suggester = Suggester()
+    app.state.started = time.monotonic()
+
+    def limit_for(method: str, path: str) -> int:
+        if method == "PUT" and path.endswith("/artifact"):
+            return settings.max_artifact_bytes
+        return settings.max_body_bytes
+
+    app.add_middleware(BodyLimitMiddleware, limit_for=limit_for)
+    errors.install(app)
+    api = APIRouter(prefix=API_PREFIX, dependencies=[Depends(require_token)])
+    for module in (status, studies, trials, work):
+        api.include_router(module.router)
+    app.include_router(status.health_router)
+    app.include_router(api)
+    return app

@@ -1,0 +1,162 @@
+"""Engines, transactions and migrations: the one place that knows about database drivers.
+
+SQLite is the embedded default: WAL mode so readers never block the writer, a busy timeout so
+concurrent writers wait instead of failing, and write transactions that take the lock up front
+(BEGIN IMMEDIATE) so two transactions never both read and then both try to upgrade to a write lock
+(the "database is locked" failures Optuna users report). PostgreSQL goes through psycopg 3; there
+a write transaction locks the rows it changes (SELECT ... FOR UPDATE in the store).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from alembic import command
+from alembic.config import Config
+from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
+from sqlalchemy import Engine, create_engine, event, inspect, text
+from sqlalchemy.exc import DBAPIError, OperationalError
+from sqlalchemy.orm import Session
+
+from .errors import SchemaOutdatedError, UnavailableError
+
+log = logging.getLogger(__name__)
+
+SQLITE_BUSY_TIMEOUT_S = 30.0
+_PG_MIGRATION_LOCK = 0x6175746F726C  # "autorl": an advisory lock id for concurrent upgrades
+
+
+def normalize_url(url: str) -> str:
+    """Use psycopg 3 for PostgreSQL URLs that name no driver; a bare path is a SQLite file."""
+    if "://" not in url:
+        return f"sqlite:///{Path(url).resolve()}"
+    for prefix in ("postgresql://", "postgres://"):
+        if url.startswith(prefix):
+            return "postgresql+psycopg://" + url[len(prefix) :]
+    return url
+
+
+def _configure_sqlite(engine: Engine) -> None:
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_conn: Any, _record: Any) -> None:
+        # Let SQLAlchemy's BEGIN below drive transactions instead of the sqlite3 module.
+        dbapi_conn.isolation_level = None
+        cur = dbapi_conn.cursor()
+        cur.execute("PRAGMA journal_mode=WAL")
+        cur.execute(f"PRAGMA busy_timeout={int(SQLITE_BUSY_TIMEOUT_S * 1000)}")
+        cur.execute("PRAGMA foreign_keys=ON")
+        cur.execute("PRAGMA synchronous=NORMAL")
+        cur.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(conn: Any) -> None:
+        write = conn.get_execution_options().get("autorl_write", True)
+        conn.exec_driver_sql("BEGIN IMMEDIATE" if write else "BEGIN")
+
+
+class Database:
+    """An engine with one transaction helper: `with db.transaction(write=True) as session:`.
+
+    The helper commits on success, rolls back on any exception, and turns driver errors that a
+    retry can cure (locks, lost connections) into UnavailableError, so no driver exception
+    crosses into the API layer.
+    """
+
+    def __init__(self, url: str, *, pool_size: int = 10) -> None:
+        self.url = normalize_url(url)
+        self.backend = self.url.split(":", 1)[0].split("+", 1)[0]
+        kwargs: dict[str, Any] = {"pool_pre_ping": True}
+        if self.backend == "sqlite":
+            kwargs["connect_args"] = {"timeout": SQLITE_BUSY_TIMEOUT_S, "check_same_thread": False}
+            kwargs.update(pool_size=pool_size, max_overflow=2 * pool_size)
+            if self.url.rstrip("/") in ("sqlite:", "sqlite://") or ":memory:" in self.url:
+                raise ValueError("an in-memory SQLite database cannot be shared; give a file")
+            Path(self.url.split("///", 1)[-1]).parent.mkdir(parents=True, exist_ok=True)
+        else:
+            kwargs.update(pool_size=pool_size, max_overflow=2 * pool_size)
+        self.engine = create_engine(self.url, **kwargs)
+        if self.backend == "sqlite":
+            _configure_sqlite(self.engine)
+        self._writer = self.engine.execution_options(autorl_write=True)
+        self._reader = self.engine.execution_options(autorl_write=False)
+
+    @contextmanager
+    def transaction(self, *, write: bool) -> Iterator[Session]:
+        session = Session(bind=self._writer if write else self._reader, expire_on_commit=False)
+        try:
+            with session.begin():
+                yield session
+        except (OperationalError, DBAPIError) as exc:
+            if isinstance(exc, OperationalError) or exc.connection_invalidated:
+                log.warning("database unavailable: %s", exc.orig)
+                raise UnavailableError(f"the database is busy or unreachable: {exc.orig}") from exc
+            raise
+        finally:
+            session.close()
+
+    def dispose(self) -> None:
+        self.engine.dispose()
+
+
+# --- migrations -------------------------------------------------------------------------------
+
+
+def alembic_config(db: Database) -> Config:
+    from autorl import migrations
+
+    cfg = Config()
+    cfg.set_main_option("script_location", str(Path(migrations.__file__).parent))
+    cfg.attributes["engine"] = db.engine
+    return cfg
+
+
+def head_revision(db: Database) -> str | None:
+    return ScriptDirectory.from_config(alembic_config(db)).get_current_head()
+
+
+def current_revision(db: Database) -> str | None:
+    with db.engine.connect() as conn:
+        return MigrationContext.configure(conn).get_current_revision()
+
+
+def upgrade(db: Database, revision: str = "head") -> None:
+    """Apply migrations, serialized across processes (PostgreSQL advisory lock; on SQLite the
+    migration's own BEGIN IMMEDIATE does it)."""
+    if db.backend == "postgresql":
+        with db.engine.connect() as conn:
+            conn.execute(text("SELECT pg_advisory_lock(:k)"), {"k": _PG_MIGRATION_LOCK})
+            conn.commit()
+            try:
+                command.upgrade(alembic_config(db), revision)
+            finally:
+                conn.execute(text("SELECT pg_advisory_unlock(:k)"), {"k": _PG_MIGRATION_LOCK})
+                conn.commit()
+    else:
+        command.upgrade(alembic_config(db), revision)
+
+
+def ensure_schema(db: Database, *, auto_upgrade: bool = True) -> None:
+    """Upgrade an empty database; refuse an outdated one with the command that fixes it."""
+    head, current = head_revision(db), current_revision(db)
+    if current == head:
+        return
+    if current is None:
+        foreign = [t for t in inspect(db.engine).get_table_names() if t != "alembic_version"]
+        if foreign:
+            raise SchemaOutdatedError(
+                f"the database has tables {foreign[:5]} but no autorl schema version; "
+                "point --db at an empty database or one made by autorl"
+            )
+        if auto_upgrade:
+            log.info("empty database: applying migrations up to %s", head)
+            upgrade(db)
+            return
+    raise SchemaOutdatedError(
+        f"the database schema is at revision {current}, this server needs {head}: "
+        "run `autorl db upgrade --db URL` (back the database up first)"
+    )

@@ -1,0 +1,644 @@
+"""The study store: every read and write of studies, trials, measurements, artifacts and workers.
+
+Each public method is one transaction and returns wire models (autorl.client.models), so no ORM
+object or driver exception leaves this module. Every write that touches a study's trials first
+locks the study's row (SELECT ... FOR UPDATE on PostgreSQL; SQLite's BEGIN IMMEDIATE locks the whole
+file), always in the order study -> trial, which is what makes leases exclusive across threads,
+processes and servers without deadlocks.
+
+Raises: NotFoundError (unknown id), ConflictError (contradicts the stored state: a taken name,
+a lease held by another worker, a full or stopped study), InvalidArgumentError (a request that
+does not fit the study: parameters outside the space, a missing objective), UnavailableError
+(the database is busy or gone; safe to retry).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+from typing import Any
+
+from autorl.client import models as wire
+from sqlalchemy import delete, func, select
+from sqlalchemy.dialects.postgresql import insert as pg_insert
+from sqlalchemy.dialects.sqlite import insert as sqlite_insert
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from .db import Database
+from .designers.base import Observation
+from .designers.space import (
+    CategoricalParam,
+    FloatParam,
+    IntParam,
+    Parameter,
+    SearchSpace,
+    SpaceError,
+)
+from .errors import ConflictError, InvalidArgumentError, NotFoundError
+from .models import (
+    Artifact,
+    Measurement,
+    Study,
+    StudyState,
+    Trial,
+    TrialState,
+    Worker,
+    utcnow,
+)
+
+ACTIVE, QUEUED = TrialState.ACTIVE.value, TrialState.QUEUED.value
+DONE_STATES = {s.value for s in (TrialState.COMPLETED, TrialState.INFEASIBLE, TrialState.FAILED)}
+TERMINAL = DONE_STATES | {TrialState.STOPPED.value}
+
+
+@dataclass(frozen=True)
+class StudyDefinition:
+    """What a designer needs to know of a study."""
+
+    id: int
+    algorithm: str
+    goal: str
+    parallel_trials: int
+    seed: int
+    space: SearchSpace
+    num_trials: int  # trials the study holds already, of every state
+
+
+SuggestFn = Callable[[StudyDefinition, list[Observation], list[dict[str, Any]], int], list[dict]]
+
+
+def search_space(specs: Sequence[dict[str, Any] | wire.ParameterSpec]) -> SearchSpace:
+    params: list[Parameter] = []
+    for raw in specs:
+        p = raw if isinstance(raw, wire.ParameterSpec) else wire.ParameterSpec.model_validate(raw)
+        if p.type == "categorical":
+            params.append(CategoricalParam(p.name, tuple(p.values or ())))
+        elif p.type == "int":
+            params.append(IntParam(p.name, int(p.min or 0), int(p.max or 0), p.scale))
+        else:
+            params.append(FloatParam(p.name, float(p.min or 0), float(p.max or 0), p.scale))
+    return SearchSpace(tuple(params))
+
+
+class Store:
+    def __init__(
+        self,
+        db: Database,
+        *,
+        lease_seconds: float = 300.0,
+        max_attempts: int = 3,
+        clock: Callable[[], datetime] = utcnow,
+    ) -> None:
+        self.db = db
+        self.lease_duration = timedelta(seconds=lease_seconds)
+        self.max_attempts = max_attempts
+        self.clock = clock
+
+    # --- studies ------------------------------------------------------------------------------
+
+    def create_study(self, spec: wire.StudySpec) -> wire.Study:
+        """Raises ConflictError when the name is taken."""
+        with self.db.transaction(write=True) as s:
+            if s.scalar(select(Study.id).where(Study.name == spec.name)) is not None:
+                raise ConflictError(f"a study named {spec.name!r} exists already")
+            study = Study(
+                name=spec.name,
+                goal=spec.goal,
+                metric=spec.metric,
+                algorithm=spec.algorithm,
+                parameters=[p.model_dump(exclude_none=True) for p in spec.parameters],
+                max_trials=spec.max_trials,
+                parallel_trials=spec.parallel_trials,
+                seed=spec.seed,
+                config=spec.config,
+                executor=spec.executor,
+                state=StudyState.RUNNING.value,
+            )
+            s.add(study)
+            try:
+                s.flush()
+            except IntegrityError as exc:  # a concurrent create of the same name
+                raise ConflictError(f"a study named {spec.name!r} exists already") from exc
+            return self._study_out(s, study)
+
+    def get_study(self, study_id: int) -> wire.Study:
+        with self.db.transaction(write=False) as s:
+            return self._study_out(s, self._study(s, study_id))
+
+    def list_studies(self, *, offset: int = 0, limit: int = 100) -> wire.StudyPage:
+        with self.db.transaction(write=False) as s:
+            total = s.scalar(select(func.count(Study.id))) or 0
+            rows = s.scalars(select(Study).order_by(Study.id).offset(offset).limit(limit)).all()
+            return wire.StudyPage(
+                studies=[self._study_out(s, r) for r in rows],
+                total=total,
+                offset=offset,
+                limit=limit,
+            )
+
+    def stop_study(self, study_id: int) -> wire.Study:
+        """No more suggestions; queued trials are stopped, active ones told `should_stop`."""
+        with self.db.transaction(write=True) as s:
+            study = self._study(s, study_id, lock=True)
+            if study.state == StudyState.RUNNING.value:
+                study.state = StudyState.STOPPED.value
+                for t in s.scalars(
+                    select(Trial).where(Trial.study_id == study.id, Trial.state == QUEUED)
+                ):
+                    t.state = TrialState.STOPPED.value
+                    t.completed_at = self.clock()
+            return self._study_out(s, study)
+
+    # --- trials -------------------------------------------------------------------------------
+
+    def add_trial(self, study_id: int, parameters: dict[str, Any]) -> wire.Trial:
+        """A trial with given parameters, handed out before any suggestion.
+
+        Raises InvalidArgumentError when the parameters are outside the space, ConflictError when
+        the study is stopped or holds `max_trials` trials already.
+        """
+        with self.db.transaction(write=True) as s:
+            study = self._study(s, study_id, lock=True)
+            self._check_open(s, study)
+            try:
+                params = search_space(study.parameters).check(parameters)
+            except SpaceError as exc:
+                raise InvalidArgumentError(str(exc)) from exc
+            trial = self._new_trial(s, study, params, state=QUEUED, is_seed=True)
+            return self._trial_out(s, trial)
+
+    def get_trial(self, trial_id: int) -> wire.Trial:
+        with self.db.transaction(write=False) as s:
+            return self._trial_out(s, self._trial(s, trial_id), measurements=True)
+
+    def list_trials(
+        self, study_id: int, *, state: str | None = None, offset: int = 0, limit: int = 100
+    ) -> wire.TrialPage:
+        with self.db.transaction(write=False) as s:
+            self._study(s, study_id)
+            where = [Trial.study_id == study_id]
+            if state is not None:
+                where.append(Trial.state == state)
+            total = s.scalar(select(func.count(Trial.id)).where(*where)) or 0
+            rows = s.scalars(
+                select(Trial).where(*where).order_by(Trial.number).offset(offset).limit(limit)
+            ).all()
+            with_artifact = self._artifact_ids(s, [t.id for t in rows])
+            return wire.TrialPage(
+                trials=[self._trial_out(s, t, has_artifact=t.id in with_artifact) for t in rows],
+                total=total,
+                offset=offset,
+                limit=limit,
+            )
+
+    # --- leases -------------------------------------------------------------------------------
+
+    def lease(
+        self, study_id: int, worker_id: str, count: int, suggest: SuggestFn
+    ) -> list[wire.Trial]:
+        """Lease up to `count` trials of one study: queued ones first (seed trials and trials
+        whose lease expired), then new suggestions, within `max_trials` in total and
+        `parallel_trials` active at once. An empty list when the study has nothing to hand out."""
+        with self.db.transaction(write=True) as s:
+            study = self._study(s, study_id, lock=True)
+            trials = self._lease_locked(s, study, worker_id, count, suggest)
+            self._touch_worker(s, worker_id, trials[-1].id if trials else None)
+            return [self._trial_out(s, t) for t in trials]
+
+    def lease_any(
+        self, worker_id: str, executors: list[str] | None, suggest: SuggestFn
+    ) -> wire.Work | None:
+        """Lease one trial of any running study meant for these executors, the least busy first.
+
+        Each study is tried in its own transaction, so no two study locks are ever held at once.
+        """
+        for study_id in self._candidate_studies(executors):
+            with self.db.transaction(write=True) as s:
+                study = self._study(s, study_id, lock=True)
+                if study.state != StudyState.RUNNING.value:
+                    continue
+                trials = self._lease_locked(s, study, worker_id, 1, suggest)
+                if trials:
+                    self._touch_worker(s, worker_id, trials[0].id)
+                    return wire.Work(
+                        trial=self._trial_out(s, trials[0]), study=self._study_out(s, study)
+                    )
+        with self.db.transaction(write=True) as s:
+            self._touch_worker(s, worker_id, None)
+        return None
+
+    def heartbeat(self, trial_id: int, worker_id: str) -> wire.Lease:
+        """Extend the lease. Raises ConflictError when the lease has passed to another worker."""
+        with self.db.transaction(write=True) as s:
+            trial, study = self._held_trial(s, trial_id, worker_id)
+            self._touch_worker(s, worker_id, trial.id)
+            return self._lease_out(trial, study)
+
+    def add_measurement(
+        self, trial_id: int, worker_id: str, step: int, metrics: dict[str, float]
+    ) -> wire.Lease:
+        """Record a point of the learning curve (a repeat of the same step replaces it)."""
+        with self.db.transaction(write=True) as s:
+            trial, study = self._held_trial(s, trial_id, worker_id)
+            existing = s.scalar(
+                select(Measurement).where(
+                    Measurement.trial_id == trial.id, Measurement.step == step
+                )
+            )
+            if existing is None:
+                s.add(Measurement(trial_id=trial.id, step=step, metrics=metrics))
+            else:
+                existing.metrics = metrics
+            self._touch_worker(s, worker_id, trial.id)
+            return self._lease_out(trial, study)
+
+    def complete(
+        self,
+        trial_id: int,
+        worker_id: str,
+        *,
+        metrics: dict[str, float] | None = None,
+        infeasible_reason: str | None = None,
+    ) -> wire.Trial:
+        """Finish a trial with its metrics (the objective among them) or as infeasible.
+
+        Repeating the same completion returns the trial unchanged; a different outcome for a
+        finished trial, or a completion by a worker that no longer holds it, is a ConflictError.
+        """
+        with self.db.transaction(write=True) as s:
+            study = self._study(s, self._trial(s, trial_id).study_id, lock=True)
+            trial = self._trial(s, trial_id, lock=True)
+            if trial.state in TERMINAL:
+                if self._same_outcome(trial, worker_id, metrics, infeasible_reason):
+                    return self._trial_out(s, trial, measurements=True)
+                raise ConflictError(f"trial {trial.id} is {trial.state} already")
+            self._check_holder(trial, worker_id, allow_requeued=True)
+            if metrics is not None:
+                if study.metric not in metrics:
+                    raise InvalidArgumentError(
+                        f"metrics lack the study's objective {study.metric!r} "
+                        f"(got {sorted(metrics)})"
+                    )
+                trial.state, trial.metrics = TrialState.COMPLETED.value, metrics
+                trial.value = float(metrics[study.metric])
+            else:
+                trial.state, trial.reason = TrialState.INFEASIBLE.value, infeasible_reason
+            trial.worker_id, trial.lease_expires_at = worker_id, None
+            trial.completed_at = self.clock()
+            self._touch_worker(s, worker_id, None)
+            self._maybe_finish_study(s, study)
+            return self._trial_out(s, trial, measurements=True)
+
+    def release(self, trial_id: int, worker_id: str) -> wire.Trial:
+        """Give a held trial back to the queue now (a worker shutting down)."""
+        with self.db.transaction(write=True) as s:
+            trial, study = self._held_trial(s, trial_id, worker_id)
+            trial.state, trial.worker_id, trial.lease_expires_at = QUEUED, None, None
+            if study.state != StudyState.RUNNING.value:
+                trial.state, trial.completed_at = TrialState.STOPPED.value, self.clock()
+            self._touch_worker(s, worker_id, None)
+            return self._trial_out(s, trial)
+
+    # --- artifacts ----------------------------------------------------------------------------
+
+    def put_artifact(self, trial_id: int, worker_id: str, content: bytes) -> wire.ArtifactInfo:
+        """Store the trained policy of a trial this worker holds or completed."""
+        with self.db.transaction(write=True) as s:
+            self._study(s, self._trial(s, trial_id).study_id, lock=True)  # lock order
+            trial = self._trial(s, trial_id, lock=True)
+            if trial.state not in DONE_STATES or trial.worker_id != worker_id:
+                self._check_holder(trial, worker_id, allow_requeued=False)
+            digest = hashlib.sha256(content).hexdigest()
+            art = s.get(Artifact, trial.id)
+            if art is None:
+                art = Artifact(trial_id=trial.id, content=content, worker_id=worker_id)
+                s.add(art)
+            art.content, art.size, art.sha256 = content, len(content), digest
+            art.worker_id, art.created_at = worker_id, self.clock()
+            return wire.ArtifactInfo(trial_id=trial.id, size=len(content), sha256=digest)
+
+    def get_artifact(self, trial_id: int) -> tuple[bytes, str]:
+        with self.db.transaction(write=False) as s:
+            self._trial(s, trial_id)
+            art = s.get(Artifact, trial_id)
+            if art is None:
+                raise NotFoundError(f"trial {trial_id} has no artifact")
+            return art.content, art.sha256
+
+    # --- status -------------------------------------------------------------------------------
+
+    def status(self, *, worker_seen_seconds: float) -> dict[str, Any]:
+        now = self.clock()
+        with self.db.transaction(write=False) as s:
+            counts = self._counts(s, None)
+            best = self._best_values(s)
+            studies = [
+                wire.StudyStatus(
+                    id=st.id,
+                    name=st.name,
+                    state=st.state,  # type: ignore[arg-type]
+                    counts=counts.get(st.id, {}),
+                    best_value=best.get(st.id),
+                    max_trials=st.max_trials,
+                )
+                for st in s.scalars(select(Study).order_by(Study.id))
+            ]
+            workers = [
+                wire.WorkerStatus(id=w.id, last_seen=w.last_seen, trial_id=w.trial_id)
+                for w in s.scalars(
+                    select(Worker)
+                    .where(Worker.last_seen >= now - timedelta(seconds=worker_seen_seconds))
+                    .order_by(Worker.id)
+                )
+            ]
+            done = s.scalars(
+                select(Trial.completed_at).where(
+                    Trial.state == TrialState.COMPLETED.value,
+                    Trial.completed_at >= now - timedelta(hours=24),
+                )
+            ).all()
+        last_hour = sum(1 for t in done if t >= now - timedelta(hours=1))
+        span_h = (now - min(done)).total_seconds() / 3600 if done else 0.0
+        per_hour = len(done) / max(span_h, 1.0) if done else 0.0
+        return {
+            "studies": studies,
+            "workers": workers,
+            "completed_last_hour": last_hour,
+            "completed_per_hour": per_hour,
+        }
+
+    # --- internals ----------------------------------------------------------------------------
+
+    def _study(self, s: Session, study_id: int, *, lock: bool = False) -> Study:
+        q = select(Study).where(Study.id == study_id)
+        study = s.scalar(q.with_for_update() if lock else q)
+        if study is None:
+            raise NotFoundError(f"study {study_id} not found")
+        return study
+
+    def _trial(self, s: Session, trial_id: int, *, lock: bool = False) -> Trial:
+        q = select(Trial).where(Trial.id == trial_id)
+        trial = s.scalar(q.with_for_update() if lock else q)
+        if trial is None:
+            raise NotFoundError(f"trial {trial_id} not found")
+        return trial
+
+    def _held_trial(self, s: Session, trial_id: int, worker_id: str) -> tuple[Trial, Study]:
+        study = self._study(s, self._trial(s, trial_id).study_id, lock=True)
+        trial = self._trial(s, trial_id, lock=True)
+        self._check_holder(trial, worker_id, allow_requeued=False)
+        trial.lease_expires_at = self.clock() + self.lease_duration
+        return trial, study
+
+    def _check_holder(self, trial: Trial, worker_id: str, *, allow_requeued: bool) -> None:
+        """The worker holds the trial: it is active under its name (an expired lease that
+        nobody took over still counts), or, for a completion, it was put back in the queue
+        after this worker's lease expired and nobody has taken it since."""
+        if trial.worker_id == worker_id and (
+            trial.state == ACTIVE or (allow_requeued and trial.state == QUEUED)
+        ):
+            return
+        if trial.state == ACTIVE:
+            raise ConflictError(
+                f"trial {trial.id} is leased to worker {trial.worker_id!r} "
+                f"(attempt {trial.attempt}), not to {worker_id!r}; stop working on it"
+            )
+        raise ConflictError(
+            f"trial {trial.id} is {trial.state}, not leased to {worker_id!r}; stop working on it"
+        )
+
+    @staticmethod
+    def _same_outcome(
+        trial: Trial, worker_id: str, metrics: dict[str, float] | None, reason: str | None
+    ) -> bool:
+        if trial.worker_id != worker_id:
+            return False
+        if trial.state == TrialState.COMPLETED.value:
+            return metrics is not None and trial.metrics == metrics
+        return trial.state == TrialState.INFEASIBLE.value and trial.reason == reason
+
+    def _check_open(self, s: Session, study: Study) -> None:
+        if study.state != StudyState.RUNNING.value:
+            raise ConflictError(f"study {study.id} is {study.state}; it takes no more trials")
+        total = s.scalar(select(func.count(Trial.id)).where(Trial.study_id == study.id)) or 0
+        if total >= study.max_trials:
+            raise ConflictError(f"study {study.id} holds its max_trials={study.max_trials} trials")
+
+    def _new_trial(
+        self, s: Session, study: Study, params: dict[str, Any], *, state: str, is_seed: bool
+    ) -> Trial:
+        number = s.scalar(
+            select(func.coalesce(func.max(Trial.number), -1) + 1).where(Trial.study_id == study.id)
+        )
+        trial = Trial(
+            study_id=study.id, number=number, parameters=params, state=state, is_seed=is_seed
+        )
+        s.add(trial)
+        s.flush()
+        return trial
+
+    def _requeue_expired(self, s: Session, study: Study, now: datetime) -> None:
+        expired = s.scalars(
+            select(Trial).where(
+                Trial.study_id == study.id, Trial.state == ACTIVE, Trial.lease_expires_at < now
+            )
+        ).all()
+        for t in expired:
+            t.lease_expires_at = None
+            if t.attempt >= self.max_attempts:
+                t.state, t.completed_at = TrialState.FAILED.value, now
+                t.reason = f"lease expired {t.attempt} times (last worker {t.worker_id!r})"
+            elif study.state != StudyState.RUNNING.value:
+                t.state, t.completed_at = TrialState.STOPPED.value, now
+            else:
+                t.state = QUEUED  # worker_id stays: that worker may still complete it
+        if expired:
+            self._maybe_finish_study(s, study)
+
+    def _lease_locked(
+        self, s: Session, study: Study, worker_id: str, count: int, suggest: SuggestFn
+    ) -> list[Trial]:
+        now = self.clock()
+        self._requeue_expired(s, study, now)
+        if study.state != StudyState.RUNNING.value:
+            return []
+        by_state = self._counts(s, study.id).get(study.id, {})
+        capacity = min(count, study.parallel_trials - by_state.get(ACTIVE, 0))
+        if capacity <= 0:
+            return []
+        chosen = list(
+            s.scalars(
+                select(Trial)
+                .where(Trial.study_id == study.id, Trial.state == QUEUED)
+                .order_by(Trial.number)
+                .limit(capacity)
+            )
+        )
+        total = sum(by_state.values())
+        fresh = min(capacity - len(chosen), study.max_trials - total)
+        if fresh > 0:
+            chosen += self._suggest_new(s, study, fresh, total, suggest)
+        for t in chosen:
+            if t.attempt > 0:  # a new attempt starts its learning curve afresh
+                s.execute(delete(Measurement).where(Measurement.trial_id == t.id))
+            t.state, t.worker_id, t.attempt = ACTIVE, worker_id, t.attempt + 1
+            t.lease_expires_at, t.started_at = now + self.lease_duration, now
+        return chosen
+
+    def _suggest_new(
+        self, s: Session, study: Study, count: int, total: int, suggest: SuggestFn
+    ) -> list[Trial]:
+        rows = s.execute(
+            select(Trial.parameters, Trial.state, Trial.value)
+            .where(Trial.study_id == study.id)
+            .order_by(Trial.number)
+        ).all()
+        completed = [
+            Observation(p, v if st == TrialState.COMPLETED.value else None)
+            for p, st, v in rows
+            if st in (TrialState.COMPLETED.value, TrialState.INFEASIBLE.value)
+        ]
+        pending = [p for p, st, _ in rows if st in (ACTIVE, QUEUED)]
+        definition = StudyDefinition(
+            id=study.id,
+            algorithm=study.algorithm,
+            goal=study.goal,
+            parallel_trials=study.parallel_trials,
+            seed=study.seed,
+            space=search_space(study.parameters),
+            num_trials=total,
+        )
+        return [
+            self._new_trial(s, study, params, state=QUEUED, is_seed=False)
+            for params in suggest(definition, completed, pending, count)
+        ]
+
+    def _maybe_finish_study(self, s: Session, study: Study) -> None:
+        if study.state != StudyState.RUNNING.value:
+            return
+        by_state = self._counts(s, study.id).get(study.id, {})
+        open_ = by_state.get(ACTIVE, 0) + by_state.get(QUEUED, 0)
+        if sum(by_state.values()) >= study.max_trials and open_ == 0:
+            study.state = StudyState.COMPLETED.value
+
+    def _candidate_studies(self, executors: list[str] | None) -> list[int]:
+        with self.db.transaction(write=False) as s:
+            q = select(Study.id).where(Study.state == StudyState.RUNNING.value)
+            if executors is not None:
+                q = q.where(Study.executor.in_(executors))
+            ids = list(s.scalars(q.order_by(Study.id)))
+            active = dict(
+                s.execute(
+                    select(Trial.study_id, func.count(Trial.id))
+                    .where(Trial.state == ACTIVE, Trial.study_id.in_(ids))
+                    .group_by(Trial.study_id)
+                ).all()
+            )
+        return sorted(ids, key=lambda i: (active.get(i, 0), i))
+
+    def _counts(self, s: Session, study_id: int | None) -> dict[int, dict[str, int]]:
+        q = select(Trial.study_id, Trial.state, func.count(Trial.id)).group_by(
+            Trial.study_id, Trial.state
+        )
+        if study_id is not None:
+            q = q.where(Trial.study_id == study_id)
+        out: dict[int, dict[str, int]] = {}
+        for sid, state, n in s.execute(q):
+            out.setdefault(sid, {})[state] = n
+        return out
+
+    def _best_values(self, s: Session) -> dict[int, float]:
+        rows = s.execute(
+            select(Study.id, Study.goal, func.max(Trial.value), func.min(Trial.value))
+            .join(Trial, Trial.study_id == Study.id)
+            .where(Trial.state == TrialState.COMPLETED.value)
+            .group_by(Study.id, Study.goal)
+        ).all()
+        return {sid: (hi if goal == "maximize" else lo) for sid, goal, hi, lo in rows}
+
+    def _best_trial(self, s: Session, study: Study) -> Trial | None:
+        order = Trial.value.desc() if study.goal == "maximize" else Trial.value.asc()
+        return s.scalar(
+            select(Trial)
+            .where(Trial.study_id == study.id, Trial.state == TrialState.COMPLETED.value)
+            .order_by(order, Trial.number)
+            .limit(1)
+        )
+
+    def _artifact_ids(self, s: Session, trial_ids: list[int]) -> set[int]:
+        if not trial_ids:
+            return set()
+        return set(s.scalars(select(Artifact.trial_id).where(Artifact.trial_id.in_(trial_ids))))
+
+    def _touch_worker(self, s: Session, worker_id: str, trial_id: int | None) -> None:
+        now = self.clock()
+        insert = pg_insert if self.db.backend == "postgresql" else sqlite_insert
+        stmt = insert(Worker).values(id=worker_id, first_seen=now, last_seen=now, trial_id=trial_id)
+        s.execute(
+            stmt.on_conflict_do_update(
+                index_elements=[Worker.id], set_={"last_seen": now, "trial_id": trial_id}
+            )
+        )
+
+    def _lease_out(self, trial: Trial, study: Study) -> wire.Lease:
+        stop = study.state != StudyState.RUNNING.value or trial.state != ACTIVE
+        return wire.Lease(should_stop=stop, lease_expires_at=trial.lease_expires_at)
+
+    def _study_out(self, s: Session, study: Study) -> wire.Study:
+        best = self._best_trial(s, study)
+        return wire.Study(
+            id=study.id,
+            name=study.name,
+            state=study.state,  # type: ignore[arg-type]
+            goal=study.goal,  # type: ignore[arg-type]
+            metric=study.metric,
+            algorithm=study.algorithm,
+            parameters=[wire.ParameterSpec.model_validate(p) for p in study.parameters],
+            max_trials=study.max_trials,
+            parallel_trials=study.parallel_trials,
+            seed=study.seed,
+            config=study.config,
+            executor=study.executor,
+            counts=self._counts(s, study.id).get(study.id, {}),
+            best_trial=None if best is None else self._trial_out(s, best),
+            created_at=study.created_at,
+        )
+
+    def _trial_out(
+        self,
+        s: Session,
+        t: Trial,
+        *,
+        measurements: bool = False,
+        has_artifact: bool | None = None,
+    ) -> wire.Trial:
+        if has_artifact is None:
+            has_artifact = bool(self._artifact_ids(s, [t.id]))
+        return wire.Trial(
+            id=t.id,
+            study_id=t.study_id,
+            number=t.number,
+            state=t.state,  # type: ignore[arg-type]
+            parameters=t.parameters,
+            is_seed=t.is_seed,
+            worker_id=t.worker_id,
+            attempt=t.attempt,
+            lease_expires_at=t.lease_expires_at,
+            metrics=t.metrics,
+            value=t.value,
+            infeasible_reason=t.reason if t.state == TrialState.INFEASIBLE.value else None,
+            failure_reason=t.reason if t.state == TrialState.FAILED.value else None,
+            has_artifact=has_artifact,
+            created_at=t.created_at,
+            started_at=t.started_at,
+            completed_at=t.completed_at,
+            measurements=[
+                wire.Measurement(step=m.step, metrics=m.metrics, created_at=m.created_at)
+                for m in t.measurements
+            ]
+            if measurements
+            else [],
+        )
