@@ -66,12 +66,26 @@ class PostgresCluster:
         subprocess.run([*prefix, *cmd], check=True, capture_output=True, cwd="/tmp")
 
     def start(self) -> None:
-        self._run(_pg_bin("initdb"), "-D", str(self.data), "-U", "postgres", "--auth=trust", "-E", "UTF8")
+        self._run(
+            _pg_bin("initdb"), "-D", str(self.data), "-U", "postgres", "--auth=trust", "-E", "UTF8"
+        )
         opts = (
             f"-p {self.port} -k {self.dir} -c listen_addresses=127.0.0.1 -c fsync=off "
             "-c synchronous_commit=off -c full_page_writes=off -c max_connections=400"
         )
-        self._run(_pg_bin("pg_ctl"), "-D", str(self.data), "-o", opts, "-w", "-t", "60", "-l", str(self.dir / "log"), "start")
+        self._run(
+            _pg_bin("pg_ctl"),
+            "-D",
+            str(self.data),
+            "-o",
+            opts,
+            "-w",
+            "-t",
+            "60",
+            "-l",
+            str(self.dir / "log"),
+            "start",
+        )
 
     def stop(self) -> None:
         try:
@@ -88,7 +102,9 @@ class PostgresCluster:
 
         self._n += 1
         name = f"autorl_test_{os.getpid()}_{self._n}"
-        with psycopg.connect(f"host=127.0.0.1 port={self.port} user=postgres", autocommit=True) as conn:
+        with psycopg.connect(
+            f"host=127.0.0.1 port={self.port} user=postgres", autocommit=True
+        ) as conn:
             conn.execute(f'CREATE DATABASE "{name}"')
         return f"postgresql+psycopg://postgres@127.0.0.1:{self.port}/{name}"
 
@@ -101,16 +117,30 @@ def server_process(
     token: str | None = None,
     extra: Sequence[str] = (),
     port: int | None = None,
+    env: dict[str, str] | None = None,
 ) -> Iterator[str]:
     """`autorl server` in its own process; yields its base URL."""
     port = port or free_port()
     cmd = [
-        sys.executable, "-m", "autorl.cli.main", "server", "--db", db_url, "--port", str(port),
-        "--lease-seconds", str(lease_seconds), "--log-level", "warning", *extra,
+        sys.executable,
+        "-m",
+        "autorl.cli.main",
+        "server",
+        "--db",
+        db_url,
+        "--port",
+        str(port),
+        "--lease-seconds",
+        str(lease_seconds),
+        "--log-level",
+        "warning",
+        *extra,
     ]
     if token:
         cmd += ["--token", token]
-    proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True)
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, start_new_session=True, env={**os.environ, **(env or {})}
+    )
     url = f"http://127.0.0.1:{port}"
     try:
         wait_http(url + "/healthz", proc=proc)

@@ -1,0 +1,326 @@
+"""The REST API against a real `autorl server` process on a free port, on each backend, through
+the SDK and through raw HTTP. Every kind of bad input gets a 4xx with a message and stores
+nothing."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections.abc import Iterator
+from itertools import count
+from pathlib import Path
+
+import httpx
+import pytest
+from autorl.client import Client, Conflict, Invalid, NotFound, PayloadTooLarge, Unauthorized
+from helpers import ROOT, server_process
+
+TOKEN = "test-token-0123456789abcdef"
+_names = count()
+
+
+@pytest.fixture(scope="module", params=["sqlite", "postgresql"])
+def api_url(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[str]:
+    if request.param == "sqlite":
+        url = f"sqlite:///{tmp_path_factory.mktemp('api') / 'autorl.db'}"
+    else:
+        url = request.getfixturevalue("postgres").new_database()
+    env = {"AUTORL_MAX_BODY_BYTES": "65536", "AUTORL_MAX_ARTIFACT_BYTES": "100000"}
+    with server_process(url, token=TOKEN, env=env) as base:
+        yield base
+
+
+@pytest.fixture
+def client(api_url: str) -> Iterator[Client]:
+    with Client(api_url, token=TOKEN, retries=1, backoff=0.01) as c:
+        yield c
+
+
+@pytest.fixture
+def http(api_url: str) -> Iterator[httpx.Client]:
+    headers = {"Authorization": f"Bearer {TOKEN}"}
+    with httpx.Client(base_url=api_url + "/api/v1", headers=headers, timeout=30) as c:
+        yield c
+
+
+def study_body(**kw: object) -> dict[str, object]:
+    body: dict[str, object] = {
+        "name": f"study-{next(_names)}",
+        "goal": "maximize",
+        "metric": "fitness",
+        "algorithm": "gp_bandit",
+        "parameters": [
+            {"name": "achievement", "type": "float", "min": 0.0, "max": 2.0},
+            {"name": "lr", "type": "float", "min": 1e-5, "max": 1e-3, "scale": "log"},
+            {"name": "batch_size", "type": "int", "min": 32, "max": 512, "scale": "log"},
+            {"name": "activation", "type": "categorical", "values": ["relu", "tanh"]},
+        ],
+        "max_trials": 6,
+        "parallel_trials": 3,
+        "seed": 0,
+        "config": {"task": "Walker2d-v5"},
+    }
+    body.update(kw)
+    return body
+
+
+def test_wire_format_round_trip(client: Client, http: httpx.Client) -> None:
+    r = http.post("/studies", json=study_body(name="walker-reward"))
+    assert r.status_code == 201, r.text
+    study = r.json()
+    assert study["name"] == "walker-reward" and study["state"] == "running"
+    seed = http.post(
+        f"/studies/{study['id']}/trials",
+        json={
+            "parameters": {"achievement": 1.0, "lr": 3e-4, "batch_size": 256, "activation": "relu"}
+        },
+    )
+    assert seed.status_code == 201, seed.text
+    r = http.post(f"/studies/{study['id']}/suggest", json={"worker_id": "w1", "count": 2})
+    trials = r.json()["trials"]
+    assert [t["number"] for t in trials] == [0, 1] and trials[0]["id"] == seed.json()["id"]
+    t = trials[1]
+    assert {
+        "id",
+        "study_id",
+        "number",
+        "state",
+        "parameters",
+        "worker_id",
+        "attempt",
+        "lease_expires_at",
+        "metrics",
+        "measurements",
+    } <= set(t)
+    assert 0 <= t["parameters"]["achievement"] <= 2 and t["parameters"]["activation"] in (
+        "relu",
+        "tanh",
+    )
+    hb = http.post(f"/trials/{t['id']}/heartbeat", json={"worker_id": "w1"}).json()
+    assert hb["should_stop"] is False and hb["lease_expires_at"]
+    m = http.post(
+        f"/trials/{t['id']}/measurements",
+        json={"worker_id": "w1", "step": 1000, "metrics": {"fitness": 1.0}},
+    )
+    assert m.status_code == 200 and m.json()["should_stop"] is False
+    done = http.post(
+        f"/trials/{t['id']}/complete",
+        json={"worker_id": "w1", "metrics": {"fitness": 12.5, "standard_return": 830.0}},
+    )
+    assert done.status_code == 200 and done.json()["state"] == "completed"
+    got = client.get_trial(t["id"])
+    assert got.value == 12.5 and [x.step for x in got.measurements] == [1000]
+    inf = client.complete(trials[0]["id"], "w1", infeasible_reason="NaN in actor loss")
+    assert inf.state == "infeasible"
+    s = client.get_study(study["id"])
+    assert s.counts == {"completed": 1, "infeasible": 1} and s.best_trial.id == t["id"]
+    assert client.list_trials(study["id"], state="completed").total == 1
+
+
+def test_work_endpoint_and_stop(client: Client, http: httpx.Client) -> None:
+    study = client.create_study(study_body(executor="exec-a", max_trials=2, parallel_trials=1))
+    assert http.post("/work", json={"worker_id": "w", "executors": ["nobody"]}).status_code == 204
+    work = client.work("w", ["exec-a"])
+    assert (
+        work is not None
+        and work.study.id == study.id
+        and work.study.config["task"] == "Walker2d-v5"
+    )
+    assert client.work("w2", ["exec-a"]) is None  # parallel_trials=1
+    client.stop_study(study.id)
+    assert client.heartbeat(work.trial.id, "w").should_stop is True
+    assert client.suggest(study.id, "w3", 1) == []
+
+
+def test_artifact_round_trip(client: Client) -> None:
+    study = client.create_study(study_body())
+    (t,) = client.suggest(study.id, "w1", 1)
+    info = client.upload_artifact(t.id, "w1", b"\x00policy" * 100)
+    assert info.size == 700
+    assert client.download_artifact(t.id) == b"\x00policy" * 100
+    with pytest.raises(PayloadTooLarge):
+        client.upload_artifact(t.id, "w1", b"x" * 100_001)
+    assert client.download_artifact(t.id) == b"\x00policy" * 100  # unchanged
+    with pytest.raises(Conflict):
+        client.upload_artifact(t.id, "intruder", b"x")
+
+
+def test_lost_lease_conflicts(client: Client) -> None:
+    study = client.create_study(study_body())
+    (t,) = client.suggest(study.id, "w1", 1)
+    with pytest.raises(Conflict, match="leased to worker 'w1'"):
+        client.complete(t.id, "w2", {"fitness": 1.0})
+    client.complete(t.id, "w1", {"fitness": 1.0})
+    client.complete(t.id, "w1", {"fitness": 1.0})  # a repeat is harmless
+    with pytest.raises(Conflict, match="completed already"):
+        client.complete(t.id, "w1", {"fitness": 2.0})
+    assert client.get_trial(t.id).value == 1.0
+
+
+BAD_STUDIES = {
+    "min >= max": (
+        {"parameters": [{"name": "a", "type": "float", "min": 1, "max": 1}]},
+        "min must be less",
+    ),
+    "log min <= 0": (
+        {"parameters": [{"name": "a", "type": "float", "min": 0, "max": 1, "scale": "log"}]},
+        "min > 0",
+    ),
+    "duplicate names": (
+        {"parameters": [{"name": "a", "type": "float", "min": 0, "max": 1}] * 2},
+        "duplicate",
+    ),
+    "empty categorical": (
+        {"parameters": [{"name": "c", "type": "categorical", "values": []}]},
+        "non-empty",
+    ),
+    "unknown algorithm": ({"algorithm": "magic"}, "algorithm"),
+    "bad goal": ({"goal": "sideways"}, "goal"),
+    "zero trials": ({"max_trials": 0}, "max_trials"),
+    "unknown field": ({"colour": "red"}, "colour"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_STUDIES))
+def test_invalid_study_definitions(case: str, http: httpx.Client) -> None:
+    patch, message = BAD_STUDIES[case]
+    body = study_body(**patch)
+    r = http.post("/studies", json=body)
+    assert r.status_code == 422, r.text
+    assert r.json()["code"] == "invalid" and message in r.json()["detail"]
+    names = [s["name"] for s in http.get("/studies", params={"limit": 1000}).json()["studies"]]
+    assert body["name"] not in names
+
+
+def test_duplicate_name_409(client: Client) -> None:
+    body = study_body()
+    client.create_study(body)
+    with pytest.raises(Conflict, match="exists already"):
+        client.create_study(body)
+
+
+def test_unknown_ids_404(client: Client, http: httpx.Client) -> None:
+    with pytest.raises(NotFound, match="study 999999"):
+        client.get_study(999999)
+    with pytest.raises(NotFound, match="trial 999999"):
+        client.get_trial(999999)
+    r = http.post("/trials/999999/heartbeat", json={"worker_id": "w"})
+    assert r.status_code == 404 and "not found" in r.json()["detail"]
+    assert http.get("/nothing-here").status_code == 404
+
+
+def test_seed_trial_outside_space(client: Client) -> None:
+    study = client.create_study(study_body())
+    with pytest.raises(Invalid, match="outside"):
+        client.add_trial(
+            study.id, {"achievement": 5.0, "lr": 3e-4, "batch_size": 64, "activation": "relu"}
+        )
+    with pytest.raises(Invalid, match="not one of"):
+        client.add_trial(
+            study.id, {"achievement": 1.0, "lr": 3e-4, "batch_size": 64, "activation": "gelu"}
+        )
+    assert client.list_trials(study.id).total == 0
+
+
+@pytest.mark.parametrize(
+    "raw", ['{"fitness": NaN}', '{"fitness": Infinity}', '{"fitness": -Infinity}']
+)
+def test_non_finite_metrics_are_refused(raw: str, client: Client, http: httpx.Client) -> None:
+    study = client.create_study(study_body())
+    (t,) = client.suggest(study.id, "w1", 1)
+    for path in ("complete", "measurements"):
+        body = f'{{"worker_id": "w1", "step": 1, "metrics": {raw}}}'
+        if path == "complete":
+            body = f'{{"worker_id": "w1", "metrics": {raw}}}'
+        r = http.post(
+            f"/trials/{t.id}/{path}", content=body, headers={"Content-Type": "application/json"}
+        )
+        assert r.status_code == 422, r.text
+        assert "infeasible_reason" in r.json()["detail"]
+    assert client.get_trial(t.id).state == "active" and client.get_trial(t.id).measurements == []
+
+
+def test_missing_objective_and_ambiguous_outcome(client: Client, http: httpx.Client) -> None:
+    study = client.create_study(study_body())
+    (t,) = client.suggest(study.id, "w1", 1)
+    with pytest.raises(Invalid, match="objective 'fitness'"):
+        client.complete(t.id, "w1", {"return": 1.0})
+    r = http.post(f"/trials/{t.id}/complete", json={"worker_id": "w1"})
+    assert r.status_code == 422 and "exactly one" in r.json()["detail"]
+    r = http.post(
+        f"/trials/{t.id}/complete",
+        json={"worker_id": "w1", "metrics": {"fitness": 1}, "infeasible_reason": "x"},
+    )
+    assert r.status_code == 422
+    assert client.get_trial(t.id).state == "active"
+
+
+def test_malformed_and_oversize_bodies(http: httpx.Client) -> None:
+    r = http.post("/studies", content=b"{not json", headers={"Content-Type": "application/json"})
+    assert r.status_code == 422 and r.json()["code"] == "invalid"
+    r = http.post("/studies", json=study_body(config={"blob": "x" * 70_000}))
+    assert r.status_code == 413 and "limit" in r.json()["detail"]
+    r = http.post("/studies/1/suggest", json={"worker_id": "w", "count": 0})
+    assert r.status_code == 422
+    r = http.get("/studies", params={"limit": -1})
+    assert r.status_code == 422
+
+
+def test_auth(api_url: str) -> None:
+    assert httpx.get(api_url + "/healthz").status_code == 200
+    for headers in (
+        {},
+        {"Authorization": "Bearer wrong-token-wrong-token"},
+        {"Authorization": "Basic x"},
+    ):
+        r = httpx.get(api_url + "/api/v1/studies", headers=headers)
+        assert r.status_code == 401 and "token" in r.json()["detail"]
+    with Client(api_url, token="nope-nope-nope-nope", retries=0) as c, pytest.raises(Unauthorized):
+        c.list_studies()
+
+
+def test_status_and_openapi(client: Client, api_url: str) -> None:
+    study = client.create_study(study_body())
+    (t,) = client.suggest(study.id, "status-worker", 1)
+    client.complete(t.id, "status-worker", {"fitness": 3.0})
+    st = client.status()
+    mine = next(s for s in st.studies if s.id == study.id)
+    assert mine.best_value == 3.0 and mine.counts == {"completed": 1}
+    assert "status-worker" in [w.id for w in st.workers]
+    assert st.database in ("sqlite", "postgresql") and st.suggestions >= 1
+    assert st.suggestion_latency_ms["p50"] is not None and st.completed_last_hour >= 1
+    spec = httpx.get(api_url + "/openapi.json").json()
+    assert "/api/v1/studies/{study_id}/suggest" in spec["paths"] and "/api/v1/work" in spec["paths"]
+    assert httpx.get(api_url + "/docs").status_code == 200
+
+
+def test_refuses_public_address_without_token(tmp_path: Path) -> None:
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "autorl.cli.main",
+            "server",
+            "--db",
+            str(tmp_path / "x.db"),
+            "--host",
+            "0.0.0.0",
+            "--port",
+            "0",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "without a token" in r.stderr
+    r = subprocess.run(
+        [sys.executable, "-m", "autorl.cli.main", "server", "--token", "short"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "at least 16" in r.stderr

@@ -1,0 +1,277 @@
+"""The store contract suite, run on every backend (a SQLite file and a real PostgreSQL)."""
+
+from __future__ import annotations
+
+from datetime import datetime, timedelta, timezone
+
+import pytest
+from autorl.client import models as wire
+from autorl.server.db import Database, ensure_schema
+from autorl.server.errors import ConflictError, InvalidArgumentError, NotFoundError
+from autorl.server.store import Store
+from autorl.server.suggestions import Suggester
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now = datetime(2026, 1, 1, tzinfo=timezone.utc)
+
+    def __call__(self) -> datetime:
+        return self.now
+
+    def advance(self, seconds: float) -> None:
+        self.now += timedelta(seconds=seconds)
+
+
+@pytest.fixture
+def clock() -> Clock:
+    return Clock()
+
+
+@pytest.fixture
+def store(db_url: str, clock: Clock) -> Store:
+    db = Database(db_url)
+    ensure_schema(db)
+    yield Store(db, lease_seconds=60, max_attempts=2, clock=clock)
+    db.dispose()
+
+
+SUGGEST = Suggester()
+
+
+def spec(name: str = "s", **kw: object) -> wire.StudySpec:
+    base: dict[str, object] = {
+        "name": name,
+        "algorithm": "random",
+        "parameters": [
+            {"name": "x", "type": "float", "min": 0.0, "max": 1.0},
+            {"name": "n", "type": "int", "min": 1, "max": 8},
+        ],
+        "max_trials": 4,
+        "parallel_trials": 2,
+    }
+    base.update(kw)
+    return wire.StudySpec.model_validate(base)
+
+
+def test_create_get_list(store: Store) -> None:
+    a = store.create_study(spec("a"))
+    b = store.create_study(spec("b", executor="autorl-worker"))
+    assert store.get_study(a.id).name == "a"
+    page = store.list_studies(offset=1, limit=1)
+    assert page.total == 2 and [s.id for s in page.studies] == [b.id]
+    assert store.get_study(b.id).executor == "autorl-worker"
+
+
+def test_duplicate_name_conflicts_and_stores_nothing(store: Store) -> None:
+    store.create_study(spec("a"))
+    with pytest.raises(ConflictError, match="exists already"):
+        store.create_study(spec("a"))
+    assert store.list_studies().total == 1
+
+
+def test_unknown_ids(store: Store) -> None:
+    with pytest.raises(NotFoundError, match="study 99"):
+        store.get_study(99)
+    with pytest.raises(NotFoundError, match="trial 99"):
+        store.heartbeat(99, "w")
+
+
+def test_seed_trial_outside_space_is_refused(store: Store) -> None:
+    s = store.create_study(spec())
+    with pytest.raises(InvalidArgumentError, match="outside"):
+        store.add_trial(s.id, {"x": 2.0, "n": 1})
+    with pytest.raises(InvalidArgumentError, match="unknown"):
+        store.add_trial(s.id, {"x": 0.5, "n": 1, "y": 1})
+    assert store.list_trials(s.id).total == 0
+
+
+def test_seed_trials_come_first_then_suggestions(store: Store) -> None:
+    s = store.create_study(spec())
+    seed = store.add_trial(s.id, {"x": 0.25, "n": 3})
+    got = store.lease(s.id, "w1", 2, SUGGEST)
+    assert [t.number for t in got] == [0, 1]
+    assert got[0].id == seed.id and got[0].parameters == {"x": 0.25, "n": 3}
+    assert all(t.state == "active" and t.worker_id == "w1" and t.attempt == 1 for t in got)
+    assert not got[1].is_seed
+
+
+def test_parallel_and_max_trials_limits(store: Store) -> None:
+    s = store.create_study(spec(max_trials=3, parallel_trials=2))
+    first = store.lease(s.id, "w1", 5, SUGGEST)
+    assert len(first) == 2
+    assert store.lease(s.id, "w2", 1, SUGGEST) == []  # two active already
+    store.complete(first[0].id, "w1", metrics={"fitness": 1.0})
+    assert len(store.lease(s.id, "w2", 5, SUGGEST)) == 1
+    store.complete(first[1].id, "w1", metrics={"fitness": 2.0})
+    assert store.lease(s.id, "w3", 5, SUGGEST) == []  # three handed out: max_trials
+    assert store.list_trials(s.id).total == 3
+    with pytest.raises(ConflictError, match="max_trials"):
+        store.add_trial(s.id, {"x": 0.1, "n": 1})
+
+
+def test_heartbeat_extends_and_other_worker_conflicts(store: Store, clock: Clock) -> None:
+    s = store.create_study(spec())
+    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
+    clock.advance(50)
+    lease = store.heartbeat(t.id, "w1")
+    assert lease.should_stop is False
+    assert lease.lease_expires_at == clock.now + timedelta(seconds=60)
+    with pytest.raises(ConflictError, match="leased to worker 'w1'"):
+        store.heartbeat(t.id, "w2")
+
+
+def test_expired_lease_goes_back_with_same_parameters(store: Store, clock: Clock) -> None:
+    s = store.create_study(spec(parallel_trials=1))
+    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
+    store.add_measurement(t.id, "w1", 100, {"fitness": 0.5})
+    clock.advance(61)
+    (again,) = store.lease(s.id, "w2", 1, SUGGEST)
+    assert again.id == t.id and again.parameters == t.parameters
+    assert again.attempt == 2 and again.worker_id == "w2"
+    assert store.get_trial(t.id).measurements == []  # the new attempt starts its own curve
+    # The old worker's late writes change nothing.
+    for late in (
+        lambda: store.heartbeat(t.id, "w1"),
+        lambda: store.add_measurement(t.id, "w1", 200, {"fitness": 9.0}),
+        lambda: store.complete(t.id, "w1", metrics={"fitness": 9.0}),
+    ):
+        with pytest.raises(ConflictError):
+            late()
+    after = store.get_trial(t.id)
+    assert after.state == "active" and after.worker_id == "w2" and after.measurements == []
+    store.complete(t.id, "w2", metrics={"fitness": 3.0})
+    assert store.get_trial(t.id).value == 3.0
+
+
+def test_expired_but_not_retaken_still_completes(store: Store, clock: Clock) -> None:
+    s = store.create_study(spec())
+    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
+    clock.advance(1000)
+    assert store.heartbeat(t.id, "w1").should_stop is False  # nobody took it over
+    clock.advance(1000)
+    store.lease(s.id, "w9", 1, SUGGEST)  # requeues t, leases it to w9
+    with pytest.raises(ConflictError):
+        store.complete(t.id, "w1", metrics={"fitness": 1.0})
+
+
+def test_released_trial_refuses_an_older_holder(store: Store, clock: Clock) -> None:
+    s = store.create_study(spec(parallel_trials=1, max_trials=1))
+    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
+    clock.advance(61)
+    assert store.lease(s.id, "w2", 1, SUGGEST)[0].id == t.id
+    store.release(t.id, "w2")  # back in the queue, held by nobody
+    with pytest.raises(ConflictError):
+        store.complete(t.id, "w1", metrics={"fitness": 1.0})
+
+
+def test_attempts_exhausted_fails_with_reason(store: Store, clock: Clock) -> None:
+    s = store.create_study(spec(parallel_trials=1, max_trials=1))
+    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
+    clock.advance(61)
+    store.lease(s.id, "w2", 1, SUGGEST)
+    clock.advance(61)
+    assert store.lease(s.id, "w3", 1, SUGGEST) == []
+    failed = store.get_trial(t.id)
+    assert failed.state == "failed" and "expired 2 times" in (failed.failure_reason or "")
+    assert store.get_study(s.id).state == "completed"
+
+
+def test_complete_is_idempotent_and_validated(store: Store) -> None:
+    s = store.create_study(spec())
+    a, b = store.lease(s.id, "w1", 2, SUGGEST)
+    with pytest.raises(InvalidArgumentError, match="objective 'fitness'"):
+        store.complete(a.id, "w1", metrics={"reward": 1.0})
+    assert store.get_trial(a.id).state == "active"
+    done = store.complete(a.id, "w1", metrics={"fitness": 1.5, "standard_return": 10.0})
+    again = store.complete(a.id, "w1", metrics={"fitness": 1.5, "standard_return": 10.0})
+    assert done.state == again.state == "completed" and again.value == 1.5
+    with pytest.raises(ConflictError, match="completed already"):
+        store.complete(a.id, "w1", metrics={"fitness": 2.0})
+    inf = store.complete(b.id, "w1", infeasible_reason="NaN in actor loss")
+    assert inf.state == "infeasible" and inf.infeasible_reason == "NaN in actor loss"
+    assert store.get_study(s.id).best_trial.id == a.id
+
+
+def test_measurements_upsert_by_step(store: Store) -> None:
+    s = store.create_study(spec())
+    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
+    store.add_measurement(t.id, "w1", 10, {"fitness": 1.0})
+    store.add_measurement(t.id, "w1", 20, {"fitness": 2.0})
+    store.add_measurement(t.id, "w1", 10, {"fitness": 1.5})  # a retried post
+    got = store.get_trial(t.id).measurements
+    assert [(m.step, m.metrics["fitness"]) for m in got] == [(10, 1.5), (20, 2.0)]
+
+
+def test_stop_study(store: Store) -> None:
+    s = store.create_study(spec(max_trials=4, parallel_trials=1))
+    store.add_trial(s.id, {"x": 0.1, "n": 1})
+    store.add_trial(s.id, {"x": 0.2, "n": 1})
+    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
+    stopped = store.stop_study(s.id)
+    assert stopped.state == "stopped" and stopped.counts == {"active": 1, "stopped": 1}
+    assert store.heartbeat(t.id, "w1").should_stop is True
+    assert store.lease(s.id, "w2", 1, SUGGEST) == []
+    with pytest.raises(ConflictError, match="stopped"):
+        store.add_trial(s.id, {"x": 0.3, "n": 1})
+    store.complete(t.id, "w1", metrics={"fitness": 1.0})  # its result is still kept
+    assert store.get_trial(t.id).state == "completed"
+
+
+def test_study_completes_when_all_trials_finish(store: Store) -> None:
+    s = store.create_study(spec(max_trials=2))
+    a, b = store.lease(s.id, "w1", 2, SUGGEST)
+    store.complete(a.id, "w1", metrics={"fitness": 1.0})
+    assert store.get_study(s.id).state == "running"
+    store.complete(b.id, "w1", infeasible_reason="diverged")
+    assert store.get_study(s.id).state == "completed"
+    assert store.lease_any("w2", None, SUGGEST) is None
+
+
+def test_release_hands_the_trial_to_another_worker(store: Store) -> None:
+    s = store.create_study(spec(parallel_trials=1))
+    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
+    assert store.release(t.id, "w1").state == "queued"
+    (again,) = store.lease(s.id, "w2", 1, SUGGEST)
+    assert again.id == t.id and again.attempt == 2
+
+
+def test_artifacts(store: Store) -> None:
+    s = store.create_study(spec())
+    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
+    with pytest.raises(ConflictError):
+        store.put_artifact(t.id, "w2", b"nope")
+    with pytest.raises(NotFoundError, match="no artifact"):
+        store.get_artifact(t.id)
+    info = store.put_artifact(t.id, "w1", b"policy-bytes")
+    assert info.size == 12
+    store.complete(t.id, "w1", metrics={"fitness": 1.0})
+    store.put_artifact(t.id, "w1", b"policy-bytes-2")  # the completing worker may replace it
+    content, sha = store.get_artifact(t.id)
+    assert content == b"policy-bytes-2" and len(sha) == 64
+    assert store.get_trial(t.id).has_artifact
+
+
+def test_lease_any_filters_by_executor_and_spreads(store: Store) -> None:
+    client_driven = store.create_study(spec("client"))
+    a = store.create_study(spec("a", executor="autorl-worker"))
+    b = store.create_study(spec("b", executor="autorl-worker"))
+    got = [store.lease_any(f"w{i}", ["autorl-worker"], SUGGEST) for i in range(4)]
+    assert all(w is not None for w in got)
+    studies = sorted(w.study.id for w in got if w is not None)
+    assert studies == [a.id, a.id, b.id, b.id]  # the least busy study first
+    assert store.lease_any("w9", ["autorl-worker"], SUGGEST) is None  # both full
+    assert store.get_study(client_driven.id).counts == {}
+    assert store.lease_any("w9", None, SUGGEST).study.id == client_driven.id
+
+
+def test_status_summary(store: Store) -> None:
+    s = store.create_study(spec())
+    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
+    store.complete(t.id, "w1", metrics={"fitness": 4.0})
+    st = store.status(worker_seen_seconds=60)
+    assert st["completed_last_hour"] == 1
+    assert [(x.id, x.best_value, x.counts) for x in st["studies"]] == [
+        (s.id, 4.0, {"completed": 1})
+    ]
+    assert [w.id for w in st["workers"]] == ["w1"]
