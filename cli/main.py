@@ -6,6 +6,7 @@ Each sub-command lives in the module named for what it does; this file only wire
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import os
 import sys
@@ -33,11 +34,11 @@ def build_parser() -> argparse.ArgumentParser:
     db_cmds.add_parser(sub)
     study_cmds.add_parsers(sub, _client_options)
     try:  # commands that train or render need the worker extra
-        from . import experiment_cmds
+        experiments = importlib.import_module("autorl.cli.experiment_cmds")
     except ImportError:
-        experiment_cmds = None  # type: ignore[assignment]
-    if experiment_cmds is not None:
-        experiment_cmds.add_parsers(sub, _client_options)
+        experiments = None
+    if experiments is not None:
+        experiments.add_parsers(sub, _client_options)
     return parser
 
 

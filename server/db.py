@@ -10,6 +10,7 @@ a write transaction locks the rows it changes (SELECT ... FOR UPDATE in the stor
 from __future__ import annotations
 
 import logging
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -84,9 +85,22 @@ class Database:
             _configure_sqlite(self.engine)
         self._writer = self.engine.execution_options(autorl_write=True)
         self._reader = self.engine.execution_options(autorl_write=False)
+        # SQLite admits one writer at a time and makes the others poll with growing sleeps, which
+        # gives seconds-long tails under load. Queueing this process's writers on a lock first
+        # leaves SQLite's busy timeout only for writers in other processes.
+        self._write_lock = threading.Lock() if self.backend == "sqlite" else None
 
     @contextmanager
     def transaction(self, *, write: bool) -> Iterator[Session]:
+        if write and self._write_lock is not None:
+            with self._write_lock, self._transaction(write=True) as session:
+                yield session
+        else:
+            with self._transaction(write=write) as session:
+                yield session
+
+    @contextmanager
+    def _transaction(self, *, write: bool) -> Iterator[Session]:
         session = Session(bind=self._writer if write else self._reader, expire_on_commit=False)
         try:
             with session.begin():

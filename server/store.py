@@ -1,10 +1,13 @@
 """The study store: every read and write of studies, trials, measurements, artifacts and workers.
 
-Each public method is one transaction and returns wire models (autorl.client.models), so no ORM
-object or driver exception leaves this module. Every write that touches a study's trials first
-locks the study's row (SELECT ... FOR UPDATE on PostgreSQL; SQLite's BEGIN IMMEDIATE locks the whole
-file), always in the order study -> trial, which is what makes leases exclusive across threads,
-processes and servers without deadlocks.
+Each public method is one transaction (completion: two) and returns wire models
+(autorl.client.models), so no ORM object or driver exception leaves this module.
+
+Locking (SELECT ... FOR UPDATE on PostgreSQL; SQLite's BEGIN IMMEDIATE locks the whole file):
+handing out trials locks the study's row, which is what makes leases exclusive across threads,
+processes and servers. The per-trial writes (heartbeat, measurement, completion, release, upload)
+lock only their trial's row, so a hundred workers reporting do not queue behind one study lock;
+no transaction ever holds a trial lock while waiting for a study lock, so there is no deadlock.
 
 Raises: NotFoundError (unknown id), ConflictError (contradicts the stored state: a taken name,
 a lease held by another worker, a full or stopped study), InvalidArgumentError (a request that
@@ -206,7 +209,8 @@ class Store:
             study = self._study(s, study_id, lock=True)
             trials = self._lease_locked(s, study, worker_id, count, suggest)
             self._touch_worker(s, worker_id, trials[-1].id if trials else None)
-            return [self._trial_out(s, t) for t in trials]
+            with_artifact = self._artifact_ids(s, [t.id for t in trials])
+            return [self._trial_out(s, t, has_artifact=t.id in with_artifact) for t in trials]
 
     def lease_any(
         self, worker_id: str, executors: list[str] | None, suggest: SuggestFn
@@ -269,8 +273,8 @@ class Store:
         finished trial, or a completion by a worker that no longer holds it, is a ConflictError.
         """
         with self.db.transaction(write=True) as s:
-            study = self._study(s, self._trial(s, trial_id).study_id, lock=True)
             trial = self._trial(s, trial_id, lock=True)
+            study = self._study(s, trial.study_id)
             if trial.state in TERMINAL:
                 if self._same_outcome(trial, worker_id, metrics, infeasible_reason):
                     return self._trial_out(s, trial, measurements=True)
@@ -289,8 +293,13 @@ class Store:
             trial.worker_id, trial.lease_expires_at = worker_id, None
             trial.completed_at = self.clock()
             self._touch_worker(s, worker_id, None)
-            self._maybe_finish_study(s, study)
-            return self._trial_out(s, trial, measurements=True)
+            s.flush()
+            last = self._is_done(s, study)
+            out = self._trial_out(s, trial, measurements=True)
+        if last:  # a separate transaction: take the study lock holding no trial lock
+            with self.db.transaction(write=True) as s:
+                self._maybe_finish_study(s, self._study(s, study.id, lock=True))
+        return out
 
     def release(self, trial_id: int, worker_id: str) -> wire.Trial:
         """Give a held trial back to the queue now (a worker shutting down)."""
@@ -307,7 +316,6 @@ class Store:
     def put_artifact(self, trial_id: int, worker_id: str, content: bytes) -> wire.ArtifactInfo:
         """Store the trained policy of a trial this worker holds or completed."""
         with self.db.transaction(write=True) as s:
-            self._study(s, self._trial(s, trial_id).study_id, lock=True)  # lock order
             trial = self._trial(s, trial_id, lock=True)
             if trial.state not in DONE_STATES or trial.worker_id != worker_id:
                 self._check_holder(trial, worker_id, allow_requeued=False)
@@ -354,12 +362,16 @@ class Store:
                     .order_by(Worker.id)
                 )
             ]
-            done = s.scalars(
-                select(Trial.completed_at).where(
-                    Trial.state == TrialState.COMPLETED.value,
-                    Trial.completed_at >= now - timedelta(hours=24),
+            done: list[datetime] = [
+                t
+                for t in s.scalars(
+                    select(Trial.completed_at).where(
+                        Trial.state == TrialState.COMPLETED.value,
+                        Trial.completed_at >= now - timedelta(hours=24),
+                    )
                 )
-            ).all()
+                if t is not None
+            ]
         last_hour = sum(1 for t in done if t >= now - timedelta(hours=1))
         span_h = (now - min(done)).total_seconds() / 3600 if done else 0.0
         per_hour = len(done) / max(span_h, 1.0) if done else 0.0
@@ -387,8 +399,8 @@ class Store:
         return trial
 
     def _held_trial(self, s: Session, trial_id: int, worker_id: str) -> tuple[Trial, Study]:
-        study = self._study(s, self._trial(s, trial_id).study_id, lock=True)
         trial = self._trial(s, trial_id, lock=True)
+        study = self._study(s, trial.study_id)
         self._check_holder(trial, worker_id, allow_requeued=False)
         trial.lease_expires_at = self.clock() + self.lease_duration
         return trial, study
@@ -428,11 +440,18 @@ class Store:
             raise ConflictError(f"study {study.id} holds its max_trials={study.max_trials} trials")
 
     def _new_trial(
-        self, s: Session, study: Study, params: dict[str, Any], *, state: str, is_seed: bool
+        self,
+        s: Session,
+        study: Study,
+        params: dict[str, Any],
+        *,
+        state: str,
+        is_seed: bool,
+        number: int | None = None,
     ) -> Trial:
-        number = s.scalar(
-            select(func.coalesce(func.max(Trial.number), -1) + 1).where(Trial.study_id == study.id)
-        )
+        """Trials are never deleted, so numbers run 0, 1, 2, ... and the next is the count."""
+        if number is None:
+            number = s.scalar(select(func.count(Trial.id)).where(Trial.study_id == study.id)) or 0
         trial = Trial(
             study_id=study.id, number=number, parameters=params, state=state, is_seed=is_seed
         )
@@ -481,6 +500,9 @@ class Store:
         fresh = min(capacity - len(chosen), study.max_trials - total)
         if fresh > 0:
             chosen += self._suggest_new(s, study, fresh, total, suggest)
+        if not chosen:
+            # Two last completions that commit together may each see the other still open.
+            self._maybe_finish_study(s, study)
         for t in chosen:
             if t.attempt > 0:  # a new attempt starts its learning curve afresh
                 s.execute(delete(Measurement).where(Measurement.trial_id == t.id))
@@ -512,16 +534,19 @@ class Store:
             num_trials=total,
         )
         return [
-            self._new_trial(s, study, params, state=QUEUED, is_seed=False)
-            for params in suggest(definition, completed, pending, count)
+            self._new_trial(s, study, params, state=QUEUED, is_seed=False, number=total + i)
+            for i, params in enumerate(suggest(definition, completed, pending, count))
         ]
 
-    def _maybe_finish_study(self, s: Session, study: Study) -> None:
-        if study.state != StudyState.RUNNING.value:
-            return
+    def _is_done(self, s: Session, study: Study) -> bool:
+        """Every one of the study's `max_trials` trials has finished."""
         by_state = self._counts(s, study.id).get(study.id, {})
         open_ = by_state.get(ACTIVE, 0) + by_state.get(QUEUED, 0)
-        if sum(by_state.values()) >= study.max_trials and open_ == 0:
+        return sum(by_state.values()) >= study.max_trials and open_ == 0
+
+    def _maybe_finish_study(self, s: Session, study: Study) -> None:
+        """Mark a finished study completed; `study` must be locked."""
+        if study.state == StudyState.RUNNING.value and self._is_done(s, study):
             study.state = StudyState.COMPLETED.value
 
     def _candidate_studies(self, executors: list[str] | None) -> list[int]:
@@ -557,7 +582,8 @@ class Store:
             .where(Trial.state == TrialState.COMPLETED.value)
             .group_by(Study.id, Study.goal)
         ).all()
-        return {sid: (hi if goal == "maximize" else lo) for sid, goal, hi, lo in rows}
+        best = {sid: hi if goal == "maximize" else lo for sid, goal, hi, lo in rows}
+        return {sid: float(v) for sid, v in best.items() if v is not None}
 
     def _best_trial(self, s: Session, study: Study) -> Trial | None:
         order = Trial.value.desc() if study.goal == "maximize" else Trial.value.asc()

@@ -9,13 +9,13 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal, Union
+from typing import Any, Literal
 
 import numpy as np
 
 Scale = Literal["linear", "log"]
 Goal = Literal["maximize", "minimize"]
-Value = Union[float, int, str, bool]
+Value = float | int | str | bool
 
 
 class SpaceError(ValueError):
@@ -44,7 +44,7 @@ class CategoricalParam:
     values: tuple[Value, ...]
 
 
-Parameter = Union[FloatParam, IntParam, CategoricalParam]
+Parameter = FloatParam | IntParam | CategoricalParam
 
 
 def _to_unit(p: FloatParam | IntParam, x: float) -> float:

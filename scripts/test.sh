@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# The test command: sets up .venv, lints, type-checks, and runs the whole suite. PostgreSQL is
+# started by the test fixtures themselves (as the postgres user when run as root).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+.venv/bin/ruff check .
+.venv/bin/ruff format --check .
+.venv/bin/mypy server client cli worker
+export MUJOCO_GL=${MUJOCO_GL:-egl}
+.venv/bin/python -m pytest "$@"
