@@ -164,8 +164,8 @@ def create_study(args: argparse.Namespace) -> int:
     )
     with client_from(args) as c:
         study = c.create_study(spec)
-        for params in seed_trials:
-            c.add_trial(study.id, params)
+        for body in seed_trials:
+            c.add_trial(study.id, body["parameters"])
         study = c.get_study(study.id)
     print(study.model_dump_json(indent=2) if args.json else study.id)
     return 0
