@@ -4,6 +4,7 @@ status endpoint reports (latency percentiles, GP fits and their failures)."""
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections import OrderedDict, deque
@@ -13,6 +14,8 @@ import numpy as np
 
 from .designers.base import Designer, Observation, make_designer
 from .store import StudyDefinition
+
+log = logging.getLogger(__name__)
 
 _MAX_CACHED_DESIGNERS = 256
 _LATENCY_WINDOW = 1000
@@ -26,6 +29,7 @@ class Suggester:
         self._lock = threading.Lock()
         self._latencies_ms: deque[float] = deque(maxlen=_LATENCY_WINDOW)
         self.calls = 0
+        self.designer_errors = 0
 
     def __call__(
         self,
@@ -39,7 +43,20 @@ class Suggester:
         # The generator is a function of the study's seed and of how many trials it holds, so the
         # same history gives the same suggestions, in this process or any other.
         rng = np.random.default_rng([study.seed, study.num_trials])
-        out = designer.suggest(completed, pending, count, rng)
+        try:
+            out = designer.suggest(completed, pending, count, rng)
+        except Exception:
+            # A broken model must not stop a hundred workers: hand out random points, count it
+            # (the status endpoint shows it) and log the traceback for whoever fixes it.
+            log.exception(
+                "designer %s failed on study %d; suggesting at random", study.algorithm, study.id
+            )
+            with self._lock:
+                self.designer_errors += 1
+            fallback = make_designer(
+                "random", study.space, goal="maximize", parallel_trials=1, seed=study.seed
+            )
+            out = fallback.suggest(completed, pending, count, rng)
         with self._lock:
             self._latencies_ms.append((time.perf_counter() - start) * 1000)
             self.calls += 1
@@ -84,5 +101,5 @@ class Suggester:
             "suggestion_latency_ms": pct,
             "suggestions": self.calls,
             "gp_fits": sum(d.stats.fits for d in designers),
-            "gp_fit_failures": sum(d.stats.fit_failures for d in designers),
+            "gp_fit_failures": sum(d.stats.fit_failures for d in designers) + self.designer_errors,
         }

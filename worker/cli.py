@@ -21,7 +21,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--worker-id", default=os.environ.get("AUTORL_WORKER_ID"))
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
     p.add_argument("--max-trials", type=int, default=None, help="exit after this many trials")
-    p.add_argument("--exit-when-idle", action="store_true", help="exit when there is no work")
+    p.add_argument(
+        "--exit-when-idle", action="store_true", help="exit when no running study is left for it"
+    )
     p.add_argument("--outbox", type=Path, default=None, help="where unsent results wait")
     p.add_argument("--torch-threads", type=int, default=1, help="0: leave torch's default")
     p.add_argument("--poll-max", type=float, default=30.0, help="longest wait between polls (s)")

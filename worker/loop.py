@@ -160,7 +160,7 @@ class Worker:
                 work = None
                 idle = max(idle, 1)
             if work is None:
-                if self.opts.exit_when_idle and not self.outbox.pending():
+                if self.opts.exit_when_idle and self._finished():
                     log.info("no work left: exiting")
                     break
                 idle += 1
@@ -238,6 +238,17 @@ class Worker:
             metrics.get("wall_time_s", 0.0),
         )
         return Result(trial.id, wid, metrics=metrics), out.artifact
+
+    def _finished(self) -> bool:
+        """Nothing left for this worker: no result waits on disk and no running study meant for
+        it (one whose trials are all leased may still hand one back, so it keeps the worker)."""
+        if self.outbox.pending():
+            return False
+        try:
+            page = self.client.list_studies(limit=1000)
+        except ServerUnavailable:
+            return False
+        return not any(s.state == "running" and s.executor == EXECUTOR for s in page.studies)
 
     def _release(self, trial: Trial) -> None:
         try:

@@ -1,0 +1,217 @@
+"""`autorl-worker` processes against a real server: real SB3 training on tiny budgets, and the
+faults a worker must survive (SIGKILL, SIGTERM, a server restart, a diverged run, a bad config)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+from autorl.client import Client
+from autorl.worker.studies import build_study_spec
+from helpers import ROOT, free_port, server_process, stop_process
+
+pytestmark = pytest.mark.slow
+
+
+def create(url: str, **kw: Any) -> int:
+    args: dict[str, Any] = {
+        "task": "Hopper-v5",
+        "algorithm": "ppo",
+        "search": "reward",
+        "objective": "task",
+        "train_steps": 256,
+        "eval_episodes": 2,
+        "trials": 2,
+        "parallel": 2,
+        "seed": 0,
+    }
+    args.update(kw)
+    spec, seeds = build_study_spec(**args)
+    with Client(url) as c:
+        study = c.create_study(spec)
+        for body in seeds:
+            c.add_trial(study.id, body["parameters"])
+        return study.id
+
+
+def start_worker(url: str, tmp: Path, name: str, *extra: str) -> subprocess.Popen:
+    log = open(tmp / f"{name}.log", "w")  # noqa: SIM115 - closed with the process
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "autorl.worker.cli",
+            "--server",
+            url,
+            "--worker-id",
+            name,
+            "--outbox",
+            str(tmp / f"outbox-{name}"),
+            "--poll-max",
+            "1",
+            "--device",
+            "cpu",
+            *extra,
+        ],
+        cwd=ROOT,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+    )
+
+
+def wait_for(predicate: Callable[[], Any], timeout: float = 120, what: str = "condition") -> Any:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            value = predicate()
+        except Exception:  # the server may be restarting
+            value = None
+        if value:
+            return value
+        time.sleep(0.2)
+    raise TimeoutError(f"timed out waiting for {what}")
+
+
+def test_two_workers_complete_a_study(sqlite_url: str, tmp_path: Path) -> None:
+    with server_process(sqlite_url) as url, Client(url) as c:
+        study = create(url, trials=6, parallel=2)
+        untouched = c.create_study(
+            {
+                "name": "client-driven",
+                "algorithm": "random",
+                "parameters": [{"name": "x", "type": "float", "min": 0, "max": 1}],
+            }
+        )
+        workers = [start_worker(url, tmp_path, f"w{i}", "--exit-when-idle") for i in range(2)]
+        for w in workers:
+            assert w.wait(timeout=300) == 0
+        trials = c.all_trials(study)
+        assert c.get_study(study).state == "completed"
+        assert [t.state for t in trials] == ["completed"] * 6
+        assert {t.worker_id for t in trials} == {"w0", "w1"}
+        assert trials[0].is_seed and set(trials[0].parameters.values()) == {1.0}
+        for t in trials:
+            m = t.metrics or {}
+            assert {
+                "fitness",
+                "task_objective_mean",
+                "standard_return_mean",
+                "train_steps",
+                "steps_per_second",
+                "wall_time_s",
+            } <= set(m)
+            assert m["fitness"] == m["task_objective_mean"]
+            assert t.has_artifact and t.attempt == 1
+        assert c.get_trial(trials[0].id).measurements  # the learning curve
+        assert c.get_study(untouched.id).counts == {}
+
+
+def test_sigkilled_worker_trial_is_finished_by_another(sqlite_url: str, tmp_path: Path) -> None:
+    with server_process(sqlite_url, lease_seconds=3) as url, Client(url) as c:
+        study = create(url, trials=1, parallel=1, train_steps=6000, eval_interval=500)
+        a = start_worker(url, tmp_path, "doomed")
+        trial = wait_for(
+            lambda: next(
+                iter(t for t in c.all_trials(study) if c.get_trial(t.id).measurements), None
+            ),
+            what="a measurement from the first worker",
+        )
+        os.killpg(a.pid, signal.SIGKILL)
+        a.wait()
+        b = start_worker(url, tmp_path, "rescuer", "--exit-when-idle")
+        assert b.wait(timeout=300) == 0
+        done = c.get_trial(trial.id)
+        assert done.state == "completed" and done.worker_id == "rescuer" and done.attempt == 2
+        assert done.parameters == trial.parameters
+
+
+def test_sigterm_gives_the_trial_back(sqlite_url: str, tmp_path: Path) -> None:
+    with server_process(sqlite_url) as url, Client(url) as c:
+        study = create(url, trials=1, parallel=1, train_steps=200_000, eval_interval=500)
+        w = start_worker(url, tmp_path, "leaving")
+        wait_for(lambda: c.get_study(study).counts.get("active"), what="an active trial")
+        wait_for(
+            lambda: (
+                c.all_trials(study)[0].state == "active"
+                and c.get_trial(c.all_trials(study)[0].id).measurements
+            ),
+            what="training",
+        )
+        t0 = time.monotonic()
+        os.killpg(w.pid, signal.SIGTERM)
+        assert w.wait(timeout=30) == 0
+        assert time.monotonic() - t0 < 30
+        (trial,) = c.all_trials(study)
+        assert trial.state == "queued" and trial.attempt == 1
+        work = c.work("next-worker", ["autorl-worker"])
+        assert work is not None and work.trial.id == trial.id and work.trial.attempt == 2
+
+
+def test_result_survives_a_server_restart(tmp_path: Path) -> None:
+    db = f"sqlite:///{tmp_path / 'restart.db'}"
+    port = free_port()
+    with server_process(db, port=port) as url:
+        study = create(url, trials=1, parallel=1, train_steps=6000, eval_interval=1000)
+        w = start_worker(url, tmp_path, "patient", "--exit-when-idle")
+        with Client(url) as c:
+            wait_for(lambda: c.get_study(study).counts.get("active"), what="an active trial")
+    # The server is down while the worker trains and finishes: the result waits on disk.
+    outbox = tmp_path / "outbox-patient"
+    wait_for(lambda: list(outbox.glob("trial-*.json")), timeout=180, what="the result on disk")
+    time.sleep(1)
+    with server_process(db, port=port) as url, Client(url) as c:
+        assert w.wait(timeout=180) == 0
+        (trial,) = c.all_trials(study)
+        assert trial.state == "completed" and trial.attempt == 1 and trial.has_artifact
+    assert not list(outbox.glob("trial-*"))
+
+
+def test_diverged_and_invalid_trials_are_infeasible(sqlite_url: str, tmp_path: Path) -> None:
+    with server_process(sqlite_url) as url, Client(url) as c:
+        bad = c.create_study(
+            {
+                "name": "bad-config",
+                "algorithm": "random",
+                "max_trials": 1,
+                "executor": "autorl-worker",
+                "config": {"task": "Nope-v9", "algorithm": "ppo"},
+            }
+        )
+        nan = create(
+            url,
+            task="Walker2d-v5",
+            search="none",
+            trials=1,
+            parallel=1,
+            train_steps=2000,
+            hyperparameters={"learning_rate": 1e6},
+            name="nan",
+        )
+        w = start_worker(url, tmp_path, "sturdy", "--exit-when-idle")
+        assert w.wait(timeout=300) == 0
+        (t_bad,) = c.all_trials(bad.id)
+        (t_nan,) = c.all_trials(nan)
+        assert t_bad.state == "infeasible" and "Nope-v9" in (t_bad.infeasible_reason or "")
+        assert t_nan.state == "infeasible" and "diverged" in (t_nan.infeasible_reason or "")
+
+
+def test_stop_study_stops_training_early(sqlite_url: str, tmp_path: Path) -> None:
+    with server_process(sqlite_url, lease_seconds=4) as url, Client(url) as c:
+        study = create(url, trials=1, parallel=1, train_steps=200_000, eval_interval=500)
+        w = start_worker(url, tmp_path, "obedient", "--exit-when-idle")
+        wait_for(lambda: c.get_trial(c.all_trials(study)[0].id).measurements, what="training")
+        c.stop_study(study)
+        assert w.wait(timeout=120) == 0
+        (trial,) = c.all_trials(study)
+        assert trial.state == "completed" and trial.metrics["stopped_early"] == 1.0
+        assert trial.metrics["train_steps"] < 200_000
+    stop_process(w)
