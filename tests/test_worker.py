@@ -83,7 +83,7 @@ def wait_for(predicate: Callable[[], Any], timeout: float = 120, what: str = "co
 
 def test_two_workers_complete_a_study(sqlite_url: str, tmp_path: Path) -> None:
     with server_process(sqlite_url) as url, Client(url) as c:
-        study = create(url, trials=6, parallel=2)
+        study = create(url, trials=6, parallel=2, eval_interval=128)
         untouched = c.create_study(
             {
                 "name": "client-driven",
