@@ -56,6 +56,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except AutorlClientError as exc:
         print(f"autorl: {exc}", file=sys.stderr)
         return 1
+    except ValueError as exc:  # invalid arguments found past argparse (e.g. an unknown task)
+        print(f"autorl: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         return 130
 
