@@ -1,0 +1,181 @@
+"""J(pi): deterministic Monte Carlo rollouts of a policy, scored on both objectives.
+
+Also the trained artifact: one zip holding the SB3 model (`model.zip`), the VecNormalize
+statistics where used (`vecnormalize.pkl`, SB3's own pickle format) and `meta.json`, and the
+loader that rebuilds a policy from those bytes. Artifacts contain pickles: load only artifacts
+from a server you trust.
+
+Evaluation episodes run on the raw gymnasium env (standard reward, no proxy weights), seeded
+eval_seed(study seed) + k: the same start states for every trial of a study, and disjoint from
+the training seeds (studies.py).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import pickle
+import zipfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3 import PPO, SAC
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.vec_env import VecNormalize
+
+from .objectives import EpisodeOutcome, EpisodeRecorder, summarize, torso_height
+from .studies import StudyConfig, eval_seed, validate_config
+from .tasks import Diverged, ObjectiveKind, get_task
+
+__all__ = [
+    "ARTIFACT_FORMAT",
+    "Policy",
+    "evaluate",
+    "load_policy",
+    "pack_artifact",
+    "run_episodes",
+    "trial_metrics",
+]
+
+ARTIFACT_FORMAT = "autorl-policy/1"
+_ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"sac": SAC, "ppo": PPO}
+
+
+@dataclass
+class Policy:
+    """A trained policy: the SB3 model, its observation normalizer (PPO) and its metadata."""
+
+    model: BaseAlgorithm
+    normalizer: VecNormalize | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """The deterministic action for one observation."""
+        if self.normalizer is not None:
+            obs = self.normalizer.normalize_obs(obs)  # type: ignore[assignment]
+        action, _ = self.model.predict(obs, deterministic=True)
+        return action
+
+
+def pack_artifact(policy: Policy) -> bytes:
+    """Serialize a policy into the artifact zip."""
+    model_zip = io.BytesIO()
+    policy.model.save(model_zip)
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w") as zf:
+        # model.zip is already deflated; storing it again compressed would only cost time.
+        zf.writestr("model.zip", model_zip.getvalue(), compress_type=zipfile.ZIP_STORED)
+        if policy.normalizer is not None:
+            zf.writestr("vecnormalize.pkl", pickle.dumps(policy.normalizer), zipfile.ZIP_DEFLATED)
+        meta = {"format": ARTIFACT_FORMAT, **policy.meta}
+        zf.writestr("meta.json", json.dumps(meta, indent=1, sort_keys=True), zipfile.ZIP_DEFLATED)
+    return out.getvalue()
+
+
+def load_policy(blob: bytes, *, device: str = "cpu") -> Policy:
+    """Rebuild a policy from an artifact made by pack_artifact."""
+    try:
+        with zipfile.ZipFile(io.BytesIO(blob)) as zf:
+            meta = json.loads(zf.read("meta.json"))
+            if meta.get("format") != ARTIFACT_FORMAT:
+                raise ValueError(f"unknown artifact format {meta.get('format')!r}")
+            cls = _ALGORITHMS[meta["algorithm"]]
+            model = cls.load(io.BytesIO(zf.read("model.zip")), device=device)
+            normalizer = None
+            if "vecnormalize.pkl" in zf.namelist():
+                normalizer = pickle.loads(zf.read("vecnormalize.pkl"))
+                normalizer.training = False
+    except (zipfile.BadZipFile, KeyError) as e:
+        raise ValueError(f"not an autorl policy artifact: {e}") from e
+    return Policy(model, normalizer, meta)
+
+
+def run_episodes(
+    policy: Policy, env: gym.Env, kind: ObjectiveKind, *, episodes: int, seed: int
+) -> list[EpisodeOutcome]:
+    """Roll the deterministic policy out for `episodes` episodes seeded seed, seed+1, ..."""
+    recorder = EpisodeRecorder(kind)
+    height = torso_height if kind == "height" else (lambda _env: None)
+    outcomes = []
+    for k in range(episodes):
+        obs, info = env.reset(seed=seed + k)
+        recorder.reset(info, height(env))
+        done = False
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(policy.act(obs))
+            if not np.isfinite(obs).all():
+                raise Diverged("non-finite observation while evaluating the policy")
+            recorder.step(info, float(reward), height(env))
+            done = terminated or truncated
+        outcomes.append(recorder.outcome())
+    return outcomes
+
+
+def evaluate(
+    policy: Policy | BaseAlgorithm | bytes,
+    config: StudyConfig | Mapping[str, Any],
+    *,
+    episodes: int | None = None,
+    seed: int | None = None,
+    env: gym.Env | None = None,
+    device: str = "cpu",
+) -> dict[str, float]:
+    """Score a policy (an artifact, or an SB3 model) on both objectives; `fitness` is the
+    study's chosen one. An SB3 model is used with the VecNormalize of its env, if any.
+
+    Defaults: the config's eval_episodes, on the study's evaluation seeds. Keys:
+    task_objective_mean/std, standard_return_mean/std, episode_length_mean/std, fitness, and for
+    HumanoidStandup height_final_mean/std and height_max_mean/std (the objective is the final
+    height). `env` lets a caller reuse one env across evaluations.
+    """
+    cfg = config if isinstance(config, StudyConfig) else validate_config(config)
+    if isinstance(policy, (bytes, bytearray)):
+        policy = load_policy(bytes(policy), device=device)
+    elif isinstance(policy, BaseAlgorithm):
+        policy = Policy(policy, policy.get_vec_normalize_env())
+    task = get_task(cfg.task)
+    own_env = env is None
+    env = gym.make(task.env_id) if env is None else env
+    try:
+        outcomes = run_episodes(
+            policy,
+            env,
+            task.objective,
+            episodes=cfg.eval_episodes if episodes is None else episodes,
+            seed=eval_seed(cfg.seed) if seed is None else seed,
+        )
+    finally:
+        if own_env:
+            env.close()
+    metrics = summarize(outcomes, task.objective, cfg.objective)
+    bad = {k: v for k, v in metrics.items() if not math.isfinite(v)}
+    if bad:
+        raise Diverged(f"non-finite evaluation metrics {bad}")
+    return metrics
+
+
+def trial_metrics(
+    evaluation: Mapping[str, float],
+    *,
+    train_steps: int,
+    train_time_s: float,
+    eval_time_s: float,
+    wall_time_s: float,
+) -> dict[str, float]:
+    """A finished trial's metrics: the final evaluation plus the cost of getting it.
+
+    `train_time_s` excludes the learning-curve evaluations, so `steps_per_second` is the
+    training throughput; `wall_time_s` is everything (set-up, training, evaluations, saving).
+    """
+    return {
+        **evaluation,
+        "train_steps": float(train_steps),
+        "train_time_s": train_time_s,
+        "eval_time_s": eval_time_s,
+        "wall_time_s": wall_time_s,
+        "steps_per_second": train_steps / train_time_s if train_time_s > 0 else 0.0,
+    }

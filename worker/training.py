@@ -1,0 +1,345 @@
+"""pi(theta) = RL(R(theta)): train one trial's SAC or PPO agent and score it.
+
+`train(config, parameters, seed=..., hooks=...)` knows nothing of HTTP: the worker loop passes
+TrainingHooks, called from an SB3 callback, to hear of progress and to stop a trial early.
+docs/rl.md maps the paper's hand-tuned hyperparameters (Table 5) onto SB3 and gives the reasons.
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+import stable_baselines3
+import torch
+from stable_baselines3 import PPO, SAC
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecNormalize
+
+from .evaluation import Policy, evaluate, load_policy, pack_artifact, trial_metrics
+from .rewards import make_env
+from .studies import StudyConfig, check_parameters, eval_seed, validate_config
+from .tasks import Diverged, InvalidConfig, Task, defaults, get_task, standard_weights
+
+__all__ = [
+    "Diverged",
+    "InvalidConfig",
+    "TrainResult",
+    "TrainingHooks",
+    "load_policy",
+    "resolve_device",
+    "train",
+]
+
+
+class TrainingHooks(Protocol):
+    """How the worker loop follows a training run. Both calls are made on the training thread.
+
+    `on_step` is called after every environment step (every vectorized step for PPO, so
+    num_timesteps grows by n_envs): it must be cheap, no I/O (read a flag another thread sets).
+    """
+
+    def on_step(self, num_timesteps: int) -> bool:
+        """False stops training (e.g. the server said should_stop)."""
+        ...
+
+    def on_evaluation(self, num_timesteps: int, metrics: dict[str, float]) -> None:
+        """A learning-curve point: a short evaluation every `eval_interval` steps."""
+        ...
+
+
+class _NoHooks:
+    def on_step(self, num_timesteps: int) -> bool:
+        return True
+
+    def on_evaluation(self, num_timesteps: int, metrics: dict[str, float]) -> None:
+        pass
+
+
+@dataclass
+class TrainResult:
+    metrics: dict[str, float]  # the final evaluation and timings (evaluation.trial_metrics)
+    artifact: bytes  # the policy zip (evaluation.pack_artifact / load_policy)
+    curve: list[tuple[int, dict[str, float]]] = field(default_factory=list)
+    stopped_early: bool = False  # hooks.on_step returned False
+    hyperparameters: dict[str, Any] = field(default_factory=dict)  # as trained with
+    weights: dict[str, float] = field(default_factory=dict)  # reward multipliers
+
+
+def _finite(x: Any) -> bool:
+    return bool(np.isfinite(x).all())
+
+
+class _CheckFinite(VecEnvWrapper):
+    """Raise Diverged on a NaN/inf action from the policy or observation from the env.
+
+    (Rewards are checked by ReweightedReward.) Sits directly on the DummyVecEnv, so it sees raw
+    observations, before any normalization.
+    """
+
+    def step_async(self, actions: np.ndarray) -> None:
+        if not _finite(actions):
+            raise Diverged("the policy produced a non-finite action")
+        self.venv.step_async(actions)
+
+    def step_wait(self) -> Any:
+        obs, rewards, dones, infos = self.venv.step_wait()
+        if not _finite(obs):
+            raise Diverged("the environment returned a non-finite observation")
+        return obs, rewards, dones, infos
+
+    def reset(self) -> Any:
+        obs = self.venv.reset()
+        if not _finite(obs):
+            raise Diverged("the environment returned a non-finite observation at reset")
+        return obs
+
+
+class _HooksCallback(BaseCallback):
+    """Counters only on the per-step path; evaluations every `eval_interval` steps; the losses
+    SB3 logged are checked for NaN/inf before each rollout (i.e. after each training phase)."""
+
+    def __init__(
+        self,
+        hooks: TrainingHooks,
+        evaluate_now: Callable[[], dict[str, float]],
+        eval_interval: int | None,
+    ) -> None:
+        super().__init__(verbose=0)
+        self._step_hook = hooks.on_step
+        self._hooks = hooks
+        self._evaluate_now = evaluate_now
+        self._interval = eval_interval
+        self._next_eval = eval_interval if eval_interval else math.inf
+        self.curve: list[tuple[int, dict[str, float]]] = []
+        self.eval_time_s = 0.0
+        self.stopped = False
+
+    def _on_step(self) -> bool:
+        n = self.num_timesteps
+        if n >= self._next_eval:
+            self._evaluate(n)
+        if self._step_hook(n):
+            return True
+        self.stopped = True
+        return False
+
+    def _evaluate(self, n: int) -> None:
+        assert self._interval
+        while self._next_eval <= n:
+            self._next_eval += self._interval
+        t0 = time.perf_counter()
+        metrics = self._evaluate_now()
+        self.eval_time_s += time.perf_counter() - t0
+        self.curve.append((n, metrics))
+        self._hooks.on_evaluation(n, metrics)
+
+    def _on_rollout_start(self) -> None:
+        check_losses(self.model)
+
+    def _on_training_end(self) -> None:
+        check_losses(self.model)
+
+
+def check_losses(model: BaseAlgorithm) -> None:
+    """Raise Diverged if a loss SB3 logged since the last log dump is NaN/inf."""
+    for key, value in model.logger.name_to_value.items():
+        if "loss" in key and not math.isfinite(value):
+            raise Diverged(f"{key} is {value} after {model.num_timesteps} steps")
+
+
+def check_parameters_finite(model: BaseAlgorithm) -> None:
+    for name, p in model.policy.named_parameters():
+        if not torch.isfinite(p).all():
+            raise Diverged(f"policy parameter {name} is not finite")
+
+
+def resolve_device(device: str, algorithm: str) -> str:
+    """auto: CUDA for SAC when there is a GPU; CPU for PPO, whose small MLP policy runs faster on
+    the CPU (SB3's own advice: it warns when PPO with an MLP is put on a GPU)."""
+    if device == "auto":
+        return "cuda" if algorithm == "sac" and torch.cuda.is_available() else "cpu"
+    if device == "cpu":
+        return device
+    if device == "cuda" or device.startswith("cuda:"):
+        if not torch.cuda.is_available():
+            raise InvalidConfig(f"device {device!r} asked for but no CUDA GPU is available")
+        return device
+    raise InvalidConfig(f"unknown device {device!r}; use auto, cpu or cuda")
+
+
+def _make_vec_env(task: Task, weights: Mapping[str, float], n_envs: int) -> VecEnv:
+    def factory() -> gym.Env:
+        return make_env(task.env_id, weights)
+
+    return _CheckFinite(DummyVecEnv([factory] * n_envs))
+
+
+def _sac(cfg: StudyConfig, hp: dict[str, Any], venv: VecEnv, seed: int, device: str) -> SAC:
+    return SAC(
+        "MlpPolicy",
+        venv,
+        learning_rate=hp["learning_rate"],
+        # The buffer never holds more than the run's steps; a smaller one is the same run with
+        # less memory (Humanoid's 1M x 348 observations would be 2.8 GB).
+        buffer_size=min(hp["buffer_size"], cfg.train_steps),
+        learning_starts=hp["learning_starts"],
+        batch_size=hp["batch_size"],
+        tau=hp["tau"],
+        gamma=hp["gamma"],
+        train_freq=hp["train_freq"],
+        gradient_steps=hp["gradient_steps"],
+        ent_coef=hp["ent_coef"],
+        policy_kwargs={"net_arch": list(hp["net_arch"])},
+        seed=seed,
+        device=device,
+        verbose=0,
+    )
+
+
+def _ppo(cfg: StudyConfig, hp: dict[str, Any], venv: VecEnv, seed: int, device: str) -> PPO:
+    return PPO(
+        "MlpPolicy",
+        venv,
+        learning_rate=hp["learning_rate"],
+        n_steps=hp["n_steps"],
+        batch_size=hp["batch_size"],
+        n_epochs=hp["n_epochs"],
+        gamma=hp["gamma"],
+        gae_lambda=hp["gae_lambda"],
+        clip_range=hp["clip_range"],
+        ent_coef=hp["ent_coef"],
+        vf_coef=hp["vf_coef"],
+        max_grad_norm=hp["max_grad_norm"],
+        target_kl=hp["target_kl"],
+        policy_kwargs={"net_arch": list(hp["net_arch"])},
+        seed=seed,
+        device=device,
+        verbose=0,
+    )
+
+
+def effective_hyperparameters(cfg: StudyConfig, parameters: Mapping[str, Any]) -> dict[str, Any]:
+    """Hand-tuned defaults, then the study's fixed overrides, then the trial's HP parameters."""
+    overrides = dict(cfg.hyperparameters)
+    if cfg.search == "hyperparameters":
+        overrides.update(parameters)
+    hp = defaults(cfg.algorithm, overrides)
+    if cfg.algorithm == "sac" and "learning_starts" not in overrides:
+        # 10k random steps (rl-zoo, TF-Agents' examples) are 0.5% of the paper's 2M-step runs but
+        # would be all of a short one; never spend more than a tenth of the run on them.
+        hp["learning_starts"] = min(hp["learning_starts"], cfg.train_steps // 10)
+    if cfg.algorithm == "ppo":
+        rollout = hp["n_steps"] * hp["n_envs"]
+        if hp["batch_size"] < 2 or rollout % hp["batch_size"]:
+            raise InvalidConfig(
+                f"PPO batch_size={hp['batch_size']} must be > 1 and divide "
+                f"n_steps * n_envs = {rollout}"
+            )
+    return hp
+
+
+def train(
+    config: Mapping[str, Any],
+    parameters: Mapping[str, Any],
+    *,
+    seed: int,
+    hooks: TrainingHooks | None = None,
+    device: str = "auto",
+    torch_threads: int | None = 1,
+) -> TrainResult:
+    """Train one trial and evaluate it.
+
+    `parameters` are the trial's: reward multipliers (search=reward), hyperparameters
+    (search=hyperparameters) or nothing (search=none). `seed` is the trial seed
+    (studies.trial_seed). `torch_threads` None leaves torch's thread count alone; the default 1
+    keeps N workers on N cores from fighting. Raises InvalidConfig before training starts, and
+    Diverged when training or evaluation meets NaN/inf.
+    """
+    t_start = time.perf_counter()
+    cfg = validate_config(config)
+    params = check_parameters(cfg, parameters)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise InvalidConfig(f"seed={seed!r} must be a non-negative integer")
+    task = get_task(cfg.task)
+    hp = effective_hyperparameters(cfg, params)
+    weights = params if cfg.search == "reward" else standard_weights(task.env_id)
+    device = resolve_device(device, cfg.algorithm)
+    if torch_threads is not None:
+        torch.set_num_threads(torch_threads)
+
+    venv = _make_vec_env(task, weights, hp.get("n_envs", 1))
+    normalizer: VecNormalize | None = None
+    if cfg.algorithm == "ppo" and hp["normalize"]:
+        normalizer = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=hp["gamma"])
+        venv = normalizer
+    build = _sac if cfg.algorithm == "sac" else _ppo
+    model = build(cfg, hp, venv, seed, device)
+    meta = {
+        "task": task.env_id,
+        "algorithm": cfg.algorithm,
+        "config": cfg.to_dict(),
+        "weights": weights,
+        "hyperparameters": hp,
+        "seed": seed,
+        "device": device,
+        "versions": {
+            "python": platform.python_version(),
+            "stable_baselines3": stable_baselines3.__version__,
+            "gymnasium": gym.__version__,
+            "torch": torch.__version__,
+        },
+    }
+    policy = Policy(model, normalizer, meta)
+    eval_env = gym.make(task.env_id)
+    first_eval_seed = eval_seed(cfg.seed)
+
+    def evaluate_now(episodes: int) -> dict[str, float]:
+        return evaluate(policy, cfg, episodes=episodes, seed=first_eval_seed, env=eval_env)
+
+    callback = _HooksCallback(
+        hooks or _NoHooks(), lambda: evaluate_now(cfg.curve_episodes), cfg.eval_interval
+    )
+    try:
+        t0 = time.perf_counter()
+        try:
+            model.learn(total_timesteps=cfg.train_steps, callback=callback, progress_bar=False)
+        except ValueError as e:
+            # torch.distributions validates its arguments: a NaN mean or a zero/inf scale of the
+            # action distribution (the network's weights blew up) arrives as this ValueError.
+            if "found invalid values" not in str(e):
+                raise
+            first_line = str(e).splitlines()[0] if str(e) else repr(e)
+            raise Diverged(f"the policy's action distribution became invalid: {first_line}") from e
+        train_time_s = time.perf_counter() - t0 - callback.eval_time_s
+        check_parameters_finite(model)
+        meta["num_timesteps"] = int(model.num_timesteps)
+        t0 = time.perf_counter()
+        final = evaluate_now(cfg.eval_episodes)
+        eval_time_s = time.perf_counter() - t0
+    finally:
+        eval_env.close()
+        venv.close()
+    artifact = pack_artifact(policy)
+    metrics = trial_metrics(
+        final,
+        train_steps=model.num_timesteps,
+        train_time_s=train_time_s,
+        eval_time_s=eval_time_s + callback.eval_time_s,
+        wall_time_s=time.perf_counter() - t_start,
+    )
+    return TrainResult(
+        metrics=metrics,
+        artifact=artifact,
+        curve=callback.curve,
+        stopped_early=callback.stopped,
+        hyperparameters=hp,
+        weights=weights,
+    )
