@@ -6,6 +6,6 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
-.venv/bin/mypy server client cli worker
+.venv/bin/mypy server client cli worker experiments
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 .venv/bin/python -m pytest "$@"

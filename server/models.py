@@ -45,13 +45,13 @@ class UTCDateTime(TypeDecorator[datetime]):
         return None if value is None else value.replace(tzinfo=timezone.utc)
 
 
-class StudyState(str, enum.Enum):
+class StudyState(enum.StrEnum):
     RUNNING = "running"
     STOPPED = "stopped"
     COMPLETED = "completed"
 
 
-class TrialState(str, enum.Enum):
+class TrialState(enum.StrEnum):
     QUEUED = "queued"
     ACTIVE = "active"
     COMPLETED = "completed"

@@ -1,0 +1,358 @@
+"""`autorl run|report|best|video|evaluate`: experiments and the policies they produce.
+
+Imports stay light here (argparse only): each command imports what it needs when it runs, so
+`autorl --help` does not load torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from rich.console import Console
+from rich.table import Table
+
+console = Console()
+
+
+def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], None]) -> None:
+    run = sub.add_parser(
+        "run",
+        help="run an experiment: HT vs HP vs AutoRL (local service and workers, or a server)",
+        description="Run the paper's comparison for one task, algorithm and objective. Without "
+        "--server: an embedded service on a SQLite file in the run folder and N local workers. "
+        "Running the same command again resumes.",
+    )
+    run.add_argument("experiment", nargs="?", help="experiment TOML file (default: the quick one)")
+    run.add_argument("--workers", type=int, default=None, help="local workers (default: cores)")
+    run.add_argument("--server", default=None, help="create the studies on this server instead")
+    run.add_argument("--token", default=os.environ.get("AUTORL_TOKEN"), help="(AUTORL_TOKEN)")
+    run.add_argument("--detach", action="store_true", help="with --server: create and return")
+    run.add_argument("--out", type=Path, default=None, help="run folder (./autorl-runs/<name>)")
+    run.add_argument("--top", type=int, default=5, help="the report's top-k trials")
+    run.add_argument("--plain", action="store_true", help="plain progress lines, no live table")
+    add_experiment_options(run)
+    run.set_defaults(func=run_cmd)
+
+    rep = sub.add_parser("report", help="an experiment's comparison tables, JSON and plots")
+    rep.add_argument("target", help="a run folder, or an experiment or study (id or name)")
+    rep.add_argument("--top", type=int, default=5, help="mean and spread over the top k trials")
+    rep.add_argument("--out", type=Path, default=None, help="write report.json and plots/ here")
+    client_options(rep)
+    rep.set_defaults(func=report_cmd)
+
+    best = sub.add_parser("best", help="download a study's best policy and its metadata")
+    best.add_argument("study", help="study id or name (an experiment name: every arm)")
+    best.add_argument("--out", type=Path, required=True, help="folder to write into")
+    _run_option(best)
+    client_options(best)
+    best.set_defaults(func=best_cmd)
+
+    video = sub.add_parser("video", help="render a rollout of a trial's policy (MP4 or GIF)")
+    video.add_argument("trial", help="trial id, or a study name (its best trial)")
+    video.add_argument("--out", type=Path, default=Path("best.mp4"))
+    video.add_argument("--frames", type=int, default=200, help="frames to render (default 200)")
+    video.add_argument("--every", type=int, default=4, help="render every k-th step")
+    video.add_argument("--width", type=int, default=320)
+    video.add_argument("--height", type=int, default=240)
+    video.add_argument("--seed", type=int, default=0, help="the episode's reset seed")
+    _run_option(video)
+    client_options(video)
+    video.set_defaults(func=video_cmd)
+
+    ev = sub.add_parser("evaluate", help="re-evaluate a trial's policy and compare")
+    ev.add_argument("trial", help="trial id, or a study name (its best trial)")
+    ev.add_argument("--episodes", type=int, default=None, help="default: the study's")
+    ev.add_argument("--seed", type=int, default=None, help="default: the study's eval seeds")
+    _run_option(ev)
+    client_options(ev)
+    ev.set_defaults(func=evaluate_cmd)
+
+
+def _run_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--run", type=Path, default=None, help="a local run folder instead of --server")
+
+
+def add_experiment_options(p: argparse.ArgumentParser) -> None:
+    """The flags of `autorl study create`, defining (or overriding) the experiment."""
+    p.add_argument("--name", default=None, help="experiment name (names the studies and folder)")
+    p.add_argument("--task", default=None, help="default Walker2d-v5")
+    p.add_argument("--algorithm", choices=["sac", "ppo"], default=None, help="default ppo")
+    p.add_argument("--objective", choices=["task", "standard"], default=None, help="default task")
+    p.add_argument("--train-steps", type=int, default=None, help="per trial (default 30000)")
+    p.add_argument("--eval-episodes", type=int, default=None, help="per policy (default 5)")
+    p.add_argument("--eval-interval", type=int, default=None, help="default 5000; 0: no curve")
+    p.add_argument("--trials", type=int, default=None, help="n_g of HP and AutoRL (default 8)")
+    p.add_argument("--parallel", type=int, default=None, help="n_mc per arm (default 2)")
+    p.add_argument("--ht-seeds", type=int, default=None, help="HT trials (default 3)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--box", choices=["default", "paper"], default=None)
+
+
+# --- run --------------------------------------------------------------------------------------
+
+
+def experiment_from_args(args: argparse.Namespace) -> Any:
+    from autorl.experiments.experiment import QUICK, default_name, load_experiment
+
+    overrides = {
+        "task": args.task,
+        "algorithm": args.algorithm,
+        "objective": args.objective,
+        "train_steps": args.train_steps,
+        "eval_episodes": args.eval_episodes,
+        "eval_interval": args.eval_interval,
+        "trials": args.trials,
+        "parallel": args.parallel,
+        "ht_seeds": args.ht_seeds,
+        "seed": args.seed,
+        "box": args.box,
+    }
+    base = load_experiment(args.experiment) if args.experiment else QUICK
+    base = base.with_overrides(**overrides)
+    if args.name:
+        return base.with_overrides(name=args.name)
+    if not args.experiment and base != QUICK:
+        # Flags alone: a name of their own, so that the same flags resume the same run.
+        name = default_name(base.task, base.algorithm, base.objective, base.digest())
+        return base.with_overrides(name=name, description="")
+    return base
+
+
+def _quiet_libraries() -> None:
+    # Their INFO lines (font cache, OpenGL accelerator) say nothing a user can act on.
+    for name in ("matplotlib", "OpenGL", "PIL"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+
+
+def _sigterm_as_interrupt(_signum: int, _frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
+
+
+def run_cmd(args: argparse.Namespace) -> int:
+    _quiet_libraries()
+    from autorl.experiments.experiment import ExperimentError
+    from autorl.experiments.processes import ProcessError
+    from autorl.experiments.runner import RunOptions, run_experiment
+
+    try:
+        experiment = experiment_from_args(args)
+    except ExperimentError as exc:
+        print(f"autorl run: {exc}", file=sys.stderr)
+        return 2
+    workers = args.workers
+    if workers is None:
+        workers = 0 if args.server else (os.cpu_count() or 1)
+    if args.server is None and (workers < 1 or args.detach):
+        print(
+            "autorl run: a local run needs --workers >= 1 (--detach needs --server)",
+            file=sys.stderr,
+        )
+        return 2
+    opts = RunOptions(
+        run_dir=args.out or Path("autorl-runs") / experiment.name,
+        workers=workers,
+        server=args.server,
+        token=args.token,
+        detach=args.detach,
+        top=args.top,
+        live=False if args.plain else None,
+    )
+    previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)  # stop as on Ctrl-C
+    try:
+        return run_experiment(experiment, opts, console)
+    except (ExperimentError, ProcessError) as exc:
+        print(f"autorl run: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+# --- report -----------------------------------------------------------------------------------
+
+
+def _arm_for(study: Any) -> str:
+    search = study.config.get("search")
+    return {"none": "ht", "hyperparameters": "hp"}.get(search, "autorl")
+
+
+def _report_from(client: Any, ref: str, top: int) -> tuple[dict[str, Any], dict[str, Any]]:
+    from autorl.experiments.report import (
+        build_report,
+        fetch_experiment,
+        fetch_study,
+        find_experiment,
+    )
+
+    name, study = find_experiment(client, ref)
+    if name is not None:
+        arms = fetch_experiment(client, name)
+    else:
+        arm = _arm_for(study)
+        arms = {arm: fetch_study(client, study, arm, curves="all" if arm == "ht" else "best")}
+    return build_report(arms, name=name, top=top), arms
+
+
+def report_cmd(args: argparse.Namespace) -> int:
+    _quiet_libraries()
+    from autorl.experiments.report import print_report
+    from autorl.experiments.runner import save_report
+
+    ref, out, args.run = args.target, args.out, None
+    if Path(args.target).is_dir():  # a run folder: its experiment, and the report goes there
+        args.run = Path(args.target)
+        experiment_file = args.run / "experiment.json"
+        if experiment_file.exists():
+            ref = json.loads(experiment_file.read_text())["name"]
+        out = out or args.run
+    with client_for(args) as client:
+        report, arms = _report_from(client, ref, args.top)
+        if out is not None:
+            save_report(report, arms, out)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print_report(report, console)
+        if out is not None:
+            console.print(f"report: {out / 'report.json'}; plots: {out / 'plots'}/")
+    return 0
+
+
+# --- policies ---------------------------------------------------------------------------------
+
+
+@contextmanager
+def client_for(args: argparse.Namespace) -> Iterator[Any]:
+    """A client of --server, or with --run of the run folder's database (its server if the run
+    is going on, else a temporary one)."""
+    from autorl.client import Client
+    from autorl.experiments.processes import LocalServer, running_server_url
+
+    if args.run is None:
+        with Client(args.server, token=args.token) as c:
+            yield c
+        return
+    if not (args.run / "autorl.db").exists():
+        raise SystemExit(f"autorl: {args.run} is not a run folder (no autorl.db)")
+    url = running_server_url(args.run)
+    server = None
+    if url is None:
+        server = LocalServer(args.run)
+        url = server.start()
+    try:
+        with Client(url) as c:
+            yield c
+    finally:
+        if server is not None:
+            server.stop()
+
+
+def best_cmd(args: argparse.Namespace) -> int:
+    from autorl.client import NotFound
+    from autorl.experiments.artifacts import resolve_study, save_best
+    from autorl.experiments.report import find_experiment
+
+    with client_for(args) as c:
+        try:
+            targets = [(resolve_study(c, args.study), args.out)]
+        except NotFound:
+            name, _ = find_experiment(c, args.study)
+            targets = []
+            for arm in ("ht", "hp", "autorl"):
+                study = c.find_study(f"{name}-{arm}")
+                if study is not None:
+                    targets.append((study, args.out / arm))
+        saved = []
+        for study, out in targets:
+            trial, paths = save_best(c, study, out)
+            saved.append({"study": study.name, "trial_id": trial.id, "fitness": trial.value})
+            saved[-1].update({k: str(v) for k, v in paths.items()})
+    if args.json:
+        print(json.dumps(saved, indent=2))
+    else:
+        for s in saved:
+            console.print(
+                f"{s['study']}: trial {s['trial_id']} (fitness {s['fitness']:.4g}) -> {s['policy']}"
+            )
+    return 0
+
+
+def video_cmd(args: argparse.Namespace) -> int:
+    _quiet_libraries()
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from autorl.experiments.artifacts import download_policy, resolve_trial
+    from autorl.experiments.video import record
+    from autorl.worker.evaluation import load_policy
+
+    with client_for(args) as c:
+        trial = resolve_trial(c, args.trial)
+        study = c.get_study(trial.study_id)
+        policy = load_policy(download_policy(c, trial))
+    try:
+        result = record(
+            policy,
+            study.config["task"],
+            args.out,
+            frames=args.frames,
+            every=args.every,
+            width=args.width,
+            height=args.height,
+            seed=args.seed,
+        )
+    except ImportError as exc:
+        print(f"autorl video: {exc}; pip install 'autorl[report]'", file=sys.stderr)
+        return 2
+    out = {
+        "path": str(result.path),
+        "trial_id": trial.id,
+        "frames": result.frames,
+        "steps": result.steps,
+        "fps": result.fps,
+        "return": result.episode_return,
+    }
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        console.print(
+            f"{result.path}: trial {trial.id} of {study.name}, {result.frames} frames of "
+            f"{result.steps} steps at {result.fps:.1f} fps"
+        )
+    return 0
+
+
+def evaluate_cmd(args: argparse.Namespace) -> int:
+    from autorl.experiments.artifacts import reevaluate, resolve_trial
+
+    with client_for(args) as c:
+        trial = resolve_trial(c, args.trial)
+        result = reevaluate(c, trial, episodes=args.episodes, seed=args.seed)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    where = "the trial's own episodes" if result["same_episodes"] else "other episodes"
+    table = Table(
+        "metric",
+        "recorded",
+        "re-evaluated",
+        "difference",
+        title=f"trial {trial.id} ({result['study']} #{trial.number}): "
+        f"{result['episodes']} episodes, {where}",
+        title_justify="left",
+    )
+    for key, row in result["comparison"].items():
+        table.add_row(key, *(_fmt(row[k]) for k in ("recorded", "evaluated", "difference")))
+    console.print(table)
+    return 0
+
+
+def _fmt(v: float | None) -> str:
+    return "-" if v is None else f"{v:.6g}"

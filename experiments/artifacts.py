@@ -1,0 +1,129 @@
+"""Trained policies from the server: the best of a study on disk, and a trial re-evaluated.
+
+Artifacts hold pickles (SB3's format): load only those of a server you trust.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from pathlib import Path
+from typing import Any
+
+from autorl.client import Client, NotFound
+from autorl.client.models import Study, Trial
+
+__all__ = ["reevaluate", "resolve_study", "resolve_trial", "save_best", "save_trial"]
+
+# What `evaluate` compares between the recorded and the new evaluation.
+COMPARED = ("fitness", "task_objective_mean", "standard_return_mean", "episode_length_mean")
+
+
+def resolve_study(client: Client, ref: str) -> Study:
+    if ref.isdigit():
+        return client.get_study(int(ref))
+    study = client.find_study(ref)
+    if study is None:
+        raise NotFound(404, f"no study named {ref!r}")
+    return study
+
+
+def best_trial(client: Client, study: Study) -> Trial:
+    if study.best_trial is None:
+        raise NotFound(404, f"study {study.name!r} has no completed trial yet")
+    return client.get_trial(study.best_trial.id)
+
+
+def resolve_trial(client: Client, ref: str) -> Trial:
+    """A trial id, or a study (id prefixed `study:`, or name): its best trial."""
+    if ref.isdigit():
+        return client.get_trial(int(ref))
+    return best_trial(client, resolve_study(client, ref.removeprefix("study:")))
+
+
+def download_policy(client: Client, trial: Trial) -> bytes:
+    if trial.state != "completed":
+        raise NotFound(404, f"trial {trial.id} is {trial.state}: it has no trained policy")
+    return client.download_artifact(trial.id)
+
+
+def artifact_meta(blob: bytes) -> dict[str, Any]:
+    with zipfile.ZipFile(io.BytesIO(blob)) as zf:
+        return dict(json.loads(zf.read("meta.json")))
+
+
+def save_trial(client: Client, trial: Trial, study: Study, out_dir: Path) -> dict[str, Path]:
+    """policy.zip (the artifact, `load_policy` reads it), trial.json (the study, the trial's
+    parameters, metrics and learning curve) and meta.json (what the worker trained with)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    blob = download_policy(client, trial)
+    paths = {
+        "policy": out_dir / "policy.zip",
+        "trial": out_dir / "trial.json",
+        "meta": out_dir / "meta.json",
+    }
+    paths["policy"].write_bytes(blob)
+    record = {
+        "study": {
+            "id": study.id,
+            "name": study.name,
+            "config": study.config,
+            "parameters": [p.model_dump(exclude_none=True) for p in study.parameters],
+        },
+        "trial": trial.model_dump(mode="json"),
+    }
+    paths["trial"].write_text(json.dumps(record, indent=2))
+    paths["meta"].write_text(json.dumps(artifact_meta(blob), indent=2, sort_keys=True))
+    return paths
+
+
+def save_best(client: Client, study: Study, out_dir: Path) -> tuple[Trial, dict[str, Path]]:
+    trial = best_trial(client, study)
+    return trial, save_trial(client, trial, study, out_dir)
+
+
+def reevaluate(
+    client: Client,
+    trial: Trial,
+    *,
+    episodes: int | None = None,
+    seed: int | None = None,
+    device: str = "cpu",
+) -> dict[str, Any]:
+    """Download the trial's policy and score it again.
+
+    By default on the trial's own evaluation episodes (the study's eval_episodes and evaluation
+    seeds): the policy is deterministic, so the numbers must match the recorded ones. Other
+    `episodes` or `seed` give a fresh estimate of the same J(pi).
+    """
+    import torch
+    from autorl.worker.evaluation import evaluate, load_policy
+
+    torch.set_num_threads(1)  # as the worker trains and evaluates: the same arithmetic
+    study = client.get_study(trial.study_id)
+    policy = load_policy(download_policy(client, trial), device=device)
+    fresh = evaluate(policy, study.config, episodes=episodes, seed=seed, device=device)
+    recorded = trial.metrics or {}
+    same_episodes = (episodes is None or episodes == study.config.get("eval_episodes")) and (
+        seed is None
+    )
+    rows = {
+        key: {
+            "recorded": recorded.get(key),
+            "evaluated": fresh.get(key),
+            "difference": None
+            if recorded.get(key) is None or fresh.get(key) is None
+            else fresh[key] - recorded[key],
+        }
+        for key in COMPARED
+    }
+    return {
+        "trial_id": trial.id,
+        "study": study.name,
+        "number": trial.number,
+        "episodes": episodes or study.config.get("eval_episodes"),
+        "same_episodes": same_episodes,
+        "comparison": rows,
+        "metrics": fresh,
+    }

@@ -1,0 +1,166 @@
+"""PNG figures of an experiment (matplotlib, no display needed):
+
+- learning_curves.png: fitness (left) and the other objective (right) against training steps,
+  for the best trial of HP and AutoRL and for HT as the mean and spread over its seeds (the
+  paper's Figure 1, with its cross-evaluation in the right panel);
+- optimization_history.png: each trial's fitness by trial number, with the best so far;
+- reward_weights.png: each reward weight of the AutoRL trials against their fitness;
+- hyperparameters.png: the same for the HP arm's hyperparameters.
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
+
+from .experiment import ARM_LABELS
+from .report import ArmData
+
+# The paper's colours: HT green, HP blue, AutoRL orange.
+COLORS = {"ht": "#2CA02C", "hp": "#1F77C4", "autorl": "#FF7F0E"}
+_METRIC_LABELS = {
+    "task_objective_mean": "task objective",
+    "standard_return_mean": "standard return",
+}
+
+
+def _curve(points: list[Any], key: str) -> tuple[list[int], list[float]]:
+    pts = sorted((m.step, m.metrics[key]) for m in points if key in m.metrics)
+    return [s for s, _ in pts], [v for _, v in pts]
+
+
+def _final_point(data: ArmData, trial_id: int, key: str) -> tuple[int, float] | None:
+    trial = next((t for t in data.trials if t.id == trial_id), None)
+    if trial is None or not trial.metrics or key not in trial.metrics:
+        return None
+    return int(trial.metrics.get("train_steps", 0)), trial.metrics[key]
+
+
+def _plot_seed_band(ax: Axes, data: ArmData, key: str, color: str) -> None:
+    """HT's spread over its seeds: mean and one standard deviation at the steps they share."""
+    curves = [dict(zip(*_curve(pts, key), strict=True)) for pts in data.curves.values()]
+    steps = sorted(set.intersection(*(set(c) for c in curves)))
+    if not steps:
+        return
+    mean = [statistics.fmean(c[s] for c in curves) for s in steps]
+    std = [statistics.pstdev([c[s] for c in curves]) for s in steps]
+    lo = [m - d for m, d in zip(mean, std, strict=True)]
+    hi = [m + d for m, d in zip(mean, std, strict=True)]
+    ax.plot(steps, mean, color=color, linestyle="--", alpha=0.8, label=f"HT mean of {len(curves)}")
+    ax.fill_between(steps, lo, hi, color=color, alpha=0.15)
+
+
+def _plot_arm_curve(ax: Axes, arm: str, data: ArmData, key: str) -> None:
+    color = COLORS.get(arm, "grey")
+    if arm == "ht" and len(data.curves) > 1:
+        _plot_seed_band(ax, data, key, color)
+    best = data.best
+    if best is None or best.id not in data.curves:
+        return
+    steps, values = _curve(data.curves[best.id], key)
+    final = _final_point(data, best.id, key)
+    if final is not None and (not steps or final[0] > steps[-1]):
+        steps, values = [*steps, final[0]], [*values, final[1]]
+    label = f"{ARM_LABELS[arm]} best (#{best.number})"
+    ax.plot(steps, values, color=color, marker=".", label=label)
+
+
+def learning_curves(arms: Mapping[str, ArmData], path: Path, *, objective: str) -> Path:
+    fitness_key = "task_objective_mean" if objective == "task" else "standard_return_mean"
+    other_key = "standard_return_mean" if objective == "task" else "task_objective_mean"
+    fig = Figure(figsize=(11, 4), layout="constrained")
+    for ax, key, title in zip(
+        fig.subplots(1, 2),
+        (fitness_key, other_key),
+        ("fitness", "cross-evaluation"),
+        strict=True,
+    ):
+        for arm, data in arms.items():
+            _plot_arm_curve(ax, arm, data, key)
+        ax.set_xlabel("training steps")
+        ax.set_ylabel(_METRIC_LABELS[key])
+        ax.set_title(f"{title}: {_METRIC_LABELS[key]}")
+        ax.grid(alpha=0.3)
+        if ax.has_data():
+            ax.legend(fontsize="small")
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def optimization_history(arms: Mapping[str, ArmData], path: Path) -> Path:
+    fig = Figure(figsize=(7, 4), layout="constrained")
+    ax = fig.subplots()
+    for arm, data in arms.items():
+        points = [(t.number, float(t.value)) for t in data.trials if t.state == "completed"]
+        if not points:
+            continue
+        color = COLORS.get(arm, "grey")
+        xs, ys = zip(*points, strict=True)
+        ax.scatter(xs, ys, color=color, s=18, alpha=0.7, label=ARM_LABELS[arm])
+        running, best = [], float("-inf")
+        for v in ys:
+            best = max(best, v)
+            running.append(best)
+        ax.step(xs, running, where="post", color=color, alpha=0.9)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("trial number")
+    ax.set_ylabel("fitness")
+    ax.set_title("optimization history (dots: trials, line: best so far)")
+    ax.grid(alpha=0.3)
+    if ax.has_data():
+        ax.legend(fontsize="small")
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def parameters_vs_fitness(data: ArmData, path: Path, *, title: str) -> Path | None:
+    """One panel per parameter: its value in each completed trial against the trial's fitness."""
+    done = [t for t in data.trials if t.state == "completed" and t.value is not None]
+    names = [p.name for p in data.study.parameters if p.type != "categorical"]
+    if not done or not names:
+        return None
+    fig = Figure(figsize=(3.2 * len(names), 3.2), layout="constrained")
+    axes = fig.subplots(1, len(names), squeeze=False)[0]
+    best = data.best
+    color = COLORS.get(data.arm, "grey")
+    for ax, spec in zip(axes, [p for p in data.study.parameters if p.name in names], strict=True):
+        xs = [float(t.parameters[spec.name]) for t in done if spec.name in t.parameters]
+        ys = [float(t.value or 0.0) for t in done if spec.name in t.parameters]
+        ax.scatter(xs, ys, color=color, s=18, alpha=0.7)
+        if best is not None and spec.name in best.parameters:
+            ax.scatter([best.parameters[spec.name]], [best.value], color="black", marker="*", s=90)
+        if spec.scale == "log":
+            ax.set_xscale("log")
+        ax.set_xlabel(spec.name)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("fitness")
+    fig.suptitle(title)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def write_plots(arms: Mapping[str, ArmData], out_dir: Path) -> list[Path]:
+    """Every figure that the data allows, into out_dir; returns the files written."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    objective = next(iter(arms.values())).study.config.get("objective", "task")
+    written = [
+        learning_curves(arms, out_dir / "learning_curves.png", objective=objective),
+        optimization_history(arms, out_dir / "optimization_history.png"),
+    ]
+    if "autorl" in arms:
+        p = parameters_vs_fitness(
+            arms["autorl"], out_dir / "reward_weights.png", title="AutoRL: reward weight vs fitness"
+        )
+        written += [p] if p else []
+    if "hp" in arms:
+        p = parameters_vs_fitness(
+            arms["hp"], out_dir / "hyperparameters.png", title="HP: hyperparameter vs fitness"
+        )
+        written += [p] if p else []
+    return written

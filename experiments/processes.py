@@ -1,0 +1,268 @@
+"""The processes of a local run: the embedded `autorl server` on the run's SQLite file and the
+`autorl-worker` processes. Each runs in its own session (process group), so a Ctrl-C at the
+terminal reaches only the runner, which then stops them in order: workers first (they give
+their trials back while the server is still there), the server last."""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+from typing import IO
+
+import httpx
+
+log = logging.getLogger("autorl.experiments")
+
+SERVER_FILE = "server.json"  # the URL of the run's server while it runs
+
+
+class ProcessError(RuntimeError):
+    """A process of the run failed to start or died."""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def log_tail(path: Path, lines: int = 20) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+    except FileNotFoundError:
+        return ""
+
+
+def _terminate(proc: subprocess.Popen[bytes], sig: int = signal.SIGTERM) -> None:
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, sig)
+
+
+def _python_module(module: str) -> list[str]:
+    return [sys.executable, "-m", module]
+
+
+_PR_SET_PDEATHSIG = 1
+# Looked up here, not in the child: after a fork only async-signal-safe work is wise.
+_PRCTL = ctypes.CDLL(None).prctl if sys.platform.startswith("linux") else None
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec (Linux): SIGTERM when the runner dies, even by SIGKILL, so that
+    no server or worker outlives a runner that was killed outright."""
+    if _PRCTL is not None:
+        _PRCTL(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+_PREEXEC = _die_with_parent if _PRCTL is not None else None
+
+
+def _popen(cmd: list[str], out: IO[bytes], env: dict[str, str]) -> subprocess.Popen[bytes]:
+    # A session of its own: a Ctrl-C at the terminal reaches the runner only.
+    return subprocess.Popen(
+        cmd,
+        stdout=out,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+        env=env,
+        preexec_fn=_PREEXEC,
+    )
+
+
+class LocalServer:
+    """`autorl server` on `<run>/autorl.db`, on a free loopback port."""
+
+    def __init__(self, run_dir: Path, *, lease_seconds: float = 120.0) -> None:
+        self.run_dir = run_dir
+        self.db_path = run_dir / "autorl.db"
+        self.log_path = run_dir / "logs" / "server.log"
+        self.lease_seconds = lease_seconds
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.url = ""
+        self._log: IO[bytes] | None = None
+
+    def start(self, timeout: float = 60.0) -> str:
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        port = free_port()
+        cmd = [
+            *_python_module("autorl.cli.main"),
+            "server",
+            "--db",
+            f"sqlite:///{self.db_path.resolve()}",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            # Short leases: a trial held by a worker that was killed outright comes back soon.
+            "--lease-seconds",
+            str(self.lease_seconds),
+            "--log-level",
+            "warning",
+        ]
+        self._log = self.log_path.open("ab")
+        env = {k: v for k, v in os.environ.items() if k != "AUTORL_TOKEN"}
+        self.proc = _popen(cmd, self._log, env)
+        self.url = f"http://127.0.0.1:{port}"
+        self._wait_healthy(timeout)
+        (self.run_dir / SERVER_FILE).write_text(json.dumps({"url": self.url, "pid": self.proc.pid}))
+        return self.url
+
+    def _wait_healthy(self, timeout: float) -> None:
+        assert self.proc is not None
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise ProcessError(
+                    f"the server exited with code {self.proc.returncode}:\n"
+                    f"{log_tail(self.log_path)}"
+                )
+            try:
+                if httpx.get(self.url + "/healthz", timeout=1.0).status_code == 200:
+                    return
+            except httpx.TransportError:
+                pass
+            time.sleep(0.1)
+        self.stop()
+        raise ProcessError(f"the server did not answer within {timeout:.0f}s (see {self.log_path})")
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def stop(self, timeout: float = 20.0) -> None:
+        (self.run_dir / SERVER_FILE).unlink(missing_ok=True)
+        if self.proc is not None and self.proc.poll() is None:
+            _terminate(self.proc)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                _terminate(self.proc, signal.SIGKILL)
+                self.proc.wait()
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+
+    def __enter__(self) -> LocalServer:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def running_server_url(run_dir: Path) -> str | None:
+    """The URL of the run's server if one is up now (a run in progress), else None."""
+    try:
+        url = json.loads((run_dir / SERVER_FILE).read_text())["url"]
+        if httpx.get(url + "/healthz", timeout=1.0).status_code == 200:
+            return str(url)
+    except (OSError, ValueError, KeyError, httpx.HTTPError):
+        pass
+    return None
+
+
+class WorkerPool:
+    """N `autorl-worker` processes against one server, replaced if one dies, stopped together.
+
+    Workers share the run's outbox folder: a result that could not be delivered before a worker
+    stopped is delivered by the next one (and never to another run's server).
+    """
+
+    def __init__(
+        self,
+        server_url: str,
+        count: int,
+        run_dir: Path,
+        *,
+        token: str | None = None,
+        max_restarts: int | None = None,
+        poll_max_s: float = 5.0,
+    ) -> None:
+        self.server_url = server_url
+        self.count = count
+        self.run_dir = run_dir
+        self.token = token
+        self.max_restarts = 3 * count if max_restarts is None else max_restarts
+        self.poll_max_s = poll_max_s
+        self.restarts = 0
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self._logs: dict[str, IO[bytes]] = {}
+        self._tag = uuid.uuid4().hex[:4]
+
+    def start(self) -> None:
+        for i in range(self.count):
+            self._spawn(f"local-{self._tag}-{i}")
+
+    def _spawn(self, worker_id: str) -> None:
+        logs = self.run_dir / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        index = worker_id.rsplit("-", 1)[-1]
+        out = self._logs.get(worker_id) or (logs / f"worker-{index}.log").open("ab")
+        self._logs[worker_id] = out
+        cmd = [
+            *_python_module("autorl.worker.cli"),
+            "--server",
+            self.server_url,
+            "--worker-id",
+            worker_id,
+            "--outbox",
+            str((self.run_dir / "outbox").resolve()),
+            "--poll-max",
+            str(self.poll_max_s),
+        ]
+        env = dict(os.environ)
+        env.pop("AUTORL_TOKEN", None)
+        if self.token:
+            env["AUTORL_TOKEN"] = self.token
+        self.procs[worker_id] = _popen(cmd, out, env)
+
+    def check(self) -> None:
+        """Replace workers that died; ProcessError when they keep dying."""
+        for worker_id, proc in list(self.procs.items()):
+            if proc.poll() is None:
+                continue
+            if self.restarts >= self.max_restarts:
+                raise ProcessError(
+                    f"workers keep dying ({self.restarts} restarts); last one exited with "
+                    f"{proc.returncode}:\n{log_tail(Path(self._logs[worker_id].name))}"
+                )
+            self.restarts += 1
+            log.warning("worker %s exited with %s: starting it again", worker_id, proc.returncode)
+            self._spawn(worker_id)
+
+    def alive(self) -> list[str]:
+        return [w for w, p in self.procs.items() if p.poll() is None]
+
+    def stop(self, timeout: float = 60.0) -> None:
+        """SIGTERM: each worker gives its trial back to the queue and exits. A second Ctrl-C
+        while waiting (or the timeout) kills them; their trials then come back when their
+        leases expire."""
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                _terminate(proc)
+        deadline = time.monotonic() + timeout
+        try:
+            for proc in self.procs.values():
+                try:
+                    proc.wait(max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    _terminate(proc, signal.SIGKILL)
+                    proc.wait()
+        except KeyboardInterrupt:
+            for proc in self.procs.values():
+                _terminate(proc, signal.SIGKILL)
+                proc.wait()
+            raise
+        finally:
+            for out in self._logs.values():
+                out.close()
+            self._logs.clear()

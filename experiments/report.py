@@ -1,0 +1,303 @@
+"""The numbers of an experiment, as the paper reports them, from the server's data alone.
+
+Per arm: the best fitness, the mean and spread (sample standard deviation) of the `top` best
+trials, and the improvement of each arm's best over HT's and HP's in percent,
+(best_arm - best_ref) / |best_ref| * 100. The cross-evaluation: each arm's best policy scored
+on the task objective and on the standard return (every trial's final evaluation measures both,
+on the same evaluation episodes).
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from autorl.client import Client, NotFound
+from autorl.client.models import Measurement, Study, Trial
+from rich.console import Console
+from rich.table import Table
+
+from .experiment import ARM_LABELS, ARMS, arm_of_study_name
+
+__all__ = [
+    "ArmData",
+    "build_report",
+    "fetch_experiment",
+    "fetch_study",
+    "find_experiment",
+    "percent",
+    "print_report",
+]
+
+DEFAULT_TOP = 5
+CROSS_KEYS = (
+    "task_objective_mean",
+    "task_objective_std",
+    "standard_return_mean",
+    "standard_return_std",
+    "episode_length_mean",
+)
+OBJECTIVE_NAMES = {
+    "distance": "distance travelled (m)",
+    "height": "torso height reached (m)",
+    "standard": "standard return",
+}
+
+
+@dataclass
+class ArmData:
+    """One arm's study, all its trials, and the learning curves that the plots need."""
+
+    arm: str
+    study: Study
+    trials: list[Trial]
+    curves: dict[int, list[Measurement]] = field(default_factory=dict)  # trial id -> curve
+
+    @property
+    def completed(self) -> list[Trial]:
+        """Completed trials, best first (ties: the earlier trial)."""
+        done = [t for t in self.trials if t.state == "completed" and t.value is not None]
+        sign = -1.0 if self.study.goal == "maximize" else 1.0
+        return sorted(done, key=lambda t: (sign * float(t.value or 0.0), t.number))
+
+    @property
+    def best(self) -> Trial | None:
+        done = self.completed
+        return done[0] if done else None
+
+
+# --- fetching ---------------------------------------------------------------------------------
+
+
+def _find(client: Client, ref: str) -> Study | None:
+    if ref.isdigit():
+        try:
+            return client.get_study(int(ref))
+        except NotFound:
+            return None
+    return client.find_study(ref)
+
+
+def find_experiment(client: Client, ref: str) -> tuple[str | None, Study | None]:
+    """What `ref` names on this server: (experiment name, None) for an experiment (its arms
+    are studies `<ref>-ht|hp|autorl`), the same for a study that is one of those arms, or
+    (None, study) for a study of no experiment. NotFound if neither."""
+    names = {s.name for s in _all_studies(client)}
+    if any(f"{ref}-{arm}" in names for arm in ARMS):
+        return ref, None
+    study = _find(client, ref)
+    if study is None:
+        raise NotFound(404, f"no experiment or study {ref!r} on {client.url}")
+    tag = study.config.get("experiment")
+    if isinstance(tag, dict) and isinstance(tag.get("name"), str):
+        return tag["name"], None
+    parsed = arm_of_study_name(study.name)
+    if parsed is not None:
+        return parsed[0], None
+    return None, study
+
+
+def _all_studies(client: Client) -> list[Study]:
+    out: list[Study] = []
+    while True:
+        page = client.list_studies(offset=len(out), limit=1000)
+        out += page.studies
+        if not page.studies or len(out) >= page.total:
+            return out
+
+
+def fetch_study(client: Client, study: Study, arm: str, *, curves: str = "best") -> ArmData:
+    """An arm's data; `curves` "best" fetches the best trial's learning curve, "all" every
+    completed trial's (HT: the spread over seeds), "none" none."""
+    study = client.get_study(study.id)  # fresh counts
+    data = ArmData(arm, study, client.all_trials(study.id))
+    wanted = data.completed if curves == "all" else data.completed[:1] if curves == "best" else []
+    for t in wanted:
+        data.curves[t.id] = client.get_trial(t.id).measurements
+    return data
+
+
+def fetch_experiment(client: Client, name: str) -> dict[str, ArmData]:
+    """The arms of experiment `name` that exist on the server, in the order HT, HP, AutoRL."""
+    studies = {s.name: s for s in _all_studies(client)}
+    out = {}
+    for arm in ARMS:
+        study = studies.get(f"{name}-{arm}")
+        if study is not None:
+            out[arm] = fetch_study(client, study, arm, curves="all" if arm == "ht" else "best")
+    if not out:
+        raise NotFound(404, f"no studies of experiment {name!r} on {client.url}")
+    return out
+
+
+# --- the numbers ------------------------------------------------------------------------------
+
+
+def percent(value: float | None, reference: float | None) -> float | None:
+    """(value - reference) / |reference| * 100; None when either is missing or reference is 0."""
+    if value is None or reference is None or reference == 0:
+        return None
+    return (value - reference) / abs(reference) * 100.0
+
+
+def _spread(values: list[float]) -> float:
+    return statistics.stdev(values) if len(values) > 1 else 0.0
+
+
+def _trial_summary(t: Trial) -> dict[str, Any]:
+    return {
+        "trial_id": t.id,
+        "number": t.number,
+        "fitness": t.value,
+        "parameters": t.parameters,
+        "metrics": t.metrics or {},
+        "has_artifact": t.has_artifact,
+    }
+
+
+def arm_summary(data: ArmData, top: int) -> dict[str, Any]:
+    study, completed = data.study, data.completed
+    values = [float(t.value) for t in completed if t.value is not None]
+    best_values = values[:top]
+    counts = {s: sum(1 for t in data.trials if t.state == s) for s in ("completed", "infeasible")}
+    counts["failed"] = sum(1 for t in data.trials if t.state == "failed")
+    best = data.best
+    return {
+        "study_id": study.id,
+        "study": study.name,
+        "state": study.state,
+        "max_trials": study.max_trials,
+        "trials": len(data.trials),
+        **counts,
+        "best_fitness": values[0] if values else None,
+        "best": _trial_summary(best) if best else None,
+        "top_n": len(best_values),
+        "top_mean": statistics.fmean(best_values) if best_values else None,
+        "top_std": _spread(best_values) if best_values else None,
+        "mean": statistics.fmean(values) if values else None,
+        "std": _spread(values) if values else None,
+        # by trial number, None where the trial did not complete: the optimization history
+        "fitness_by_trial": [t.value if t.state == "completed" else None for t in data.trials],
+    }
+
+
+def cross_evaluation(data: ArmData) -> dict[str, Any] | None:
+    best = data.best
+    if best is None or not best.metrics:
+        return None
+    out: dict[str, Any] = {"trial_id": best.id, "number": best.number}
+    for key in CROSS_KEYS:
+        out[key] = best.metrics.get(key)
+    out["episodes"] = data.study.config.get("eval_episodes")
+    return out
+
+
+def build_report(arms: Mapping[str, ArmData], *, name: str | None, top: int = DEFAULT_TOP) -> dict:
+    """The report as plain data (what `autorl report --json` prints and report.json holds)."""
+    first = next(iter(arms.values())).study
+    cfg = first.config
+    summaries = {arm: arm_summary(d, top) for arm, d in arms.items()}
+    best = {arm: s["best_fitness"] for arm, s in summaries.items()}
+    tops = {arm: s["top_mean"] for arm, s in summaries.items()}
+    improvement = {}
+    improvement_top = {}
+    for arm, ref in (("hp", "ht"), ("autorl", "ht"), ("autorl", "hp")):
+        if arm in arms and ref in arms:
+            improvement[f"{arm}_over_{ref}"] = percent(best[arm], best[ref])
+            improvement_top[f"{arm}_over_{ref}"] = percent(tops[arm], tops[ref])
+    return {
+        "experiment": name,
+        "task": cfg.get("task"),
+        "algorithm": cfg.get("algorithm"),
+        "objective": cfg.get("objective"),
+        "train_steps": cfg.get("train_steps"),
+        "eval_episodes": cfg.get("eval_episodes"),
+        "top": top,
+        "arms": summaries,
+        "improvement_percent": improvement,
+        "improvement_percent_top_mean": improvement_top,
+        "cross_evaluation": {arm: cross_evaluation(d) for arm, d in arms.items()},
+    }
+
+
+# --- tables -----------------------------------------------------------------------------------
+
+
+def _num(v: float | None, digits: int = 4) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return f"{v:.{digits}g}"
+
+
+def _pct(v: float | None) -> str:
+    return "-" if v is None else f"{v:+.1f}%"
+
+
+def _pm(mean: float | None, std: float | None) -> str:
+    return "-" if mean is None else f"{_num(mean)} ± {_num(std, 3)}"
+
+
+def fitness_label(report: Mapping[str, Any]) -> str:
+    if report.get("objective") == "standard":
+        return OBJECTIVE_NAMES["standard"]
+    height = report.get("task") == "HumanoidStandup-v5"
+    return OBJECTIVE_NAMES["height" if height else "distance"]
+
+
+def comparison_title(report: Mapping[str, Any]) -> str:
+    return (
+        f"{report.get('experiment') or 'study'}: {report['task']}, "
+        f"{str(report['algorithm']).upper()}, {report['train_steps']} steps per trial; "
+        f"fitness = {fitness_label(report)} over {report['eval_episodes']} episodes"
+    )
+
+
+def comparison_table(report: Mapping[str, Any]) -> Table:
+    table = Table()
+    for col in ("arm", "trials", "best fitness", f"top-{report['top']} mean ± std"):
+        table.add_column(col, justify="left" if col == "arm" else "right")
+    has = report["arms"]
+    table.add_column("vs HT", justify="right")
+    table.add_column("vs HP", justify="right")
+    imp = report["improvement_percent"]
+    for arm, s in has.items():
+        done = f"{s['completed']}/{s['max_trials']}"
+        if s["infeasible"] or s["failed"]:
+            done += f" ({s['infeasible'] + s['failed']} failed)"
+        table.add_row(
+            ARM_LABELS.get(arm, arm),
+            done,
+            _num(s["best_fitness"]),
+            _pm(s["top_mean"], s["top_std"]),
+            _pct(imp.get(f"{arm}_over_ht")) if arm != "ht" else "",
+            _pct(imp.get(f"{arm}_over_hp")) if arm == "autorl" else "",
+        )
+    return table
+
+
+def cross_table(report: Mapping[str, Any]) -> Table:
+    table = Table()
+    for col in ("arm", "trial", "task objective", "standard return", "episode length"):
+        table.add_column(col, justify="left" if col == "arm" else "right")
+    for arm, c in report["cross_evaluation"].items():
+        if c is None:
+            table.add_row(ARM_LABELS.get(arm, arm), "-", "-", "-", "-")
+            continue
+        table.add_row(
+            ARM_LABELS.get(arm, arm),
+            f"#{c['number']} (id {c['trial_id']})",
+            _pm(c["task_objective_mean"], c["task_objective_std"]),
+            _pm(c["standard_return_mean"], c["standard_return_std"]),
+            _num(c["episode_length_mean"]),
+        )
+    return table
+
+
+def print_report(report: Mapping[str, Any], console: Console) -> None:
+    console.print(comparison_title(report), highlight=False, soft_wrap=True)
+    console.print(comparison_table(report))
+    console.print("cross-evaluation: each arm's best policy on both objectives")
+    console.print(cross_table(report))

@@ -1,0 +1,309 @@
+"""`autorl run`: an experiment's three arms from creation to report.
+
+Local mode (no server given): the run folder `<out>/` holds the SQLite database, the logs, the
+workers' outbox, report.json and plots/. The runner starts the embedded server and N workers,
+shows the progress, and when every arm is done writes the report and stops them. Ctrl-C stops
+the workers first (each gives its trial back to the queue) and then the server; running the
+same command again finds the studies by name and carries on: completed trials stay, and given
+back trials are trained again from the start, so nothing is lost and nothing completes twice.
+
+Server mode: the studies are created on that server (or found there, when resuming) and the
+runner waits for workers anywhere to finish them, or returns at once with `detach`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from autorl.client import Client, ServerUnavailable
+from autorl.client.models import ParameterSpec, Study
+from rich.console import Console
+
+from .experiment import ARMS, Experiment, ExperimentError
+from .processes import LocalServer, ProcessError, WorkerPool, running_server_url
+from .progress import LiveView, PlainView, Snapshot, Tracker
+from .report import ArmData, build_report, fetch_experiment, print_report
+
+log = logging.getLogger("autorl.experiments")
+
+EXPERIMENT_FILE = "experiment.json"
+REPORT_FILE = "report.json"
+PLOTS_DIR = "plots"
+
+
+@dataclass
+class RunOptions:
+    run_dir: Path
+    workers: int
+    server: str | None = None  # None: the embedded server on the run folder's database
+    token: str | None = None
+    detach: bool = False
+    top: int = 5
+    poll_s: float = 2.0
+    plain_every_s: float = 30.0
+    live: bool | None = None  # None: a live table on a terminal, plain lines elsewhere
+
+
+# --- the run folder and the studies -----------------------------------------------------------
+
+
+def prepare_run_dir(experiment: Experiment, run_dir: Path) -> bool:
+    """Create the run folder or check that it holds this experiment; True when resuming."""
+    path = run_dir / EXPERIMENT_FILE
+    if path.exists():
+        stored = Experiment.from_dict(json.loads(path.read_text()))
+        experiment.check_same(stored)
+        resuming = True
+    else:
+        resuming = False
+    run_dir.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(experiment.to_dict(), indent=2))
+    return resuming
+
+
+def _comparable(spec: dict[str, Any]) -> dict[str, Any]:
+    config = {k: v for k, v in spec["config"].items() if k != "experiment"}
+    params = [ParameterSpec.model_validate(p).model_dump(exclude_none=True) for p in spec["params"]]
+    return {
+        "config": config,
+        "parameters": params,
+        "max_trials": spec["max_trials"],
+        "seed": spec["seed"],
+        "algorithm": spec["algorithm"],
+    }
+
+
+def _check_study(study: Study, spec: dict[str, Any]) -> None:
+    mine = _comparable({**spec, "params": spec["parameters"]})
+    theirs = _comparable(
+        {
+            "config": study.config,
+            "params": [p.model_dump() for p in study.parameters],
+            "max_trials": study.max_trials,
+            "seed": study.seed,
+            "algorithm": study.algorithm,
+        }
+    )
+    changed = sorted(k for k in mine if mine[k] != theirs[k])
+    if changed:
+        raise ExperimentError(
+            f"study {study.name!r} (id {study.id}) exists with other settings ({', '.join(changed)}"
+            "); give the experiment another name (--name) to start afresh"
+        )
+
+
+def ensure_studies(client: Client, experiment: Experiment) -> tuple[dict[str, Study], list[str]]:
+    """Find each arm's study by name or create it with its seed trials. Returns the studies and
+    the arms that were created now."""
+    studies, created = {}, []
+    for arm in ARMS:
+        spec, seeds = experiment.arm_spec(arm)
+        study = client.find_study(spec["name"])
+        if study is None:
+            study = client.create_study(spec)
+            created.append(arm)
+        else:
+            _check_study(study, spec)
+        # Seed trials missing after a create that was interrupted before they were added.
+        have = sum(1 for t in client.all_trials(study.id) if t.is_seed)
+        if study.state == "running":
+            for body in seeds[have:]:
+                client.add_trial(study.id, body["parameters"])
+        studies[arm] = client.get_study(study.id)
+    return studies, created
+
+
+def release_orphans(client: Client, studies: dict[str, Study]) -> int:
+    """Give back the trials that are still leased to workers of an earlier local run that died
+    without releasing them (killed outright): no worker is alive yet, so they are orphans."""
+    released = 0
+    for study in studies.values():
+        for trial in client.all_trials(study.id, state="active"):
+            if trial.worker_id:
+                client.release(trial.id, trial.worker_id)
+                released += 1
+    return released
+
+
+# --- watching ---------------------------------------------------------------------------------
+
+
+def watch(
+    client: Client,
+    studies: dict[str, Study],
+    console: Console,
+    opts: RunOptions,
+    *,
+    title: str,
+    pool: WorkerPool | None = None,
+    server: LocalServer | None = None,
+) -> Snapshot:
+    """Show progress until every arm is done (or stopped)."""
+    tracker = Tracker(client, studies, local_workers=pool.alive() if pool else None)
+    live = console.is_terminal if opts.live is None else opts.live
+    view = LiveView(console, title) if live else PlainView(console, title, opts.plain_every_s)
+    with view:
+        while True:
+            if server is not None and not server.alive():
+                raise ProcessError(f"the server died; see {server.log_path}")
+            if pool is not None:
+                pool.check()
+                tracker.local_workers = pool.alive()
+            try:
+                snap = tracker.snapshot()
+            except ServerUnavailable as exc:
+                log.warning("cannot reach the server (%s); still waiting", exc)
+                time.sleep(opts.poll_s)
+                continue
+            view.update(snap)
+            if snap.finished:
+                return snap
+            time.sleep(opts.poll_s)
+
+
+def save_report(report: dict[str, Any], arms: dict[str, ArmData], out_dir: Path) -> None:
+    """report.json and plots/ (when matplotlib is installed: the `report` extra)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        from .plots import write_plots
+    except ImportError as exc:
+        log.warning("no plots (%s): pip install 'autorl[report]'", exc)
+        report["plots"] = []
+    else:
+        report["plots"] = [str(p) for p in write_plots(arms, out_dir / PLOTS_DIR)]
+    (out_dir / REPORT_FILE).write_text(json.dumps(report, indent=2))
+
+
+def write_results(client: Client, name: str, run_dir: Path, top: int) -> dict[str, Any]:
+    """report.json and plots/ in the run folder, from the server's data."""
+    arms = fetch_experiment(client, name)
+    report = build_report(arms, name=name, top=top)
+    save_report(report, arms, run_dir)
+    return report
+
+
+def _say(console: Console, text: str) -> None:
+    # Messages that tests and scripts read: never wrapped at the console's width.
+    console.print(text, soft_wrap=True, highlight=False)
+
+
+def _title(experiment: Experiment, where: str) -> str:
+    return (
+        f"{experiment.name}: {experiment.task} {experiment.algorithm.upper()}, "
+        f"objective {experiment.objective}, {experiment.train_steps} steps/trial ({where})"
+    )
+
+
+def _finish(client: Client, experiment: Experiment, opts: RunOptions, console: Console) -> None:
+    report = write_results(client, experiment.name, opts.run_dir, opts.top)
+    print_report(report, console)
+    _say(console, f"report: {opts.run_dir / REPORT_FILE}; plots: {opts.run_dir / PLOTS_DIR}/")
+
+
+# --- the two modes ----------------------------------------------------------------------------
+
+
+def run_local(experiment: Experiment, opts: RunOptions, console: Console) -> int:
+    other = running_server_url(opts.run_dir)
+    if other is not None:
+        raise ProcessError(
+            f"a run is going on in {opts.run_dir} (its server answers at {other}); "
+            "stop it first, or watch it with: autorl run ... --server " + other
+        )
+    resuming = prepare_run_dir(experiment, opts.run_dir)
+    server = LocalServer(opts.run_dir)
+    pool: WorkerPool | None = None
+    try:
+        url = server.start()
+        with Client(url, retries=2) as client:
+            studies, _ = ensure_studies(client, experiment)
+            orphans = release_orphans(client, studies)
+            done = sum(s.counts.get("completed", 0) for s in studies.values())
+            if resuming:
+                _say(
+                    console,
+                    f"resuming {experiment.name} in {opts.run_dir}: {done} trials done"
+                    + (f", {orphans} given back" if orphans else ""),
+                )
+            if any(s.state == "running" for s in studies.values()):
+                pool = WorkerPool(url, opts.workers, opts.run_dir)
+                pool.start()
+                watch(
+                    client,
+                    studies,
+                    console,
+                    opts,
+                    title=_title(experiment, f"{opts.workers} local workers"),
+                    pool=pool,
+                    server=server,
+                )
+                pool.stop()
+            _finish(client, experiment, opts, console)
+        return 0
+    except KeyboardInterrupt:
+        _say(
+            console,
+            "\nstopping: the workers give their trials back; run the same command to resume",
+        )
+        if pool is not None:
+            pool.stop()
+        return 130
+    finally:
+        if pool is not None:
+            pool.stop()
+        server.stop()
+
+
+def run_remote(experiment: Experiment, opts: RunOptions, console: Console) -> int:
+    assert opts.server is not None
+    prepare_run_dir(experiment, opts.run_dir)
+    pool: WorkerPool | None = None
+    with Client(opts.server, token=opts.token) as client:
+        studies, created = ensure_studies(client, experiment)
+        for arm, study in studies.items():
+            verb = "created" if arm in created else "found"
+            _say(console, f"{verb} study {study.id} {study.name} ({study.max_trials} trials)")
+        if opts.detach:
+            _say(
+                console,
+                f"start workers anywhere with: autorl-worker --server {opts.server}; "
+                f"then: autorl report {experiment.name} --server {opts.server}",
+            )
+            return 0
+        try:
+            if opts.workers > 0:
+                pool = WorkerPool(opts.server, opts.workers, opts.run_dir, token=opts.token)
+                pool.start()
+            watch(
+                client,
+                studies,
+                console,
+                opts,
+                title=_title(experiment, opts.server),
+                pool=pool,
+            )
+            if pool is not None:
+                pool.stop()
+            _finish(client, experiment, opts, console)
+        except KeyboardInterrupt:
+            _say(
+                console,
+                f"\nstopped waiting; the studies go on at {opts.server} "
+                "(run the same command to watch them again)",
+            )
+            return 130
+        finally:
+            if pool is not None:
+                pool.stop()
+    return 0
+
+
+def run_experiment(experiment: Experiment, opts: RunOptions, console: Console) -> int:
+    if opts.server is None:
+        return run_local(experiment, opts, console)
+    return run_remote(experiment, opts, console)

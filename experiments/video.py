@@ -1,0 +1,89 @@
+"""A rollout of a trained policy, rendered offscreen by MuJoCo, as MP4 (or GIF).
+
+Rendering needs an OpenGL context without a display: `MUJOCO_GL=egl` (set here unless the caller
+chose another). With Mesa's software EGL and no GPU it draws about 5-7 frames/s at 320x240, so
+the defaults are short: 200 frames, one every 4th step, i.e. 800 steps of simulated time
+(6.4 s of Walker2d) in about half a minute. MP4 needs imageio-ffmpeg; without it, or for a .gif
+path, the frames go to an animated GIF.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+__all__ = ["VideoResult", "record"]
+
+
+@dataclass
+class VideoResult:
+    path: Path
+    frames: int
+    steps: int
+    fps: float
+    episode_return: float
+
+
+def _mp4_available() -> bool:
+    try:
+        import imageio_ffmpeg
+
+        imageio_ffmpeg.get_ffmpeg_exe()
+    except (ImportError, RuntimeError):
+        return False
+    return True
+
+
+def write_frames(frames: list[Any], path: Path, fps: float) -> Path:
+    """MP4 when the path asks for it and an encoder is installed, else GIF (same stem)."""
+    import imageio.v2 as imageio
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() != ".gif" and _mp4_available():
+        imageio.mimwrite(path, frames, fps=fps, macro_block_size=1)
+        return path
+    gif = path.with_suffix(".gif")
+    imageio.mimwrite(gif, frames, duration=1000.0 / fps, loop=0)
+    return gif
+
+
+def record(
+    policy: Any,
+    env_id: str,
+    path: Path,
+    *,
+    frames: int = 200,
+    every: int = 4,
+    width: int = 320,
+    height: int = 240,
+    seed: int = 0,
+) -> VideoResult:
+    """Roll `policy` (an evaluation.Policy) out deterministically from reset(seed) and render
+    every `every`-th step, until `frames` frames or the end of the episode."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import gymnasium as gym
+
+    if frames < 1 or every < 1:
+        raise ValueError("frames and every must be positive")
+    env = gym.make(env_id, render_mode="rgb_array", width=width, height=height)
+    shot: list[Any] = []
+    steps, total = 0, 0.0
+    try:
+        obs, _ = env.reset(seed=seed)
+        shot.append(env.render())
+        while len(shot) < frames:
+            obs, reward, terminated, truncated, _ = env.step(policy.act(obs))
+            steps += 1
+            total += float(reward)
+            if steps % every == 0:
+                shot.append(env.render())
+            if terminated or truncated:
+                break
+        fps = env.metadata.get("render_fps") or 30
+    finally:
+        env.close()
+    rate = max(float(fps) / every, 1.0)
+    written = write_frames(shot, path, rate)
+    return VideoResult(written, len(shot), steps, rate, total)

@@ -1,0 +1,416 @@
+"""`autorl run` end to end: a tiny experiment in a run folder (embedded server, real workers,
+real PPO training), interrupted with Ctrl-C and resumed, its report checked against the
+database; the same against a separately started server; and the experiment file format."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sqlite3
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from autorl.cli import experiment_cmds
+from autorl.cli.main import main
+from autorl.client import Client
+from autorl.client.models import StudySpec
+from autorl.experiments.experiment import (
+    ARMS,
+    QUICK,
+    Experiment,
+    ExperimentError,
+    arm_of_study_name,
+    load_experiment,
+)
+from autorl.experiments.processes import LocalServer
+from autorl.experiments.report import percent
+from autorl.experiments.runner import prepare_run_dir
+from helpers import ROOT, server_process, stop_process
+
+EXAMPLES = sorted((ROOT / "examples").glob("*.toml"))
+
+# A few hundred PPO steps per trial (2 iterations of 8 envs x 16 steps), 2 evaluation episodes:
+# each trial trains and is scored in a couple of seconds.
+TINY = """
+name = "{name}"
+task = "Walker2d-v5"
+algorithm = "ppo"
+objective = "task"
+seed = 3
+
+[budget]
+train_steps = 256
+eval_episodes = 2
+eval_interval = 128
+
+[search]
+trials = {trials}
+parallel = 2
+ht_seeds = {ht_seeds}
+
+[hyperparameters]
+n_steps = 16
+batch_size = 64
+"""
+
+
+def write_tiny(path: Path, name: str, *, trials: int = 3, ht_seeds: int = 2) -> Path:
+    path.write_text(TINY.format(name=name, trials=trials, ht_seeds=ht_seeds))
+    return path
+
+
+def autorl(*args: str) -> list[str]:
+    return [sys.executable, "-m", "autorl.cli.main", *args]
+
+
+def _env(tmp: Path) -> dict[str, str]:
+    # Workers' default outbox and state under the test's folder, never the user's.
+    return {**os.environ, "XDG_STATE_HOME": str(tmp / "state"), "AUTORL_TOKEN": ""}
+
+
+def db_rows(db: Path, sql: str, *params: Any) -> list[tuple[Any, ...]]:
+    with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=30) as conn:
+        return list(conn.execute(sql, params))
+
+
+def trials_by_study(db: Path) -> dict[str, list[dict[str, Any]]]:
+    rows = db_rows(
+        db,
+        "SELECT s.name, t.id, t.number, t.state, t.value, t.metrics, t.attempt, t.completed_at "
+        "FROM trials t JOIN studies s ON s.id = t.study_id ORDER BY s.name, t.number",
+    )
+    out: dict[str, list[dict[str, Any]]] = {}
+    for name, tid, number, state, value, metrics, attempt, completed_at in rows:
+        out.setdefault(name, []).append(
+            {
+                "id": tid,
+                "number": number,
+                "state": state,
+                "value": value,
+                "metrics": json.loads(metrics) if metrics else None,
+                "attempt": attempt,
+                "completed_at": completed_at,
+            }
+        )
+    return out
+
+
+def wait_for(predicate: Any, timeout: float, what: str, proc: subprocess.Popen | None = None):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"the process exited with {proc.returncode} before {what}")
+        try:
+            value = predicate()
+        except sqlite3.OperationalError:  # the database is not there yet
+            value = None
+        if value:
+            return value
+        time.sleep(0.3)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def check_report_against_db(report: dict[str, Any], db: Path, name: str, top: int) -> None:
+    trials = trials_by_study(db)
+    best: dict[str, float] = {}
+    for arm in ARMS:
+        rows = trials[f"{name}-{arm}"]
+        values = sorted((r["value"] for r in rows if r["state"] == "completed"), reverse=True)
+        s = report["arms"][arm]
+        assert s["completed"] == len(values) == len(rows)
+        assert s["best_fitness"] == pytest.approx(values[0])
+        assert s["top_mean"] == pytest.approx(statistics.fmean(values[:top]))
+        spread = statistics.stdev(values[:top]) if len(values[:top]) > 1 else 0.0
+        assert s["top_std"] == pytest.approx(spread)
+        best_row = next(r for r in rows if r["id"] == s["best"]["trial_id"])
+        assert best_row["value"] == pytest.approx(values[0])
+        cross = report["cross_evaluation"][arm]
+        for key in ("task_objective_mean", "standard_return_mean", "episode_length_mean"):
+            assert cross[key] == pytest.approx(best_row["metrics"][key])
+        best[arm] = values[0]
+    imp = report["improvement_percent"]
+    assert imp["autorl_over_ht"] == pytest.approx(
+        (best["autorl"] - best["ht"]) / abs(best["ht"]) * 100
+    )
+    assert imp["autorl_over_hp"] == pytest.approx(
+        (best["autorl"] - best["hp"]) / abs(best["hp"]) * 100
+    )
+    assert imp["hp_over_ht"] == pytest.approx((best["hp"] - best["ht"]) / abs(best["ht"]) * 100)
+
+
+def check_plots(folder: Path) -> None:
+    for png in ("learning_curves", "optimization_history", "reward_weights", "hyperparameters"):
+        data = (folder / f"{png}.png").read_bytes()
+        assert data.startswith(b"\x89PNG") and len(data) > 5000, png
+
+
+# --- end to end -------------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_run_is_interrupted_resumed_and_reported(tmp_path: Path) -> None:
+    exp = write_tiny(tmp_path / "tiny.toml", "tiny", trials=3, ht_seeds=2)
+    run_dir = tmp_path / "run"
+    db = run_dir / "autorl.db"
+    cmd = autorl("run", str(exp), "--workers", "2", "--out", str(run_dir), "--plain")
+    env = _env(tmp_path)
+
+    # First run: Ctrl-C as soon as one trial has completed.
+    first = subprocess.Popen(
+        cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+    )
+    try:
+        wait_for(
+            lambda: db_rows(db, "SELECT count(*) FROM trials WHERE state = 'completed'")[0][0],
+            180,
+            "a first completed trial",
+            first,
+        )
+        first.send_signal(signal.SIGINT)
+        out, _ = first.communicate(timeout=90)
+    finally:
+        stop_process(first)
+    assert first.returncode == 130, out.decode()
+    assert b"run the same command to resume" in out
+    before = trials_by_study(db)
+    flat = [t for ts in before.values() for t in ts]
+    done_before = {t["id"]: t for t in flat if t["state"] == "completed"}
+    assert 1 <= len(done_before) < 2 + 3 + 3
+    # Nothing is left leased to the stopped workers, and the server is gone.
+    assert not [t for t in flat if t["state"] == "active"]
+    assert not (run_dir / "server.json").exists()
+
+    # Second run: the same command resumes and finishes.
+    second = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, timeout=300)
+    text = second.stdout.decode() + second.stderr.decode()
+    assert second.returncode == 0, text
+    assert "resuming tiny" in text
+    after = trials_by_study(db)
+    for arm, expected in (("ht", 2), ("hp", 3), ("autorl", 3)):
+        rows = after[f"tiny-{arm}"]
+        assert [r["number"] for r in rows] == list(range(expected))
+        assert all(r["state"] == "completed" for r in rows)
+    given_back = [t for t in flat if t["state"] == "queued" and t["attempt"] >= 1]
+    for t in given_back:  # trained again from the start, once
+        now = next(r for rs in after.values() for r in rs if r["id"] == t["id"])
+        assert (now["state"], now["attempt"]) == ("completed", t["attempt"] + 1)
+    for tid, t in done_before.items():  # completed before: kept as they were, not run again
+        now = next(r for rs in after.values() for r in rs if r["id"] == tid)
+        assert (now["value"], now["completed_at"], now["attempt"]) == (
+            t["value"],
+            t["completed_at"],
+            t["attempt"],
+        )
+    states = db_rows(db, "SELECT name, state FROM studies ORDER BY name")
+    assert states == [
+        ("tiny-autorl", "completed"),
+        ("tiny-hp", "completed"),
+        ("tiny-ht", "completed"),
+    ]
+
+    report = json.loads((run_dir / "report.json").read_text())
+    check_report_against_db(report, db, "tiny", top=5)
+    check_plots(run_dir / "plots")
+    assert "AutoRL" in text and "cross-evaluation" in text
+
+    # `autorl report RUN` reads the folder through a temporary server; same numbers.
+    again = subprocess.run(
+        autorl("report", str(run_dir), "--json", "--top", "2"),
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        timeout=120,
+    )
+    assert again.returncode == 0, again.stderr.decode()
+    check_report_against_db(json.loads(again.stdout), db, "tiny", top=2)
+
+    # A third run has nothing left to do: no trial is added, the report is written again.
+    third = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, timeout=120)
+    assert third.returncode == 0, third.stderr.decode()
+    assert trials_by_study(db) == after
+
+
+@pytest.mark.slow
+def test_run_against_a_separately_started_server(tmp_path: Path, sqlite_url: str) -> None:
+    exp = write_tiny(tmp_path / "remote.toml", "remote", trials=2, ht_seeds=1)
+    env = _env(tmp_path)
+    with server_process(sqlite_url) as url:
+        detach = subprocess.run(
+            autorl("run", str(exp), "--server", url, "--detach", "--out", "out"),
+            cwd=tmp_path,
+            env=env,
+            capture_output=True,
+            timeout=60,
+        )
+        assert detach.returncode == 0, detach.stderr.decode()
+        with Client(url) as c:
+            studies = {s.name: s for s in c.list_studies().studies}
+            assert sorted(studies) == ["remote-autorl", "remote-hp", "remote-ht"]
+            assert studies["remote-hp"].counts == {"queued": 1}  # the hand-tuned seed trial
+            assert studies["remote-ht"].max_trials == 1
+
+        # A plain worker somewhere, and the runner waiting for it (no local workers).
+        worker = subprocess.Popen(
+            [sys.executable, "-m", "autorl.worker.cli", "--server", url, "--exit-when-idle"],
+            cwd=tmp_path,
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        try:
+            waited = subprocess.run(
+                autorl("run", str(exp), "--server", url, "--out", "out", "--plain"),
+                cwd=tmp_path,
+                env=env,
+                capture_output=True,
+                timeout=300,
+            )
+            assert waited.returncode == 0, waited.stderr.decode()
+            assert worker.wait(timeout=60) == 0
+        finally:
+            stop_process(worker)
+        assert b"found study" in waited.stdout
+        report = json.loads((tmp_path / "out" / "report.json").read_text())
+        check_plots(tmp_path / "out" / "plots")
+
+        rep = subprocess.run(
+            autorl("report", "remote-hp", "--server", url, "--json"),
+            cwd=tmp_path,
+            env=env,
+            capture_output=True,
+            timeout=60,
+        )
+        assert rep.returncode == 0, rep.stderr.decode()
+        assert json.loads(rep.stdout)["arms"] == report["arms"]  # a study names its experiment
+        with Client(url) as c:
+            for arm in ARMS:
+                study = c.find_study(f"remote-{arm}")
+                assert study is not None and study.state == "completed"
+                values = [t.value for t in c.all_trials(study.id)]
+                assert report["arms"][arm]["best_fitness"] == pytest.approx(max(values))
+
+
+# --- the experiment model ---------------------------------------------------------------------
+
+
+def test_the_quick_example_is_the_default_experiment() -> None:
+    assert load_experiment(ROOT / "examples" / "quick.toml") == QUICK
+    assert QUICK.total_trials == 3 + 8 + 8
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.name)
+def test_every_example_defines_three_comparable_arms(path: Path) -> None:
+    exp = load_experiment(path)
+    configs = {}
+    for arm in ARMS:
+        spec, seeds = exp.arm_spec(arm)
+        StudySpec.model_validate(spec)
+        assert spec["name"] == f"{exp.name}-{arm}"
+        assert spec["max_trials"] == (exp.ht_seeds if arm == "ht" else exp.trials)
+        assert len(seeds) == (0 if arm == "ht" else 1)
+        configs[arm] = spec["config"]
+    budget = ("task", "algorithm", "objective", "train_steps", "eval_episodes", "seed")
+    assert len({tuple(c[k] for k in budget) for c in configs.values()}) == 1
+
+
+def test_paper_examples_use_the_paper_settings() -> None:
+    exp = load_experiment(ROOT / "examples" / "paper-humanoid-sac.toml")
+    assert (exp.algorithm, exp.train_steps, exp.trials, exp.parallel, exp.eval_episodes) == (
+        "sac",
+        2_000_000,
+        1000,
+        100,
+        50,
+    )
+
+
+def test_searched_fixed_hyperparameters_start_the_hp_search() -> None:
+    exp = Experiment(name="x", hyperparameters={"n_epochs": 5, "n_steps": 16, "batch_size": 64})
+    ht, _ = exp.arm_spec("ht")
+    hp, hp_seeds = exp.arm_spec("hp")
+    assert ht["config"]["hyperparameters"] == {"n_epochs": 5, "n_steps": 16, "batch_size": 64}
+    assert hp["config"]["hyperparameters"] == {"n_steps": 16, "batch_size": 64}
+    assert hp_seeds[0]["parameters"]["n_epochs"] == 5  # HP's first trial is HT's agent
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ('name = "x"\ncolour = 1', "unknown key 'colour'"),
+        ('name = "x"\n[budget]\nsteps = 1', "unknown key 'steps' in \\[budget\\]"),
+        ('name = "x"\ntask = "Pong-v5"', "unknown task"),
+        ('name = "x"\n[search]\ntrials = 0', "trials = 0 must be a positive integer"),
+        ('name = "x"\nalgorithm = "dqn"', "unknown algorithm"),
+        ('name = "X Y"', "must be lower-case"),
+        ('name = "x"\n[hyperparameters]\nwarp = 9', "unknown ppo hyperparameters"),
+        ("name = ", "Invalid value"),
+    ],
+)
+def test_bad_experiment_files_are_refused(tmp_path: Path, text: str, match: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ExperimentError, match=match):
+        load_experiment(path)
+
+
+def _run_args(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers()
+    experiment_cmds.add_parsers(sub, lambda p: None)
+    return parser.parse_args(["run", *argv])
+
+
+def test_flags_define_an_experiment_with_a_stable_name() -> None:
+    assert experiment_cmds.experiment_from_args(_run_args()) == QUICK
+    a = experiment_cmds.experiment_from_args(_run_args("--trials", "4", "--ht-seeds", "2"))
+    b = experiment_cmds.experiment_from_args(_run_args("--ht-seeds", "2", "--trials", "4"))
+    c = experiment_cmds.experiment_from_args(_run_args("--trials", "5"))
+    assert (
+        a == b and a.name.startswith("walker2d-v5-ppo-task-") and (a.trials, a.ht_seeds) == (4, 2)
+    )
+    assert c.name != a.name
+    named = experiment_cmds.experiment_from_args(_run_args("--trials", "5", "--name", "mine"))
+    assert named.name == "mine" and named.trials == 5
+    from_file = experiment_cmds.experiment_from_args(
+        _run_args(str(ROOT / "examples" / "quick.toml"), "--train-steps", "1000")
+    )
+    assert (from_file.name, from_file.train_steps) == ("walker2d-ppo-quick", 1000)
+
+
+def test_a_run_folder_refuses_another_experiment(tmp_path: Path) -> None:
+    assert prepare_run_dir(QUICK, tmp_path / "run") is False
+    assert prepare_run_dir(QUICK, tmp_path / "run") is True
+    with pytest.raises(ExperimentError, match="train_steps: 30000 -> 1000"):
+        prepare_run_dir(QUICK.with_overrides(train_steps=1000), tmp_path / "run")
+    # The parallelism may change between a run and its resume.
+    assert prepare_run_dir(QUICK.with_overrides(parallel=4), tmp_path / "run") is True
+
+
+def test_run_refuses_what_it_cannot_do(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "--workers", "0", "--out", str(tmp_path / "a")]) == 2
+    assert main(["run", "--detach", "--out", str(tmp_path / "a")]) == 2
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\n[search]\ntrials = -1')
+    assert main(["run", str(bad)]) == 2
+    assert "trials = -1 must be a positive integer" in capsys.readouterr().err
+    # A folder whose run is going on (its server answers) is not started a second time.
+    with LocalServer(tmp_path / "live"):
+        assert main(["run", "--out", str(tmp_path / "live"), "--workers", "1"]) == 2
+    assert "a run is going on" in capsys.readouterr().err
+    assert not (tmp_path / "live" / "experiment.json").exists()
+
+
+def test_percent_improvement_and_study_names() -> None:
+    assert percent(3.0, 2.0) == pytest.approx(50.0)
+    assert percent(-1.0, -2.0) == pytest.approx(50.0)  # |reference|: less negative is better
+    assert percent(1.0, 0.0) is None and percent(None, 1.0) is None
+    assert arm_of_study_name("walker-quick-autorl") == ("walker-quick", "autorl")
+    assert arm_of_study_name("walker-quick-hp") == ("walker-quick", "hp")
+    assert arm_of_study_name("-ht") is None and arm_of_study_name("plain") is None
