@@ -54,17 +54,6 @@ def add_create_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", default=None)
 
 
-def resolve_study(client: Client, ref: str) -> Any:
-    if ref.isdigit():
-        return client.get_study(int(ref))
-    study = client.find_study(ref)
-    if study is None:
-        from autorl.client import NotFound
-
-        raise NotFound(404, f"no study named {ref!r}")
-    return study
-
-
 def status(args: argparse.Namespace) -> int:
     with client_from(args) as c:
         st = c.status()
@@ -117,7 +106,7 @@ def list_studies(args: argparse.Namespace) -> int:
 
 def show_study(args: argparse.Namespace) -> int:
     with client_from(args) as c:
-        study = resolve_study(c, args.study)
+        study = c.lookup_study(args.study)
         trials = c.all_trials(study.id)
     if args.json:
         out = study.model_dump(mode="json")
@@ -140,7 +129,7 @@ def show_study(args: argparse.Namespace) -> int:
 
 def stop_study(args: argparse.Namespace) -> int:
     with client_from(args) as c:
-        study = c.stop_study(resolve_study(c, args.study).id)
+        study = c.stop_study(c.lookup_study(args.study).id)
     print(study.model_dump_json(indent=2) if args.json else f"study {study.id} is {study.state}")
     return 0
 

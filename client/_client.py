@@ -12,7 +12,7 @@ import httpx
 from pydantic import BaseModel
 
 from . import models as m
-from ._errors import APIError, ServerUnavailable, error_for
+from ._errors import APIError, NotFound, ServerUnavailable, error_for
 
 log = logging.getLogger("autorl.client")
 T = TypeVar("T", bound=BaseModel)
@@ -86,6 +86,15 @@ class Client:
             offset += len(page.studies)
             if not page.studies or offset >= page.total:
                 return None
+
+    def lookup_study(self, ref: int | str) -> m.Study:
+        """A study by id (an int or a string of digits) or by name; NotFound if there is none."""
+        if isinstance(ref, int) or ref.isdigit():
+            return self.get_study(int(ref))
+        study = self.find_study(ref)
+        if study is None:
+            raise NotFound(404, f"no study named {ref!r}", "not_found")
+        return study
 
     def stop_study(self, study_id: int) -> m.Study:
         return self._call("POST", f"/studies/{study_id}/stop", m.Study)

@@ -21,12 +21,7 @@ COMPARED = ("fitness", "task_objective_mean", "standard_return_mean", "episode_l
 
 
 def resolve_study(client: Client, ref: str) -> Study:
-    if ref.isdigit():
-        return client.get_study(int(ref))
-    study = client.find_study(ref)
-    if study is None:
-        raise NotFound(404, f"no study named {ref!r}")
-    return study
+    return client.lookup_study(ref)
 
 
 def best_trial(client: Client, study: Study) -> Trial:
