@@ -1,5 +1,7 @@
 """`autorl-worker` processes against a real server: real SB3 training on tiny budgets, and the
-faults a worker must survive (SIGKILL, SIGTERM, a server restart, a diverged run, a bad config)."""
+faults a worker must survive (SIGKILL, SIGTERM, a server restart, a diverged run, a bad config).
+The outbox and the heartbeat thread are also tried alone against a stand-in for the client, for
+the faults a live server cannot be made to show on cue."""
 
 from __future__ import annotations
 
@@ -7,14 +9,20 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
+from datetime import datetime, timedelta, timezone
 from pathlib import Path
 from typing import Any
 
 import pytest
-from autorl.client import Client
+from autorl.client import Client, Conflict, Invalid, ServerUnavailable
+from autorl.client.models import Lease, Trial
+from autorl.worker.loop import Interrupted, _Follower
+from autorl.worker.outbox import Outbox, Result
 from autorl.worker.studies import build_study_spec
+from autorl.worker.training import train
 from helpers import ROOT, free_port, server_process, stop_process
 
 pytestmark = pytest.mark.slow
@@ -215,3 +223,159 @@ def test_stop_study_stops_training_early(sqlite_url: str, tmp_path: Path) -> Non
         assert trial.state == "completed" and trial.metrics["stopped_early"] == 1.0
         assert trial.metrics["train_steps"] < 200_000
     stop_process(w)
+
+
+# --- the parts alone ------------------------------------------------------------------------
+
+
+class FakeClient:
+    """The calls the outbox and the follower make, with faults on cue: `down` calls fail as if
+    the server were away; `stop` answers should_stop; `taken` answers that another worker holds
+    the trial."""
+
+    def __init__(self, *, down: int = 0, stop: bool = False, taken: bool = False) -> None:
+        self.down, self.stop, self.taken = down, stop, taken
+        self.invalid = False
+        self.artifact_needs_completion = False  # the lease expired and went back to the queue
+        self.calls: list[tuple[str, int]] = []
+        self.completed: set[int] = set()
+
+    def _call(self, name: str, trial_id: int) -> Lease:
+        if self.down > 0:
+            self.down -= 1
+            raise ServerUnavailable("connection refused")
+        if self.taken:
+            raise Conflict(409, "leased to another worker")
+        self.calls.append((name, trial_id))
+        expires = datetime.now(timezone.utc) + timedelta(seconds=2)
+        return Lease(should_stop=self.stop, lease_expires_at=expires)
+
+    def heartbeat(self, trial_id: int, worker_id: str) -> Lease:
+        return self._call("heartbeat", trial_id)
+
+    def add_measurement(self, trial_id: int, worker_id: str, step: int, metrics: Any) -> Lease:
+        return self._call(f"measurement {step}", trial_id)
+
+    def upload_artifact(self, trial_id: int, worker_id: str, data: bytes) -> None:
+        if self.artifact_needs_completion and trial_id not in self.completed:
+            raise Conflict(409, "trial is queued, not leased to you")
+        self._call("upload", trial_id)
+
+    def complete(self, trial_id: int, worker_id: str, metrics: Any, **kw: Any) -> None:
+        if self.invalid:
+            raise Invalid(422, "metrics lack the study's objective")
+        self._call("complete", trial_id)
+        self.completed.add(trial_id)
+
+
+def test_the_outbox_keeps_results_until_the_server_takes_them(tmp_path: Path) -> None:
+    box = Outbox(tmp_path / "box")
+    box.put(Result(1, "host/w:1", metrics={"fitness": 1.0}), b"policy")
+    box.put(Result(2, "host/w:1", infeasible_reason="diverged: NaN"), None)
+    with pytest.raises(ServerUnavailable):
+        box.deliver(FakeClient(down=99))  # type: ignore[arg-type]
+    assert len(box.pending()) == 2
+    back = FakeClient()
+    back.artifact_needs_completion = True
+    assert box.deliver(back) == 2  # type: ignore[arg-type]
+    assert back.calls == [("complete", 1), ("upload", 1), ("complete", 2)]
+    assert not list(box.dir.iterdir())
+
+    box.put(Result(3, "w", metrics={"nope": 1.0}), None)
+    rejecting = FakeClient()
+    rejecting.invalid = True
+    assert box.deliver(rejecting) == 1  # type: ignore[arg-type]
+    assert not box.pending() and (box.dir / "trial-3-w.rejected").exists()
+
+
+def _trial() -> Trial:
+    expires = datetime.now(timezone.utc) + timedelta(seconds=2)  # heartbeats every 0.5 s
+    return Trial(
+        id=7, study_id=1, number=0, state="active", parameters={}, lease_expires_at=expires
+    )
+
+
+def test_the_follower_keeps_the_learning_curve_while_the_server_is_away() -> None:
+    client = FakeClient(down=3)
+    follower = _Follower(client, _trial(), "w", threading.Event())  # type: ignore[arg-type]
+    follower.start()
+    follower.on_evaluation(100, {"fitness": 1.0})
+    wait_for(lambda: ("measurement 100", 7) in client.calls, timeout=10, what="the retry")
+    follower.on_evaluation(200, {"fitness": 2.0})
+    follower.done.set()  # training ended: what is pending is posted before the thread ends
+    follower.join(timeout=10)
+    assert not follower.is_alive()
+    assert [c for c, _ in client.calls if c.startswith("measurement")] == [
+        "measurement 100",
+        "measurement 200",
+    ]
+    assert follower.on_step(300) and not follower.lost.is_set()
+
+
+def test_the_follower_relays_stop_lost_and_shutdown() -> None:
+    shutdown = threading.Event()
+    stopping = _Follower(FakeClient(stop=True), _trial(), "w", shutdown)  # type: ignore[arg-type]
+    stopping.start()
+    wait_for(stopping.should_stop.is_set, timeout=5, what="should_stop")
+    assert stopping.on_step(10) is False
+    shutdown.set()
+    with pytest.raises(Interrupted, match="shutdown"):
+        stopping.on_step(11)
+    stopping.done.set()
+
+    lost = _Follower(FakeClient(taken=True), _trial(), "w", threading.Event())  # type: ignore[arg-type]
+    lost.start()
+    wait_for(lost.lost.is_set, timeout=5, what="the lost lease")
+    with pytest.raises(Interrupted, match="lease lost"):
+        lost.on_step(10)
+    lost.join(timeout=5)
+    assert not lost.is_alive()
+
+
+def test_a_shutdown_interrupts_the_final_evaluation() -> None:
+    """Between evaluation episodes train() asks the hooks again, so a worker told to stop does
+    not first sit through eval_episodes x 1000 steps."""
+
+    class Leaving:
+        after_training = 0
+
+        def on_step(self, num_timesteps: int) -> bool:
+            if num_timesteps >= 256:  # the last training step, then before each episode
+                self.after_training += 1
+                if self.after_training == 3:
+                    raise Interrupted("shutdown")
+            return True
+
+        def on_evaluation(self, num_timesteps: int, metrics: dict[str, float]) -> None:
+            pass
+
+    config = {
+        "task": "Hopper-v5",
+        "algorithm": "ppo",
+        "search": "none",
+        "objective": "task",
+        "train_steps": 256,
+        "eval_episodes": 100_000,
+        "hyperparameters": {"n_steps": 16, "batch_size": 64},
+    }
+    hooks = Leaving()
+    with pytest.raises(Interrupted):
+        train(config, {}, seed=0, hooks=hooks, device="cpu")
+    assert hooks.after_training == 3  # one episode, then out
+
+
+def test_a_cuda_worker_without_a_gpu_refuses_to_start(tmp_path: Path) -> None:
+    torch = pytest.importorskip("torch")
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    out = subprocess.run(
+        [
+            *(sys.executable, "-m", "autorl.worker.cli", "--server", "http://127.0.0.1:9"),
+            *("--device", "cuda", "--outbox", str(tmp_path)),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 2 and "no CUDA GPU" in out.stderr

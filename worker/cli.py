@@ -1,4 +1,9 @@
-"""`autorl-worker --server URL`: a stateless worker; start as many as you like, anywhere."""
+"""`autorl-worker --server URL`: a stateless worker; start as many as you like, anywhere.
+
+It leases trials of the running studies meant for it (executor `autorl-worker`), trains and
+evaluates each, and posts the result; with no work it polls with backoff. SIGTERM or Ctrl-C
+stops it within seconds and gives the current trial back to the queue (a second one: at once).
+"""
 
 from __future__ import annotations
 
@@ -13,31 +18,66 @@ from autorl.client import Client
 
 from .loop import Worker, WorkerOptions, default_worker_id
 
+# The worker's own loops wait and try again (polling backoff, heartbeats every few seconds, the
+# outbox on every poll), so each call retries only briefly and a shutdown is never kept waiting.
+CLIENT_RETRIES = 2
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is not a positive integer")
+    return value
+
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="autorl-worker", description=__doc__)
+    p = argparse.ArgumentParser(
+        prog="autorl-worker",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--server", default=os.environ.get("AUTORL_SERVER", "http://127.0.0.1:8765"))
     p.add_argument("--token", default=os.environ.get("AUTORL_TOKEN"))
     p.add_argument("--worker-id", default=os.environ.get("AUTORL_WORKER_ID"))
-    p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
-    p.add_argument("--max-trials", type=int, default=None, help="exit after this many trials")
+    p.add_argument(
+        "--device",
+        choices=["auto", "cpu", "cuda"],
+        default="auto",
+        help="auto: the GPU for SAC when there is one, the CPU for PPO",
+    )
+    p.add_argument("--max-trials", type=_positive, default=None, help="exit after this many")
     p.add_argument(
         "--exit-when-idle", action="store_true", help="exit when no running study is left for it"
     )
     p.add_argument("--outbox", type=Path, default=None, help="where unsent results wait")
-    p.add_argument("--torch-threads", type=int, default=1, help="0: leave torch's default")
+    p.add_argument(
+        "--torch-threads",
+        type=int,
+        default=1,
+        help="torch threads (default 1: N workers on N cores do not fight); 0: torch's default",
+    )
     p.add_argument("--poll-max", type=float, default=30.0, help="longest wait between polls (s)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     logging.getLogger("httpx").setLevel(logging.WARNING)
+    if not args.verbose:
+        # The client logs each retry; the worker says once per outage that the server is away.
+        logging.getLogger("autorl.client").setLevel(logging.WARNING)
+        logging.getLogger("OpenGL").setLevel(logging.WARNING)
+    if args.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():  # not the trials' fault: refuse to start
+            parser.error("--device cuda, but torch sees no CUDA GPU here")
     options = WorkerOptions(
         worker_id=args.worker_id or default_worker_id(),
         device=args.device,
@@ -47,7 +87,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         torch_threads=args.torch_threads or None,
         poll_max_s=args.poll_max,
     )
-    with Client(args.server, token=args.token) as client:
+    with Client(args.server, token=args.token, retries=CLIENT_RETRIES) as client:
         worker = Worker(client, options)
         worker.install_signal_handlers()
         try:

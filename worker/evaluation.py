@@ -17,7 +17,7 @@ import json
 import math
 import pickle
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -95,13 +95,24 @@ def load_policy(blob: bytes, *, device: str = "cpu") -> Policy:
 
 
 def run_episodes(
-    policy: Policy, env: gym.Env, kind: ObjectiveKind, *, episodes: int, seed: int
+    policy: Policy,
+    env: gym.Env,
+    kind: ObjectiveKind,
+    *,
+    episodes: int,
+    seed: int,
+    before_episode: Callable[[], object] | None = None,
 ) -> list[EpisodeOutcome]:
-    """Roll the deterministic policy out for `episodes` episodes seeded seed, seed+1, ..."""
+    """Roll the deterministic policy out for `episodes` episodes seeded seed, seed+1, ...
+
+    `before_episode` is called before each episode: an exception from it abandons the rollouts
+    (the worker's shutdown; an episode is at most ~1000 steps, a second or so)."""
     recorder = EpisodeRecorder(kind)
     height = torso_height if kind == "height" else (lambda _env: None)
     outcomes = []
     for k in range(episodes):
+        if before_episode is not None:
+            before_episode()
         obs, info = env.reset(seed=seed + k)
         recorder.reset(info, height(env))
         done = False
@@ -123,6 +134,7 @@ def evaluate(
     seed: int | None = None,
     env: gym.Env | None = None,
     device: str = "cpu",
+    before_episode: Callable[[], object] | None = None,
 ) -> dict[str, float]:
     """Score a policy (an artifact, or an SB3 model) on both objectives; `fitness` is the
     study's chosen one. An SB3 model is used with the VecNormalize of its env, if any.
@@ -130,7 +142,8 @@ def evaluate(
     Defaults: the config's eval_episodes, on the study's evaluation seeds. Keys:
     task_objective_mean/std, standard_return_mean/std, episode_length_mean/std, fitness, and for
     HumanoidStandup height_final_mean/std and height_max_mean/std (the objective is the final
-    height). `env` lets a caller reuse one env across evaluations.
+    height). `env` lets a caller reuse one env across evaluations; `before_episode` is called
+    before each episode (run_episodes).
     """
     cfg = config if isinstance(config, StudyConfig) else validate_config(config)
     if isinstance(policy, (bytes, bytearray)):
@@ -147,6 +160,7 @@ def evaluate(
             task.objective,
             episodes=cfg.eval_episodes if episodes is None else episodes,
             seed=eval_seed(cfg.seed) if seed is None else seed,
+            before_episode=before_episode,
         )
     finally:
         if own_env:
@@ -165,13 +179,17 @@ def trial_metrics(
     train_time_s: float,
     eval_time_s: float,
     wall_time_s: float,
+    train_cpu_time_s: float | None = None,
 ) -> dict[str, float]:
     """A finished trial's metrics: the final evaluation plus the cost of getting it.
 
     `train_time_s` excludes the learning-curve evaluations, so `steps_per_second` is the
     training throughput; `wall_time_s` is everything (set-up, training, evaluations, saving).
+    `train_cpu_time_s` is the training process's CPU time over the same span (all its threads):
+    on a shared machine, train_steps / train_cpu_time_s is the throughput that other jobs
+    disturb far less than the wall-clock one.
     """
-    return {
+    out = {
         **evaluation,
         "train_steps": float(train_steps),
         "train_time_s": train_time_s,
@@ -179,3 +197,6 @@ def trial_metrics(
         "wall_time_s": wall_time_s,
         "steps_per_second": train_steps / train_time_s if train_time_s > 0 else 0.0,
     }
+    if train_cpu_time_s is not None:
+        out["train_cpu_time_s"] = train_cpu_time_s
+    return out

@@ -2,11 +2,13 @@
 
 The training thread never does I/O: a companion thread heartbeats the lease, posts the learning
 curve, and raises flags that the training hooks read (the server said stop, the lease was lost,
-the process was asked to shut down).
+the process was asked to shut down). A finished result goes to local disk first (the outbox) and
+is posted from there, so a server that is down or restarting never loses it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import queue
 import random
@@ -22,7 +24,16 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from autorl.client import Client, Conflict, NotFound, ServerUnavailable
+from autorl.client import (
+    APIError,
+    Client,
+    Conflict,
+    Invalid,
+    NotFound,
+    ServerError,
+    ServerUnavailable,
+    Unauthorized,
+)
 from autorl.client.models import Lease, Study, Trial, Work
 
 from .outbox import Outbox, Result, default_outbox_dir
@@ -31,9 +42,16 @@ from .tasks import Diverged, InvalidConfig
 
 log = logging.getLogger("autorl.worker")
 
+# The server may be down or restarting: the worker's own loops wait and try again.
+TRANSIENT = (ServerUnavailable, ServerError)
+
 
 class Interrupted(Exception):
     """Raised from the training hooks to abandon a run (shutdown, or the lease was lost)."""
+
+
+class Fatal(Exception):
+    """The server refuses this worker itself (a wrong token, a malformed worker id): exit."""
 
 
 def default_worker_id() -> str:
@@ -50,59 +68,110 @@ class WorkerOptions:
     torch_threads: int | None = 1
     poll_min_s: float = 1.0
     poll_max_s: float = 30.0
+    progress_every_s: float = 30.0
 
 
 class _Follower(threading.Thread):
-    """Heartbeats one trial's lease and posts its measurements, off the training thread."""
+    """Heartbeats one trial's lease and posts its measurements, off the training thread.
 
-    def __init__(self, client: Client, trial: Trial, worker_id: str, shutdown: threading.Event):
+    A measurement that cannot be posted (the server is down) is kept and posted again with the
+    next attempt; when training ends, the pending ones are posted before the trial completes.
+    """
+
+    def __init__(
+        self,
+        client: Client,
+        trial: Trial,
+        worker_id: str,
+        shutdown: threading.Event,
+        *,
+        total_steps: int | None = None,
+        progress_every_s: float = 30.0,
+    ):
         super().__init__(name=f"follow-trial-{trial.id}", daemon=True)
         self.client, self.trial, self.worker_id = client, trial, worker_id
         self.shutdown = shutdown
         self.measurements: queue.Queue[tuple[int, dict[str, float]]] = queue.Queue()
         self.done = threading.Event()
         self.should_stop = threading.Event()  # the server asked the trial to stop
-        self.lost = threading.Event()  # the lease passed to another worker
-        self.steps = 0
+        self.lost = threading.Event()  # the lease passed to another worker (or the trial went)
+        self.steps = 0  # written by the training thread (on_step), read here
+        self.total_steps = total_steps
+        self.progress_every_s = progress_every_s
         self.interval = _heartbeat_interval(trial.lease_expires_at)
+        self._pending: list[tuple[int, dict[str, float]]] = []
+        self._failing = False
 
     def run(self) -> None:
-        last_beat, last_log, last_steps = time.monotonic(), time.monotonic(), 0
-        while not self.done.is_set() and not self.lost.is_set():
-            try:
-                step, metrics = self.measurements.get(timeout=0.5)
-                self._post(
-                    self.client.add_measurement, self.trial.id, self.worker_id, step, metrics
-                )
-                last_beat = time.monotonic()
-                log.info("trial %d: step %d %s", self.trial.id, step, _fmt(metrics))
-            except queue.Empty:
-                pass
+        last_log, last_steps = time.monotonic(), 0
+        next_beat = last_log + self.interval
+        while not self.lost.is_set():
+            finishing = self.done.is_set()
+            with contextlib.suppress(queue.Empty):
+                self._pending.append(self.measurements.get(timeout=0 if finishing else 0.5))
+            ok = True
+            if self._pending or time.monotonic() >= next_beat:
+                ok = self._post_pending() if self._pending else self._heartbeat()
+                # A failed post is tried again soon (well within the lease), not an interval on.
+                next_beat = time.monotonic() + (self.interval if ok else min(self.interval, 2.0))
+            if finishing and self.measurements.empty() and (not self._pending or not ok):
+                break  # all posted, or the server is away: the trial completes without them
             now = time.monotonic()
-            if now - last_beat >= self.interval:
-                self._post(self.client.heartbeat, self.trial.id, self.worker_id)
-                last_beat = now
-            if now - last_log >= 30:
+            if not finishing and now - last_log >= self.progress_every_s:
                 rate = (self.steps - last_steps) / (now - last_log)
-                log.info("trial %d: step %d, %.0f steps/s", self.trial.id, self.steps, rate)
+                log.info("trial %d: %s", self.trial.id, self._progress(rate))
                 last_log, last_steps = now, self.steps
 
-    def _post(self, call: Callable[..., Lease], *args: Any) -> None:
+    def _progress(self, rate: float) -> str:
+        if not self.total_steps:
+            return f"step {self.steps}, {rate:.0f} steps/s"
+        left = max(self.total_steps - self.steps, 0) / rate if rate > 0 else float("inf")
+        return (
+            f"step {self.steps}/{self.total_steps} ({self.steps / self.total_steps:.0%}), "
+            f"{rate:.0f} steps/s, about {_fmt_duration(left)} left"
+        )
+
+    def _post_pending(self) -> bool:
+        while self._pending and not self.lost.is_set():
+            step, metrics = self._pending[0]
+            if not self._post(
+                self.client.add_measurement, self.trial.id, self.worker_id, step, metrics
+            ):
+                return False
+            self._pending.pop(0)
+            log.info("trial %d: step %d %s", self.trial.id, step, _fmt(metrics))
+        return True
+
+    def _heartbeat(self) -> bool:
+        return self._post(self.client.heartbeat, self.trial.id, self.worker_id)
+
+    def _post(self, call: Callable[..., Lease], *args: Any) -> bool:
+        """One call that renews the lease; True if the server took it. Never raises: this thread
+        must go on heartbeating whatever one call met."""
         try:
             lease = call(*args)
-        except Conflict as exc:
-            log.warning("trial %d: %s", self.trial.id, exc)
+        except (Conflict, NotFound) as exc:
+            log.warning("trial %d: %s; abandoning it", self.trial.id, exc)
             self.lost.set()
-            return
-        except (ServerUnavailable, NotFound) as exc:
-            log.warning(
-                "trial %d: cannot reach the server (%s); training goes on", self.trial.id, exc
-            )
-            return
+            return False
+        except TRANSIENT as exc:
+            if not self._failing:  # once per outage, not every few seconds
+                log.warning(
+                    "trial %d: cannot reach the server (%s); training goes on", self.trial.id, exc
+                )
+            self._failing = True
+            return False
+        except Exception:
+            log.exception("trial %d: posting to the server failed; training goes on", self.trial.id)
+            return False
+        if self._failing:
+            log.info("trial %d: the server is back", self.trial.id)
+            self._failing = False
         if lease.should_stop and not self.should_stop.is_set():
             log.info("trial %d: the server asked to stop", self.trial.id)
             self.should_stop.set()
         self.interval = _heartbeat_interval(lease.lease_expires_at)
+        return True
 
     # --- the training hooks (called on the training thread: flags only, no I/O) ---------------
 
@@ -117,6 +186,8 @@ class _Follower(threading.Thread):
 
 
 def _heartbeat_interval(expires: datetime | None) -> float:
+    """A quarter of what is left of the lease (three more tries before it runs out), at most
+    30 s, so a worker clock somewhat behind the server's still beats in time."""
     if expires is None:
         return 10.0
     remaining = (expires - datetime.now(timezone.utc)).total_seconds()
@@ -126,6 +197,16 @@ def _heartbeat_interval(expires: datetime | None) -> float:
 def _fmt(metrics: dict[str, float]) -> str:
     keys = [k for k in ("fitness", "task_objective_mean", "standard_return_mean") if k in metrics]
     return " ".join(f"{k}={metrics[k]:.4g}" for k in keys)
+
+
+def _fmt_duration(seconds: float) -> str:
+    if seconds == float("inf"):
+        return "?"
+    if seconds < 90:
+        return f"{seconds:.0f}s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f}min"
+    return f"{seconds / 3600:.1f}h"
 
 
 class Worker:
@@ -147,18 +228,40 @@ class Worker:
         signal.signal(signal.SIGINT, handler)
 
     def run(self) -> int:
-        log.info("worker %s polling %s", self.opts.worker_id, self.client.url)
+        """Returns the exit status: 0, or 2 when the server refuses this worker (Fatal)."""
+        log.info(
+            "worker %s polling %s (device %s, outbox %s)",
+            self.opts.worker_id,
+            self.client.url,
+            self.opts.device,
+            self.outbox.dir,
+        )
+        try:
+            self._loop()
+        except Fatal as exc:
+            log.error("%s", exc)
+            return 2
+        finally:
+            self._drain_outbox()
+        return 0
+
+    def _loop(self) -> None:
         idle = 0
         while not self.shutdown.is_set():
             if self.opts.max_trials is not None and self.trials_done >= self.opts.max_trials:
+                log.info("%d trials done: exiting", self.trials_done)
                 break
             try:
                 self.outbox.deliver(self.client)
                 work = self.client.work(self.opts.worker_id, [EXECUTOR])
-            except ServerUnavailable as exc:
-                log.warning("server unavailable (%s)", exc)
+            except TRANSIENT as exc:
+                log.warning("server unavailable (%s); trying again", exc)
                 work = None
-                idle = max(idle, 1)
+            except (Unauthorized, Invalid) as exc:
+                raise Fatal(f"the server refuses this worker: {exc}") from exc
+            except APIError as exc:  # e.g. a proxy in front of a restarting server
+                log.warning("the server answered %s; trying again", exc)
+                work = None
             if work is None:
                 if self.opts.exit_when_idle and self._finished():
                     log.info("no work left: exiting")
@@ -168,11 +271,10 @@ class Worker:
                 continue
             idle = 0
             self.run_trial(work)
-        self._drain_outbox()
-        return 0
 
     def run_trial(self, work: Work) -> None:
         trial, study = work.trial, work.study
+        total = study.config.get("train_steps")
         log.info(
             "trial %d (study %r #%d, attempt %d): %s",
             trial.id,
@@ -181,29 +283,40 @@ class Worker:
             trial.attempt,
             trial.parameters,
         )
-        follower = _Follower(self.client, trial, self.opts.worker_id, self.shutdown)
+        follower = _Follower(
+            self.client,
+            trial,
+            self.opts.worker_id,
+            self.shutdown,
+            total_steps=total if isinstance(total, int) else None,
+            progress_every_s=self.opts.progress_every_s,
+        )
         follower.start()
-        result, artifact = None, None
+        interrupted: Interrupted | None = None
         try:
             result, artifact = self._train(trial, study, follower)
+            if not follower.lost.is_set():
+                # On disk first, before anything else can go wrong: the server may be down.
+                self.outbox.put(result, artifact)
         except Interrupted as exc:
-            if follower.lost.is_set():
-                log.warning("trial %d abandoned: its lease was lost", trial.id)
-            else:
-                log.info("trial %d interrupted (%s): giving it back", trial.id, exc)
-                self._release(trial)
+            interrupted = exc
         finally:
-            follower.done.set()
+            follower.done.set()  # it posts the learning curve's last points, then ends
             follower.join(timeout=10)
-        if result is not None and not follower.lost.is_set():
-            self.outbox.put(result, artifact)  # on disk first: the server may be down right now
-            try:
-                self.outbox.deliver(self.client)
-            except ServerUnavailable as exc:
-                log.warning(
-                    "result of trial %d kept on disk until the server is back (%s)", trial.id, exc
-                )
-            self.trials_done += 1
+        if follower.lost.is_set():
+            log.warning("trial %d abandoned: its lease was lost", trial.id)
+            return
+        if interrupted is not None:
+            log.info("trial %d interrupted (%s): giving it back", trial.id, interrupted)
+            self._release(trial)
+            return
+        try:
+            self.outbox.deliver(self.client)
+        except TRANSIENT as exc:
+            log.warning(
+                "result of trial %d kept on disk until the server is back (%s)", trial.id, exc
+            )
+        self.trials_done += 1
 
     def _train(
         self, trial: Trial, study: Study, follower: _Follower
@@ -226,16 +339,25 @@ class Worker:
         except Diverged as exc:
             log.warning("trial %d diverged: %s", trial.id, exc)
             return Result(trial.id, wid, infeasible_reason=f"diverged: {exc}"), None
+        except Interrupted:
+            raise
+        except Exception:
+            # Not the trial's fault as far as we know (a bug, out of memory, a broken install):
+            # the lease is left to expire, so the server retries the trial elsewhere and fails it
+            # after its max attempts; this worker stops rather than eat more trials.
+            log.exception("trial %d: unexpected error; the worker stops", trial.id)
+            raise
         metrics = dict(out.metrics)
         if out.stopped_early:
             metrics["stopped_early"] = 1.0
         log.info(
-            "trial %d done: fitness=%.4g in %d steps (%.0f steps/s, %.0fs)",
+            "trial %d done: fitness=%.4g in %d steps (%.0f steps/s, %.0fs)%s",
             trial.id,
             metrics.get("fitness", float("nan")),
             int(metrics.get("train_steps", 0)),
             metrics.get("steps_per_second", 0.0),
             metrics.get("wall_time_s", 0.0),
+            " (stopped early)" if out.stopped_early else "",
         )
         return Result(trial.id, wid, metrics=metrics), out.artifact
 
@@ -244,23 +366,29 @@ class Worker:
         it (one whose trials are all leased may still hand one back, so it keeps the worker)."""
         if self.outbox.pending():
             return False
+        offset = 0
         try:
-            page = self.client.list_studies(limit=1000)
-        except ServerUnavailable:
+            while True:
+                page = self.client.list_studies(offset=offset, limit=1000)
+                if any(s.state == "running" and s.executor == EXECUTOR for s in page.studies):
+                    return False
+                offset += len(page.studies)
+                if not page.studies or offset >= page.total:
+                    return True
+        except (ServerUnavailable, APIError):
             return False
-        return not any(s.state == "running" and s.executor == EXECUTOR for s in page.studies)
 
     def _release(self, trial: Trial) -> None:
         try:
             self.client.release(trial.id, self.opts.worker_id)
-        except (ServerUnavailable, Conflict, NotFound) as exc:
+        except (ServerUnavailable, APIError) as exc:
             log.warning("could not give trial %d back (%s); its lease will expire", trial.id, exc)
 
     def _drain_outbox(self) -> None:
         if self.outbox.pending():
-            try:
+            with contextlib.suppress(ServerUnavailable, APIError):
                 self.outbox.deliver(self.client)
-            except ServerUnavailable:
+            if self.outbox.pending():
                 log.warning(
                     "%d results stay in %s for the next worker",
                     len(self.outbox.pending()),

@@ -37,6 +37,9 @@ CONFIG_KEYS = frozenset(
         "curve_episodes",
         "seed",
         "hyperparameters",
+        # A tag `autorl run` puts on its studies ({"name", "arm"}) so reports find the arms;
+        # training ignores it.
+        "experiment",
     }
 )
 

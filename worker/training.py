@@ -44,6 +44,10 @@ class TrainingHooks(Protocol):
 
     `on_step` is called after every environment step (every vectorized step for PPO, so
     num_timesteps grows by n_envs): it must be cheap, no I/O (read a flag another thread sets).
+    It is also called between the episodes of every evaluation (the learning-curve points and
+    the final one), where its answer is ignored (a stop asked for then lets the evaluation
+    finish): to abandon a run at once, e.g. on shutdown, raise from it; the exception leaves
+    train() within one evaluation episode.
     """
 
     def on_step(self, num_timesteps: int) -> bool:
@@ -120,6 +124,7 @@ class _HooksCallback(BaseCallback):
         self._next_eval = eval_interval if eval_interval else math.inf
         self.curve: list[tuple[int, dict[str, float]]] = []
         self.eval_time_s = 0.0
+        self.eval_cpu_s = 0.0
         self.stopped = False
 
     def _on_step(self) -> bool:
@@ -135,9 +140,10 @@ class _HooksCallback(BaseCallback):
         assert self._interval
         while self._next_eval <= n:
             self._next_eval += self._interval
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         metrics = self._evaluate_now()
         self.eval_time_s += time.perf_counter() - t0
+        self.eval_cpu_s += time.process_time() - c0
         self.curve.append((n, metrics))
         self._hooks.on_evaluation(n, metrics)
 
@@ -301,14 +307,26 @@ def train(
     eval_env = gym.make(task.env_id)
     first_eval_seed = eval_seed(cfg.seed)
 
-    def evaluate_now(episodes: int) -> dict[str, float]:
-        return evaluate(policy, cfg, episodes=episodes, seed=first_eval_seed, env=eval_env)
+    follow: TrainingHooks = hooks or _NoHooks()
 
-    callback = _HooksCallback(
-        hooks or _NoHooks(), lambda: evaluate_now(cfg.curve_episodes), cfg.eval_interval
-    )
+    def between_episodes() -> None:
+        follow.on_step(model.num_timesteps)  # may raise (shutdown); a stop waits for the end
+
+    def evaluate_now(episodes: int) -> dict[str, float]:
+        return evaluate(
+            policy,
+            cfg,
+            episodes=episodes,
+            seed=first_eval_seed,
+            env=eval_env,
+            before_episode=between_episodes,
+        )
+
+    callback = _HooksCallback(follow, lambda: evaluate_now(cfg.curve_episodes), cfg.eval_interval)
     try:
-        t0 = time.perf_counter()
+        # process_time: the CPU time of the whole process (all threads, e.g. the worker's
+        # heartbeat thread too), so a loaded machine's lost wall time shows apart from overhead.
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             model.learn(total_timesteps=cfg.train_steps, callback=callback, progress_bar=False)
         except ValueError as e:
@@ -319,6 +337,7 @@ def train(
             first_line = str(e).splitlines()[0] if str(e) else repr(e)
             raise Diverged(f"the policy's action distribution became invalid: {first_line}") from e
         train_time_s = time.perf_counter() - t0 - callback.eval_time_s
+        train_cpu_time_s = time.process_time() - c0 - callback.eval_cpu_s
         check_parameters_finite(model)
         meta["num_timesteps"] = int(model.num_timesteps)
         t0 = time.perf_counter()
@@ -332,6 +351,7 @@ def train(
         final,
         train_steps=model.num_timesteps,
         train_time_s=train_time_s,
+        train_cpu_time_s=train_cpu_time_s,
         eval_time_s=eval_time_s + callback.eval_time_s,
         wall_time_s=time.perf_counter() - t_start,
     )
