@@ -13,6 +13,7 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import APIRouter, Depends, FastAPI
+from threadpoolctl import threadpool_limits
 
 from . import __version__
 from .api import errors
@@ -30,6 +31,9 @@ API_PREFIX = "/api/v1"
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
+    # The GP's small linear algebra is fastest on one BLAS thread (measured: p50 8.5 ms against
+    # 66 ms with two at 100 trials, bench/suggest.py); requests run in parallel threads anyway.
+    threadpool_limits(limits=1)
     db = Database(settings.database_url)
     # Fail at start, not on the first request, when the schema is outdated.
     ensure_schema(db, auto_upgrade=settings.auto_upgrade)
