@@ -37,37 +37,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 from autorl.client import Client  # noqa: E402
 from autorl.worker.studies import build_study_spec, trial_seed  # noqa: E402
+from autorl.worker.training import SB3_KEYS  # noqa: E402
 from helpers import server_process  # noqa: E402
 
 LEASE_S = 20.0
-SAC_KEYS = (
-    "learning_rate",
-    "learning_starts",
-    "batch_size",
-    "buffer_size",
-    "tau",
-    "gamma",
-    "train_freq",
-    "gradient_steps",
-    "ent_coef",
-)
-PPO_KEYS = (
-    "learning_rate",
-    "n_steps",
-    "batch_size",
-    "n_epochs",
-    "gamma",
-    "gae_lambda",
-    "clip_range",
-    "ent_coef",
-    "vf_coef",
-    "max_grad_norm",
-    "target_kl",
-)
 
 # What signature() reads off a model besides the common attributes.
-SAC_SIGNATURE = (*SAC_KEYS, "target_entropy", "target_update_interval")
-PPO_SIGNATURE = (*PPO_KEYS, "clip_range_vf", "normalize_advantage")
+SAC_SIGNATURE = (*SB3_KEYS["sac"], "buffer_size", "target_entropy", "target_update_interval")
+PPO_SIGNATURE = (*SB3_KEYS["ppo"], "clip_range_vf", "normalize_advantage")
 
 # --- bare SB3 (run in a child process: `bench/worker.py --bare-child JSON`) --------------------
 
@@ -106,7 +83,7 @@ def bare_child(spec: dict[str, Any]) -> dict[str, Any]:
     import gymnasium as gym
     import torch
     from autorl.worker.studies import validate_config
-    from autorl.worker.training import effective_hyperparameters
+    from autorl.worker.training import effective_hyperparameters, sb3_kwargs
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
@@ -116,17 +93,10 @@ def bare_child(spec: dict[str, Any]) -> dict[str, Any]:
     task, steps = cfg.task, cfg.train_steps
     venv: Any = DummyVecEnv([lambda: gym.make(task)] * hp.get("n_envs", 1))
     normalizer = None
-    common = {"policy_kwargs": {"net_arch": list(hp["net_arch"])}, "seed": spec["seed"]}
-    model: Any
-    if cfg.algorithm == "sac":
-        kw = {**{k: hp[k] for k in SAC_KEYS}, "buffer_size": min(hp["buffer_size"], steps)}
-        model = SAC("MlpPolicy", venv, **kw, **common, device="cpu")
-    else:
-        if hp["normalize"]:
-            venv = normalizer = VecNormalize(
-                venv, norm_obs=True, norm_reward=True, gamma=hp["gamma"]
-            )
-        model = PPO("MlpPolicy", venv, **{k: hp[k] for k in PPO_KEYS}, **common, device="cpu")
+    if cfg.algorithm == "ppo" and hp["normalize"]:
+        venv = normalizer = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=hp["gamma"])
+    cls = SAC if cfg.algorithm == "sac" else PPO
+    model: Any = cls("MlpPolicy", venv, seed=spec["seed"], device="cpu", **sb3_kwargs(cfg, hp))
     t0, c0 = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=steps)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0

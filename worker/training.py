@@ -188,48 +188,49 @@ def _make_vec_env(task: Task, weights: Mapping[str, float], n_envs: int) -> VecE
     return _CheckFinite(DummyVecEnv([factory] * n_envs))
 
 
-def _sac(cfg: StudyConfig, hp: dict[str, Any], venv: VecEnv, seed: int, device: str) -> SAC:
-    return SAC(
-        "MlpPolicy",
-        venv,
-        learning_rate=hp["learning_rate"],
+# The hyperparameters each SB3 constructor takes straight from `effective_hyperparameters`.
+SB3_KEYS: dict[str, tuple[str, ...]] = {
+    "sac": (
+        "learning_rate",
+        "learning_starts",
+        "batch_size",
+        "tau",
+        "gamma",
+        "train_freq",
+        "gradient_steps",
+        "ent_coef",
+    ),
+    "ppo": (
+        "learning_rate",
+        "n_steps",
+        "batch_size",
+        "n_epochs",
+        "gamma",
+        "gae_lambda",
+        "clip_range",
+        "ent_coef",
+        "vf_coef",
+        "max_grad_norm",
+        "target_kl",
+    ),
+}
+
+
+def sb3_kwargs(cfg: StudyConfig, hp: Mapping[str, Any]) -> dict[str, Any]:
+    """The SB3 constructor's keyword arguments for these hyperparameters (bench/worker.py builds
+    its bare-SB3 baseline from the same)."""
+    kwargs = {k: hp[k] for k in SB3_KEYS[cfg.algorithm]}
+    kwargs["policy_kwargs"] = {"net_arch": list(hp["net_arch"])}
+    if cfg.algorithm == "sac":
         # The buffer never holds more than the run's steps; a smaller one is the same run with
         # less memory (Humanoid's 1M x 348 observations would be 2.8 GB).
-        buffer_size=min(hp["buffer_size"], cfg.train_steps),
-        learning_starts=hp["learning_starts"],
-        batch_size=hp["batch_size"],
-        tau=hp["tau"],
-        gamma=hp["gamma"],
-        train_freq=hp["train_freq"],
-        gradient_steps=hp["gradient_steps"],
-        ent_coef=hp["ent_coef"],
-        policy_kwargs={"net_arch": list(hp["net_arch"])},
-        seed=seed,
-        device=device,
-        verbose=0,
-    )
+        kwargs["buffer_size"] = min(hp["buffer_size"], cfg.train_steps)
+    return kwargs
 
 
-def _ppo(cfg: StudyConfig, hp: dict[str, Any], venv: VecEnv, seed: int, device: str) -> PPO:
-    return PPO(
-        "MlpPolicy",
-        venv,
-        learning_rate=hp["learning_rate"],
-        n_steps=hp["n_steps"],
-        batch_size=hp["batch_size"],
-        n_epochs=hp["n_epochs"],
-        gamma=hp["gamma"],
-        gae_lambda=hp["gae_lambda"],
-        clip_range=hp["clip_range"],
-        ent_coef=hp["ent_coef"],
-        vf_coef=hp["vf_coef"],
-        max_grad_norm=hp["max_grad_norm"],
-        target_kl=hp["target_kl"],
-        policy_kwargs={"net_arch": list(hp["net_arch"])},
-        seed=seed,
-        device=device,
-        verbose=0,
-    )
+def _build(cfg: StudyConfig, hp: dict[str, Any], venv: VecEnv, seed: int, device: str) -> Any:
+    cls = SAC if cfg.algorithm == "sac" else PPO
+    return cls("MlpPolicy", venv, seed=seed, device=device, verbose=0, **sb3_kwargs(cfg, hp))
 
 
 def effective_hyperparameters(cfg: StudyConfig, parameters: Mapping[str, Any]) -> dict[str, Any]:
@@ -286,8 +287,7 @@ def train(
     if cfg.algorithm == "ppo" and hp["normalize"]:
         normalizer = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=hp["gamma"])
         venv = normalizer
-    build = _sac if cfg.algorithm == "sac" else _ppo
-    model = build(cfg, hp, venv, seed, device)
+    model = _build(cfg, hp, venv, seed, device)
     meta = {
         "task": task.env_id,
         "algorithm": cfg.algorithm,
