@@ -24,7 +24,7 @@ from datetime import datetime, timedelta
 from typing import Any
 
 from autorl.client import models as wire
-from sqlalchemy import delete, func, select
+from sqlalchemy import delete, func, select, update
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.exc import IntegrityError
@@ -232,6 +232,7 @@ class Store:
                     )
         with self.db.transaction(write=True) as s:
             self._touch_worker(s, worker_id, None)
+            self._sweep_stopped(s)
         return None
 
     def heartbeat(self, trial_id: int, worker_id: str) -> wire.Lease:
@@ -476,6 +477,22 @@ class Store:
                 t.state = QUEUED  # worker_id stays: that worker may still complete it
         if expired:
             self._maybe_finish_study(s, study)
+
+    def _sweep_stopped(self, s: Session) -> None:
+        """Stop the expired trials of stopped studies: no lease path visits those studies, so a
+        dead worker's trial would otherwise stay active there forever. Done when a worker finds
+        no work, which is when the service has time for it."""
+        stopped = select(Study.id).where(Study.state == StudyState.STOPPED.value)
+        now = self.clock()
+        s.execute(
+            update(Trial)
+            .where(
+                Trial.state == ACTIVE,
+                Trial.lease_expires_at < now,
+                Trial.study_id.in_(stopped.scalar_subquery()),
+            )
+            .values(state=TrialState.STOPPED.value, lease_expires_at=None, completed_at=now)
+        )
 
     def _lease_locked(
         self, s: Session, study: Study, worker_id: str, count: int, suggest: SuggestFn

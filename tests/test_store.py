@@ -218,6 +218,18 @@ def test_stop_study(store: Store) -> None:
     assert store.get_trial(t.id).state == "completed"
 
 
+def test_a_dead_workers_trial_in_a_stopped_study_stops(store: Store, clock: Clock) -> None:
+    s = store.create_study(spec(executor="autorl-worker"))
+    (t,) = store.lease(s.id, "dead", 1, SUGGEST)
+    store.stop_study(s.id)
+    assert store.lease_any("idle", ["autorl-worker"], SUGGEST) is None
+    assert store.get_trial(t.id).state == "active"  # its lease has not expired yet
+    clock.advance(61)
+    assert store.lease_any("idle", ["autorl-worker"], SUGGEST) is None
+    assert store.get_trial(t.id).state == "stopped"
+    assert store.get_study(s.id).counts == {"stopped": 1}
+
+
 def test_study_completes_when_all_trials_finish(store: Store) -> None:
     s = store.create_study(spec(max_trials=2))
     a, b = store.lease(s.id, "w1", 2, SUGGEST)
