@@ -242,7 +242,7 @@ def run_local(experiment: Experiment, opts: RunOptions, console: Console) -> int
                     pool=pool,
                     server=server,
                 )
-                pool.stop()
+                pool.stop()  # before the report: the workers are done
             _finish(client, experiment, opts, console)
         return 0
     except KeyboardInterrupt:
@@ -250,10 +250,8 @@ def run_local(experiment: Experiment, opts: RunOptions, console: Console) -> int
             console,
             "\nstopping: the workers give their trials back; run the same command to resume",
         )
-        if pool is not None:
-            pool.stop()
         return 130
-    finally:
+    finally:  # WorkerPool.stop is idempotent
         if pool is not None:
             pool.stop()
         server.stop()
