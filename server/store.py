@@ -135,8 +135,9 @@ class Store:
         with self.db.transaction(write=False) as s:
             total = s.scalar(select(func.count(Study.id))) or 0
             rows = s.scalars(select(Study).order_by(Study.id).offset(offset).limit(limit)).all()
+            counts = self._counts(s, None)
             return wire.StudyPage(
-                studies=[self._study_out(s, r) for r in rows],
+                studies=[self._study_out(s, r, counts) for r in rows],
                 total=total,
                 offset=offset,
                 limit=limit,
@@ -630,8 +631,13 @@ class Store:
         stop = study.state != StudyState.RUNNING.value or trial.state != ACTIVE
         return wire.Lease(should_stop=stop, lease_expires_at=trial.lease_expires_at)
 
-    def _study_out(self, s: Session, study: Study) -> wire.Study:
+    def _study_out(
+        self, s: Session, study: Study, counts: dict[int, dict[str, int]] | None = None
+    ) -> wire.Study:
+        """`counts` (all studies' counts by state, from one query) saves a query per study."""
         best = self._best_trial(s, study)
+        if counts is None:
+            counts = self._counts(s, study.id)
         return wire.Study(
             id=study.id,
             name=study.name,
@@ -645,7 +651,7 @@ class Store:
             seed=study.seed,
             config=study.config,
             executor=study.executor,
-            counts=self._counts(s, study.id).get(study.id, {}),
+            counts=counts.get(study.id, {}),
             best_trial=None if best is None else self._trial_out(s, best),
             created_at=study.created_at,
         )
