@@ -258,12 +258,12 @@ def client_for(args: argparse.Namespace) -> Iterator[Any]:
 
 def best_cmd(args: argparse.Namespace) -> int:
     from autorl.client import NotFound
-    from autorl.experiments.artifacts import resolve_study, save_best
+    from autorl.experiments.artifacts import save_best
     from autorl.experiments.report import find_experiment
 
     with client_for(args) as c:
         try:
-            targets = [(resolve_study(c, args.study), args.out)]
+            targets = [(c.lookup_study(args.study), args.out)]
         except NotFound:
             name, _ = find_experiment(c, args.study)
             targets = []

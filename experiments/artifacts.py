@@ -14,14 +14,10 @@ from typing import Any
 from autorl.client import Client, NotFound
 from autorl.client.models import Study, Trial
 
-__all__ = ["reevaluate", "resolve_study", "resolve_trial", "save_best", "save_trial"]
+__all__ = ["reevaluate", "resolve_trial", "save_best", "save_trial"]
 
 # What `evaluate` compares between the recorded and the new evaluation.
 COMPARED = ("fitness", "task_objective_mean", "standard_return_mean", "episode_length_mean")
-
-
-def resolve_study(client: Client, ref: str) -> Study:
-    return client.lookup_study(ref)
 
 
 def best_trial(client: Client, study: Study) -> Trial:
@@ -34,7 +30,7 @@ def resolve_trial(client: Client, ref: str) -> Trial:
     """A trial id, or a study (id prefixed `study:`, or name): its best trial."""
     if ref.isdigit():
         return client.get_trial(int(ref))
-    return best_trial(client, resolve_study(client, ref.removeprefix("study:")))
+    return best_trial(client, client.lookup_study(ref.removeprefix("study:")))
 
 
 def download_policy(client: Client, trial: Trial) -> bytes:
