@@ -109,7 +109,10 @@ class Trial(Base):
     parameters: Mapped[dict[str, Any]]
     is_seed: Mapped[bool] = mapped_column(Boolean, default=False)
     worker_id: Mapped[str | None] = mapped_column(String(200))
+    # Leases handed out (releases included); the compare-and-set transitions check it.
     attempt: Mapped[int] = mapped_column(Integer, default=0)
+    # Leases that expired: what fails a trial (a release on SIGTERM is no failed attempt).
+    expirations: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
     lease_expires_at: Mapped[datetime | None]
     metrics: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     # The objective metric, copied out of `metrics` so that "best trial" is an indexed query.

@@ -24,12 +24,13 @@ from datetime import datetime, timedelta
 from typing import Any
 
 from autorl.client import models as wire
-from sqlalchemy import delete, func, select, update
+from sqlalchemy import delete, func, select
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from . import transitions
 from .db import Database
 from .designers.base import Observation
 from .designers.space import (
@@ -149,11 +150,7 @@ class Store:
             study = self._study(s, study_id, lock=True)
             if study.state == StudyState.RUNNING.value:
                 study.state = StudyState.STOPPED.value
-                for t in s.scalars(
-                    select(Trial).where(Trial.study_id == study.id, Trial.state == QUEUED)
-                ):
-                    t.state = TrialState.STOPPED.value
-                    t.completed_at = self.clock()
+                transitions.stop_queued(s, study.id, self.clock())
             return self._study_out(s, study)
 
     # --- trials -------------------------------------------------------------------------------
@@ -249,15 +246,18 @@ class Store:
         """Record a point of the learning curve (a repeat of the same step replaces it)."""
         with self.db.transaction(write=True) as s:
             trial, study = self._held_trial(s, trial_id, worker_id)
-            existing = s.scalar(
-                select(Measurement).where(
-                    Measurement.trial_id == trial.id, Measurement.step == step
+            # After the trial's compare-and-set, which holds its row until commit: a curve point
+            # is only ever written for the attempt that holds the lease.
+            insert = pg_insert if self.db.backend == "postgresql" else sqlite_insert
+            stmt = insert(Measurement).values(
+                trial_id=trial.id, step=step, metrics=metrics, created_at=self.clock()
+            )
+            s.execute(
+                stmt.on_conflict_do_update(
+                    index_elements=[Measurement.trial_id, Measurement.step],
+                    set_={"metrics": stmt.excluded.metrics, "created_at": stmt.excluded.created_at},
                 )
             )
-            if existing is None:
-                s.add(Measurement(trial_id=trial.id, step=step, metrics=metrics))
-            else:
-                existing.metrics = metrics
             self._touch_worker(s, worker_id, trial.id)
             return self._lease_out(trial, study)
 
@@ -282,18 +282,22 @@ class Store:
                     return self._trial_out(s, trial, measurements=True)
                 raise ConflictError(f"trial {trial.id} is {trial.state} already")
             self._check_holder(trial, worker_id, allow_requeued=True)
-            if metrics is not None:
-                if study.metric not in metrics:
-                    raise InvalidArgumentError(
-                        f"metrics lack the study's objective {study.metric!r} "
-                        f"(got {sorted(metrics)})"
-                    )
-                trial.state, trial.metrics = TrialState.COMPLETED.value, metrics
-                trial.value = float(metrics[study.metric])
-            else:
-                trial.state, trial.reason = TrialState.INFEASIBLE.value, infeasible_reason
-            trial.worker_id, trial.lease_expires_at = worker_id, None
-            trial.completed_at = self.clock()
+            if metrics is not None and study.metric not in metrics:
+                raise InvalidArgumentError(
+                    f"metrics lack the study's objective {study.metric!r} (got {sorted(metrics)})"
+                )
+            value = None if metrics is None else float(metrics[study.metric])
+            done = transitions.complete(
+                s,
+                transitions.Seen.of(trial),
+                self.clock(),
+                metrics=metrics,
+                value=value,
+                infeasible_reason=infeasible_reason,
+            )
+            if done is None:  # cannot happen while we hold the row lock; refuse rather than guess
+                raise self._lost(s, trial_id, worker_id)
+            trial = done
             self._touch_worker(s, worker_id, None)
             s.flush()
             last = self._is_done(s, study)
@@ -306,12 +310,17 @@ class Store:
     def release(self, trial_id: int, worker_id: str) -> wire.Trial:
         """Give a held trial back to the queue now (a worker shutting down)."""
         with self.db.transaction(write=True) as s:
-            trial, study = self._held_trial(s, trial_id, worker_id)
-            trial.state, trial.worker_id, trial.lease_expires_at = QUEUED, None, None
-            if study.state != StudyState.RUNNING.value:
-                trial.state, trial.completed_at = TrialState.STOPPED.value, self.clock()
+            trial = self._trial(s, trial_id, lock=True)
+            study = self._study(s, trial.study_id)
+            self._check_holder(trial, worker_id, allow_requeued=False)
+            running = study.state == StudyState.RUNNING.value
+            released = transitions.release(
+                s, transitions.Seen.of(trial), self.clock(), running=running
+            )
+            if released is None:
+                raise self._lost(s, trial_id, worker_id)
             self._touch_worker(s, worker_id, None)
-            return self._trial_out(s, trial)
+            return self._trial_out(s, released)
 
     # --- artifacts ----------------------------------------------------------------------------
 
@@ -401,11 +410,26 @@ class Store:
         return trial
 
     def _held_trial(self, s: Session, trial_id: int, worker_id: str) -> tuple[Trial, Study]:
+        """The trial this worker holds, its lease extended (heartbeats and measurements)."""
         trial = self._trial(s, trial_id, lock=True)
         study = self._study(s, trial.study_id)
         self._check_holder(trial, worker_id, allow_requeued=False)
-        trial.lease_expires_at = self.clock() + self.lease_duration
-        return trial, study
+        extended = transitions.extend(
+            s, transitions.Seen.of(trial), self.clock() + self.lease_duration
+        )
+        if extended is None:
+            raise self._lost(s, trial_id, worker_id)
+        return extended, study
+
+    def _lost(self, s: Session, trial_id: int, worker_id: str) -> ConflictError:
+        """The error for a compare-and-set that found the row changed under it (SQLite cannot
+        take row locks, and a lock-free read may be stale): says what the trial is now."""
+        trial = self._trial(s, trial_id)
+        try:
+            self._check_holder(trial, worker_id, allow_requeued=False)
+        except ConflictError as exc:
+            return exc
+        return ConflictError(f"trial {trial_id} changed concurrently; retry")
 
     def _check_holder(self, trial: Trial, worker_id: str, *, allow_requeued: bool) -> None:
         """The worker holds the trial: it is active under its name (an expired lease that
@@ -462,20 +486,22 @@ class Store:
         return trial
 
     def _requeue_expired(self, s: Session, study: Study, now: datetime) -> None:
-        expired = s.scalars(
-            select(Trial).where(
+        expired = s.execute(
+            select(Trial.id, Trial.state, Trial.attempt, Trial.worker_id, Trial.expirations).where(
                 Trial.study_id == study.id, Trial.state == ACTIVE, Trial.lease_expires_at < now
             )
         ).all()
-        for t in expired:
-            t.lease_expires_at = None
-            if t.attempt >= self.max_attempts:
-                t.state, t.completed_at = TrialState.FAILED.value, now
-                t.reason = f"lease expired {t.attempt} times (last worker {t.worker_id!r})"
-            elif study.state != StudyState.RUNNING.value:
-                t.state, t.completed_at = TrialState.STOPPED.value, now
-            else:
-                t.state = QUEUED  # worker_id stays: that worker may still complete it
+        running = study.state == StudyState.RUNNING.value
+        for trial_id, state, attempt, worker, expirations in expired:
+            # worker_id stays when requeued: that worker may still complete it.
+            transitions.expire(
+                s,
+                transitions.Seen(trial_id, state, attempt, worker),
+                now,
+                expirations=expirations,
+                max_expirations=self.max_attempts,
+                running=running,
+            )
         if expired:
             self._maybe_finish_study(s, study)
 
@@ -484,16 +510,7 @@ class Store:
         dead worker's trial would otherwise stay active there forever. Done when a worker finds
         no work, which is when the service has time for it."""
         stopped = select(Study.id).where(Study.state == StudyState.STOPPED.value)
-        now = self.clock()
-        s.execute(
-            update(Trial)
-            .where(
-                Trial.state == ACTIVE,
-                Trial.lease_expires_at < now,
-                Trial.study_id.in_(stopped.scalar_subquery()),
-            )
-            .values(state=TrialState.STOPPED.value, lease_expires_at=None, completed_at=now)
-        )
+        transitions.stop_expired(s, stopped.scalar_subquery(), self.clock())
 
     def _lease_locked(
         self, s: Session, study: Study, worker_id: str, count: int, suggest: SuggestFn
@@ -521,12 +538,21 @@ class Store:
         if not chosen:
             # Two last completions that commit together may each see the other still open.
             self._maybe_finish_study(s, study)
+        # The lease clock starts now that the suggestions are made, not when the request came.
+        now = self.clock()
+        leased = []
         for t in chosen:
-            if t.attempt > 0:  # a new attempt starts its learning curve afresh
-                s.execute(delete(Measurement).where(Measurement.trial_id == t.id))
-            t.state, t.worker_id, t.attempt = ACTIVE, worker_id, t.attempt + 1
-            t.lease_expires_at, t.started_at = now + self.lease_duration, now
-        return chosen
+            # A queued trial read above may have been completed since by the worker whose lease
+            # had expired: the compare-and-set then leaves it alone.
+            got = transitions.lease(
+                s, transitions.Seen.of(t), worker_id, now, now + self.lease_duration
+            )
+            if got is None:
+                continue
+            if got.attempt > 1:  # a new attempt starts its learning curve afresh
+                s.execute(delete(Measurement).where(Measurement.trial_id == got.id))
+            leased.append(got)
+        return leased
 
     def _suggest_new(
         self, s: Session, study: Study, count: int, total: int, suggest: SuggestFn

@@ -177,6 +177,38 @@ def test_attempts_exhausted_fails_with_reason(store: Store, clock: Clock) -> Non
     assert store.get_study(s.id).state == "completed"
 
 
+def test_releases_are_not_failed_attempts(store: Store, clock: Clock) -> None:
+    """max_attempts=2 counts expiries only: a worker giving its trial back on SIGTERM (twice
+    here) costs the trial nothing, and the failure reason counts the expiries."""
+    s = store.create_study(spec(parallel_trials=1, max_trials=1))
+    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
+    store.release(t.id, "w1")
+    (t,) = store.lease(s.id, "w2", 1, SUGGEST)
+    store.release(t.id, "w2")
+    (t,) = store.lease(s.id, "w3", 1, SUGGEST)
+    clock.advance(61)
+    (again,) = store.lease(s.id, "w4", 1, SUGGEST)  # one expiry: still in the running
+    assert again.id == t.id and again.attempt == 4
+    clock.advance(61)
+    assert store.lease(s.id, "w5", 1, SUGGEST) == []
+    failed = store.get_trial(t.id)
+    assert failed.state == "failed"
+    assert failed.failure_reason == "lease expired 2 times (last worker 'w4')"
+
+
+def test_lease_clock_starts_after_the_suggestion(store: Store, clock: Clock) -> None:
+    """A suggestion that takes longer than the lease must not hand out an expired lease."""
+
+    def slow(*args: object) -> list[dict]:
+        clock.advance(120)  # twice the lease
+        return SUGGEST(*args)  # type: ignore[arg-type]
+
+    s = store.create_study(spec(parallel_trials=1, max_trials=1))
+    (t,) = store.lease(s.id, "w1", 1, slow)
+    assert t.lease_expires_at == clock.now + timedelta(seconds=60)
+    assert store.heartbeat(t.id, "w1").should_stop is False
+
+
 def test_complete_is_idempotent_and_validated(store: Store) -> None:
     s = store.create_study(spec())
     a, b = store.lease(s.id, "w1", 2, SUGGEST)

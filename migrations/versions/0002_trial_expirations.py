@@ -1,0 +1,28 @@
+"""trials.expirations: leases that expired, counted apart from releases
+
+Revision ID: 0002
+Revises: 0001
+Create Date: 2026-12-14
+"""
+
+from __future__ import annotations
+
+import sqlalchemy as sa
+from alembic import op
+
+revision = "0002"
+down_revision = "0001"
+branch_labels = None
+depends_on = None
+
+
+def upgrade() -> None:
+    with op.batch_alter_table("trials", schema=None) as batch_op:
+        batch_op.add_column(
+            sa.Column("expirations", sa.Integer(), server_default="0", nullable=False)
+        )
+
+
+def downgrade() -> None:
+    with op.batch_alter_table("trials", schema=None) as batch_op:
+        batch_op.drop_column("expirations")

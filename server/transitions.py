@@ -1,0 +1,170 @@
+"""The trial state machine: every change of a trial's state is one compare-and-set UPDATE.
+
+A transition names the state it read (`Seen`: state, attempt and holder) and writes only if the
+row still holds it: `UPDATE trials SET ... WHERE id = :id AND state = :state AND attempt = :attempt
+AND worker_id IS NOT DISTINCT FROM :worker`, with the row count checked. On PostgreSQL (READ
+COMMITTED) an UPDATE that meets a row another transaction is changing waits for it and then
+re-checks its WHERE against the committed row, so the loser of a race writes nothing instead of
+writing a stale row back; on SQLite writers are serialized anyway. No code path assigns a trial's
+state through the ORM, which would write by primary key alone (the race issue 7 measured: a
+requeue undoing a completion that had been answered 200).
+
+    queued --lease--> active --complete--> completed | infeasible
+      ^                 |  \\--release--> queued (study running) | stopped
+      |                 |   \\--extend (heartbeat, measurement)--> active
+      +----expire-------+--expire--> failed (expiries exhausted) | stopped (study stopped)
+    queued --stop--> stopped          queued(expired, same worker) --complete--> completed
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any
+
+from sqlalchemy import ColumnElement, and_, update
+from sqlalchemy.orm import Session
+
+from .models import Trial, TrialState
+
+ACTIVE, QUEUED = TrialState.ACTIVE.value, TrialState.QUEUED.value
+COMPLETED, INFEASIBLE = TrialState.COMPLETED.value, TrialState.INFEASIBLE.value
+FAILED, STOPPED = TrialState.FAILED.value, TrialState.STOPPED.value
+
+
+@dataclass(frozen=True)
+class Seen:
+    """What a transition read of a trial, and requires to hold still when it writes."""
+
+    id: int
+    state: str
+    attempt: int
+    worker_id: str | None
+
+    @classmethod
+    def of(cls, trial: Trial) -> Seen:
+        return cls(trial.id, trial.state, trial.attempt, trial.worker_id)
+
+    def where(self) -> ColumnElement[bool]:
+        holder = (
+            Trial.worker_id.is_(None)
+            if self.worker_id is None
+            else (Trial.worker_id == self.worker_id)
+        )
+        return and_(
+            Trial.id == self.id,
+            Trial.state == self.state,
+            Trial.attempt == self.attempt,
+            holder,
+        )
+
+
+def _write(
+    s: Session, seen: Seen, extra: ColumnElement[bool] | None, **values: Any
+) -> Trial | None:
+    """The one compare-and-set: the updated trial (refreshed in the session), or None when the
+    row no longer holds what `seen` says."""
+    cond = seen.where() if extra is None else and_(seen.where(), extra)
+    stmt = (
+        update(Trial)
+        .where(cond)
+        .values(**values)
+        .returning(Trial)
+        .execution_options(synchronize_session=False, populate_existing=True)
+    )
+    return s.scalars(stmt).one_or_none()
+
+
+def lease(s: Session, seen: Seen, worker_id: str, now: datetime, expires: datetime) -> Trial | None:
+    """queued -> active for `worker_id`, as a new attempt."""
+    assert seen.state == QUEUED
+    return _write(
+        s,
+        seen,
+        None,
+        state=ACTIVE,
+        worker_id=worker_id,
+        attempt=seen.attempt + 1,
+        lease_expires_at=expires,
+        started_at=now,
+    )
+
+
+def extend(s: Session, seen: Seen, expires: datetime) -> Trial | None:
+    """active -> active with a later lease (a heartbeat or a measurement)."""
+    assert seen.state == ACTIVE
+    return _write(s, seen, None, lease_expires_at=expires)
+
+
+def expire(
+    s: Session, seen: Seen, now: datetime, *, expirations: int, max_expirations: int, running: bool
+) -> Trial | None:
+    """An active trial whose lease has passed: back to the queue (its worker may still finish it
+    while nobody has taken it over), or failed once its leases expired `max_expirations` times,
+    or stopped when its study is. Only if the lease has still passed when the row is written: a
+    heartbeat that got in first wins."""
+    assert seen.state == ACTIVE
+    n = expirations + 1
+    if n >= max_expirations:
+        values: dict[str, Any] = {
+            "state": FAILED,
+            "completed_at": now,
+            "reason": f"lease expired {n} times (last worker {seen.worker_id!r})",
+        }
+    elif not running:
+        values = {"state": STOPPED, "completed_at": now}
+    else:
+        values = {"state": QUEUED}
+    return _write(
+        s, seen, Trial.lease_expires_at < now, lease_expires_at=None, expirations=n, **values
+    )
+
+
+def complete(
+    s: Session,
+    seen: Seen,
+    now: datetime,
+    *,
+    metrics: dict[str, float] | None,
+    value: float | None,
+    infeasible_reason: str | None,
+) -> Trial | None:
+    """active (or queued after an expiry, by the same worker) -> completed or infeasible."""
+    assert seen.state in (ACTIVE, QUEUED) and seen.worker_id is not None
+    outcome: dict[str, Any] = (
+        {"state": COMPLETED, "metrics": metrics, "value": value}
+        if metrics is not None
+        else {"state": INFEASIBLE, "reason": infeasible_reason}
+    )
+    return _write(s, seen, None, lease_expires_at=None, completed_at=now, **outcome)
+
+
+def release(s: Session, seen: Seen, now: datetime, *, running: bool) -> Trial | None:
+    """active -> queued (a worker giving its trial back; not a failed attempt), or stopped when
+    the study is."""
+    assert seen.state == ACTIVE
+    values: dict[str, Any] = (
+        {"state": QUEUED} if running else {"state": STOPPED, "completed_at": now}
+    )
+    return _write(s, seen, None, worker_id=None, lease_expires_at=None, **values)
+
+
+def stop_queued(s: Session, study_id: int, now: datetime) -> None:
+    """queued -> stopped for a whole study: a set-wise UPDATE that is conditional on each row's
+    state, so a trial completed meanwhile stays completed."""
+    s.execute(
+        update(Trial)
+        .where(Trial.study_id == study_id, Trial.state == QUEUED)
+        .values(state=STOPPED, completed_at=now)
+        .execution_options(synchronize_session=False)
+    )
+
+
+def stop_expired(s: Session, study_ids: Any, now: datetime) -> None:
+    """active with a passed lease -> stopped, in stopped studies (`study_ids`: a subquery)."""
+    s.execute(
+        update(Trial)
+        .where(Trial.state == ACTIVE, Trial.lease_expires_at < now, Trial.study_id.in_(study_ids))
+        .values(state=STOPPED, lease_expires_at=None, completed_at=now)
+        .execution_options(synchronize_session=False)
+    )
