@@ -38,9 +38,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # Fail at start, not on the first request, when the schema is outdated.
     ensure_schema(db, auto_upgrade=settings.auto_upgrade)
 
+    suggester = Suggester()
+
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        suggester.warm_up()
         yield
+        suggester.close()
         db.dispose()
 
     app = FastAPI(
@@ -53,7 +57,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.store = Store(
         db, lease_seconds=settings.lease_seconds, max_attempts=settings.max_attempts
     )
-    app.state.suggester = Suggester()
+    app.state.suggester = suggester
     app.state.started = time.monotonic()
 
     def limit_for(method: str, path: str) -> int:

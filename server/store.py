@@ -18,10 +18,11 @@ does not fit the study: parameters outside the space, a missing objective), Unav
 from __future__ import annotations
 
 import hashlib
+import threading
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime, timedelta
-from typing import Any
+from typing import Any, Protocol
 
 from autorl.client import models as wire
 from sqlalchemy import delete, func, select
@@ -66,12 +67,55 @@ class StudyDefinition:
     algorithm: str
     goal: str
     parallel_trials: int
+    max_trials: int
     seed: int
     space: SearchSpace
-    num_trials: int  # trials the study holds already, of every state
+    num_trials: int  # trials the study holds already, of every state: the next trial's number
+    created_at: datetime | None = None  # with `id`, names the study even if an id is reused
 
 
-SuggestFn = Callable[[StudyDefinition, list[Observation], list[dict[str, Any]], int], list[dict]]
+@dataclass(frozen=True)
+class Snapshot:
+    """A study's history as a designer takes it, read in one transaction."""
+
+    definition: StudyDefinition
+    completed: list[Observation]  # completed and infeasible trials, in trial-number order
+    pending: list[dict[str, Any]]  # parameters of active and queued trials
+
+
+class SuggestionSource(Protocol):
+    """Where the lease path gets new trials' parameters (server/suggestions.py): `take` answers
+    from suggestions made ahead of demand and never computes, so nothing slow runs inside a
+    write transaction; `fill` computes them from a snapshot, outside any transaction."""
+
+    def take(self, store: Store, study: StudyDefinition, count: int) -> list[dict[str, Any]]:
+        """Up to `count` ready suggestions for trials numbered from `study.num_trials` on."""
+        ...
+
+    def fill(self, store: Store, study_id: int) -> None:
+        """Make the study's next suggestions now (blocking), from `store.snapshot(study_id)`."""
+        ...
+
+
+@dataclass
+class _History:
+    """The finished trials of one study, read incrementally: finished trials never change, so a
+    snapshot reads only those finished since the last one (plus a margin for transactions that
+    committed late), and a count tells when anything was missed."""
+
+    finished: dict[int, Observation] = field(default_factory=dict)
+    ordered: list[Observation] = field(default_factory=list)
+    watermark: datetime | None = None
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+# A completion's timestamp is taken before its transaction commits; a snapshot re-reads this
+# much before the newest timestamp it has seen, so a late commit (or another server's clock a
+# little behind) is not missed. Anything older is caught by the count check and a full reload.
+_HISTORY_MARGIN = timedelta(seconds=10)
+# Tries of the lease path: make ready suggestions outside the lock, then lease them, when
+# other requests or servers took them first.
+_LEASE_TRIES = 5
 
 
 def search_space(specs: Sequence[dict[str, Any] | wire.ParameterSpec]) -> SearchSpace:
@@ -100,6 +144,8 @@ class Store:
         self.lease_duration = timedelta(seconds=lease_seconds)
         self.max_attempts = max_attempts
         self.clock = clock
+        self._histories: dict[tuple[int, datetime | None], _History] = {}
+        self._histories_lock = threading.Lock()
 
     # --- studies ------------------------------------------------------------------------------
 
@@ -198,40 +244,77 @@ class Store:
     # --- leases -------------------------------------------------------------------------------
 
     def lease(
-        self, study_id: int, worker_id: str, count: int, suggest: SuggestFn
+        self, study_id: int, worker_id: str, count: int, source: SuggestionSource
     ) -> list[wire.Trial]:
         """Lease up to `count` trials of one study: queued ones first (seed trials and trials
         whose lease expired), then new suggestions, within `max_trials` in total and
-        `parallel_trials` active at once. An empty list when the study has nothing to hand out."""
-        with self.db.transaction(write=True) as s:
-            study = self._study(s, study_id, lock=True)
-            trials = self._lease_locked(s, study, worker_id, count, suggest)
-            self._touch_worker(s, worker_id, trials[-1].id if trials else None)
-            with_artifact = self._artifact_ids(s, [t.id for t in trials])
-            return [self._trial_out(s, t, has_artifact=t.id in with_artifact) for t in trials]
+        `parallel_trials` active at once. An empty list when the study has nothing to hand out.
+
+        The write transaction only hands out suggestions made ahead; when none is ready it ends,
+        the suggestions are made outside it (`source.fill`), and the lease is tried again."""
+        leased: list[wire.Trial] = []
+        for _ in range(_LEASE_TRIES):
+            with self.db.transaction(write=True) as s:
+                study = self._study(s, study_id, lock=True)
+                trials, short = self._lease_locked(s, study, worker_id, count - len(leased), source)
+                self._touch_worker(s, worker_id, trials[-1].id if trials else None)
+                with_artifact = self._artifact_ids(s, [t.id for t in trials])
+                leased += [
+                    self._trial_out(s, t, has_artifact=t.id in with_artifact) for t in trials
+                ]
+            if not short or len(leased) >= count:
+                break
+            source.fill(self, study_id)
+        return leased
 
     def lease_any(
-        self, worker_id: str, executors: list[str] | None, suggest: SuggestFn
+        self, worker_id: str, executors: list[str] | None, source: SuggestionSource
     ) -> wire.Work | None:
         """Lease one trial of any running study meant for these executors, the least busy first.
 
         Each study is tried in its own transaction, so no two study locks are ever held at once.
-        """
-        for study_id in self._candidate_studies(executors):
-            with self.db.transaction(write=True) as s:
-                study = self._study(s, study_id, lock=True)
-                if study.state != StudyState.RUNNING.value:
-                    continue
-                trials = self._lease_locked(s, study, worker_id, 1, suggest)
-                if trials:
-                    self._touch_worker(s, worker_id, trials[0].id)
-                    return wire.Work(
-                        trial=self._trial_out(s, trials[0]), study=self._study_out(s, study)
-                    )
+        The `study` of the answer is its definition: counts and best trial are left out (a
+        worker needs neither, and they cost a read of the study's history; GET the study)."""
+        candidates = self._candidate_studies(executors)
+        for _ in range(_LEASE_TRIES):
+            short: list[int] = []
+            for study_id in candidates:
+                with self.db.transaction(write=True) as s:
+                    study = self._study(s, study_id, lock=True)
+                    trials, missing = self._lease_locked(s, study, worker_id, 1, source)
+                    if trials:
+                        self._touch_worker(s, worker_id, trials[0].id)
+                        return wire.Work(
+                            trial=self._trial_out(s, trials[0]),
+                            study=self._study_out(s, study, summary=False),
+                        )
+                if missing:
+                    short.append(study_id)
+            if not short:
+                break
+            source.fill(self, short[0])
+            candidates = short
         with self.db.transaction(write=True) as s:
             self._touch_worker(s, worker_id, None)
             self._sweep_stopped(s)
         return None
+
+    def snapshot(self, study_id: int) -> Snapshot:
+        """The study's history for its designer. Reads the trials finished since the last
+        snapshot of this study in this process, not the whole history."""
+        with self.db.transaction(write=False) as s:
+            study = self._study(s, study_id)
+            history = self._history(study)
+            with history.lock:
+                completed = self._read_finished(s, study, history)
+                pending = list(
+                    s.scalars(
+                        select(Trial.parameters)
+                        .where(Trial.study_id == study.id, Trial.state.in_((ACTIVE, QUEUED)))
+                        .order_by(Trial.number)
+                    )
+                )
+                return Snapshot(self._definition(s, study), completed, pending)
 
     def heartbeat(self, trial_id: int, worker_id: str) -> wire.Lease:
         """Extend the lease. Raises ConflictError when the lease has passed to another worker."""
@@ -461,8 +544,7 @@ class Store:
     def _check_open(self, s: Session, study: Study) -> None:
         if study.state != StudyState.RUNNING.value:
             raise ConflictError(f"study {study.id} is {study.state}; it takes no more trials")
-        total = s.scalar(select(func.count(Trial.id)).where(Trial.study_id == study.id)) or 0
-        if total >= study.max_trials:
+        if self._next_number(s, study.id) >= study.max_trials:
             raise ConflictError(f"study {study.id} holds its max_trials={study.max_trials} trials")
 
     def _new_trial(
@@ -475,9 +557,9 @@ class Store:
         is_seed: bool,
         number: int | None = None,
     ) -> Trial:
-        """Trials are never deleted, so numbers run 0, 1, 2, ... and the next is the count."""
+        """Numbers run 0, 1, 2, ... within a study."""
         if number is None:
-            number = s.scalar(select(func.count(Trial.id)).where(Trial.study_id == study.id)) or 0
+            number = self._next_number(s, study.id)
         trial = Trial(
             study_id=study.id, number=number, parameters=params, state=state, is_seed=is_seed
         )
@@ -513,16 +595,21 @@ class Store:
         transitions.stop_expired(s, stopped.scalar_subquery(), self.clock())
 
     def _lease_locked(
-        self, s: Session, study: Study, worker_id: str, count: int, suggest: SuggestFn
-    ) -> list[Trial]:
+        self, s: Session, study: Study, worker_id: str, count: int, source: SuggestionSource
+    ) -> tuple[list[Trial], bool]:
+        """The trials leased, and whether new suggestions were wanted but none was ready.
+
+        Reads only the study's open trials and its last trial number, never its history."""
         now = self.clock()
         self._requeue_expired(s, study, now)
         if study.state != StudyState.RUNNING.value:
-            return []
-        by_state = self._counts(s, study.id).get(study.id, {})
-        capacity = min(count, study.parallel_trials - by_state.get(ACTIVE, 0))
+            return [], False
+        active = s.scalar(
+            select(func.count(Trial.id)).where(Trial.study_id == study.id, Trial.state == ACTIVE)
+        )
+        capacity = min(count, study.parallel_trials - (active or 0))
         if capacity <= 0:
-            return []
+            return [], False
         chosen = list(
             s.scalars(
                 select(Trial)
@@ -531,11 +618,17 @@ class Store:
                 .limit(capacity)
             )
         )
-        total = sum(by_state.values())
+        total = self._next_number(s, study.id)
         fresh = min(capacity - len(chosen), study.max_trials - total)
+        short = False
         if fresh > 0:
-            chosen += self._suggest_new(s, study, fresh, total, suggest)
-        if not chosen:
+            params = source.take(self, self._definition(s, study, total), fresh)
+            short = len(params) < fresh
+            chosen += [
+                self._new_trial(s, study, p, state=QUEUED, is_seed=False, number=total + i)
+                for i, p in enumerate(params)
+            ]
+        if not chosen and not short:
             # Two last completions that commit together may each see the other still open.
             self._maybe_finish_study(s, study)
         # The lease clock starts now that the suggestions are made, not when the request came.
@@ -552,41 +645,94 @@ class Store:
             if got.attempt > 1:  # a new attempt starts its learning curve afresh
                 s.execute(delete(Measurement).where(Measurement.trial_id == got.id))
             leased.append(got)
-        return leased
+        return leased, short
 
-    def _suggest_new(
-        self, s: Session, study: Study, count: int, total: int, suggest: SuggestFn
-    ) -> list[Trial]:
-        rows = s.execute(
-            select(Trial.parameters, Trial.state, Trial.value)
-            .where(Trial.study_id == study.id)
-            .order_by(Trial.number)
-        ).all()
-        completed = [
-            Observation(p, v if st == TrialState.COMPLETED.value else None)
-            for p, st, v in rows
-            if st in (TrialState.COMPLETED.value, TrialState.INFEASIBLE.value)
-        ]
-        pending = [p for p, st, _ in rows if st in (ACTIVE, QUEUED)]
-        definition = StudyDefinition(
+    def _definition(
+        self, s: Session, study: Study, num_trials: int | None = None
+    ) -> StudyDefinition:
+        return StudyDefinition(
             id=study.id,
             algorithm=study.algorithm,
             goal=study.goal,
             parallel_trials=study.parallel_trials,
+            max_trials=study.max_trials,
             seed=study.seed,
             space=search_space(study.parameters),
-            num_trials=total,
+            num_trials=self._next_number(s, study.id) if num_trials is None else num_trials,
+            created_at=study.created_at,
         )
-        return [
-            self._new_trial(s, study, params, state=QUEUED, is_seed=False, number=total + i)
-            for i, params in enumerate(suggest(definition, completed, pending, count))
-        ]
+
+    @staticmethod
+    def _next_number(s: Session, study_id: int) -> int:
+        """Trials are never renumbered, so the next number is the last one plus one: an index
+        lookup (uq_trials_study_number), not a count of the study's history."""
+        last = s.scalar(
+            select(Trial.number)
+            .where(Trial.study_id == study_id)
+            .order_by(Trial.number.desc())
+            .limit(1)
+        )
+        return 0 if last is None else last + 1
+
+    def _history(self, study: Study) -> _History:
+        key = (study.id, study.created_at)
+        with self._histories_lock:
+            history = self._histories.get(key)
+            if history is None:
+                history = self._histories[key] = _History()
+            return history
+
+    def _read_finished(self, s: Session, study: Study, history: _History) -> list[Observation]:
+        """Merge the trials finished since the history's watermark; reload them all when the
+        count says some were missed. `history.lock` must be held."""
+        finished = (TrialState.COMPLETED.value, TrialState.INFEASIBLE.value)
+        q = select(Trial.number, Trial.parameters, Trial.state, Trial.value, Trial.completed_at)
+        q = q.where(Trial.study_id == study.id, Trial.state.in_(finished))
+        new = self._merge(
+            history,
+            s.execute(
+                q
+                if history.watermark is None
+                else q.where(Trial.completed_at >= history.watermark - _HISTORY_MARGIN)
+            ).all(),
+        )
+        total = s.scalar(
+            select(func.count(Trial.id)).where(
+                Trial.study_id == study.id, Trial.state.in_(finished)
+            )
+        )
+        if total != len(history.finished):  # missed or foreign rows: read everything again
+            history.finished.clear()
+            history.watermark = None
+            new = self._merge(history, s.execute(q).all())
+        if new:
+            history.ordered = [history.finished[n] for n in sorted(history.finished)]
+        return list(history.ordered)
+
+    @staticmethod
+    def _merge(history: _History, rows: Sequence[Any]) -> bool:
+        added = False
+        for number, params, state, value, completed_at in rows:
+            if number not in history.finished:
+                completed = state == TrialState.COMPLETED.value
+                history.finished[number] = Observation(params, value if completed else None)
+                added = True
+            if completed_at is not None and (
+                history.watermark is None or completed_at > history.watermark
+            ):
+                history.watermark = completed_at
+        return added
 
     def _is_done(self, s: Session, study: Study) -> bool:
-        """Every one of the study's `max_trials` trials has finished."""
-        by_state = self._counts(s, study.id).get(study.id, {})
-        open_ = by_state.get(ACTIVE, 0) + by_state.get(QUEUED, 0)
-        return sum(by_state.values()) >= study.max_trials and open_ == 0
+        """Every one of the study's `max_trials` trials has finished (two index lookups)."""
+        if self._next_number(s, study.id) < study.max_trials:
+            return False
+        open_ = s.scalar(
+            select(Trial.id)
+            .where(Trial.study_id == study.id, Trial.state.in_((ACTIVE, QUEUED)))
+            .limit(1)
+        )
+        return open_ is None
 
     def _maybe_finish_study(self, s: Session, study: Study) -> None:
         """Mark a finished study completed; `study` must be locked."""
@@ -658,12 +804,18 @@ class Store:
         return wire.Lease(should_stop=stop, lease_expires_at=trial.lease_expires_at)
 
     def _study_out(
-        self, s: Session, study: Study, counts: dict[int, dict[str, int]] | None = None
+        self,
+        s: Session,
+        study: Study,
+        counts: dict[int, dict[str, int]] | None = None,
+        *,
+        summary: bool = True,
     ) -> wire.Study:
-        """`counts` (all studies' counts by state, from one query) saves a query per study."""
-        best = self._best_trial(s, study)
+        """`counts` (all studies' counts by state, from one query) saves a query per study;
+        `summary=False` leaves out the counts and the best trial (the lease path)."""
+        best = self._best_trial(s, study) if summary else None
         if counts is None:
-            counts = self._counts(s, study.id)
+            counts = self._counts(s, study.id) if summary else {}
         return wire.Study(
             id=study.id,
             name=study.name,

@@ -1,6 +1,19 @@
-"""Glue between the store and the pure designers: one designer per study, kept warm between calls
-so a GP designer can reuse its fitted hyperparameters and factorizations, plus the figures the
-status endpoint reports (latency percentiles, GP fits and their failures)."""
+"""Suggestions made ahead of demand, outside any transaction.
+
+The store's lease path is a short write transaction that hands out suggestions made earlier
+(`take`, in memory, never computing); a GP fit never runs under a lock, so heartbeats,
+measurements and completions never wait for one. Per study this keeps a *batch*: the next few
+suggestions, made together from one snapshot of the study (so each is spread away from the
+ones before it, as GP-UCB-PE's pending points), valid for the trial numbers from the snapshot's
+`num_trials` on. A lease that finds the batch used up or outdated (another server added trials)
+makes a new one itself, outside the transaction (`fill`), and tries again; a background thread
+refreshes batches when results arrive or a batch runs low, so that rarely happens.
+
+The same history gives the same suggestions: a batch is a pure function of its snapshot (the
+designer's random generator is seeded with the study's seed and the snapshot's trial count).
+One designer per study is kept warm between calls, so a GP designer reuses its fitted
+hyperparameters and factorizations. The figures feed the status endpoint and /metrics.
+"""
 
 from __future__ import annotations
 
@@ -8,70 +21,171 @@ import logging
 import threading
 import time
 from collections import OrderedDict, deque
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from .designers.base import Designer, Observation, make_designer
-from .store import StudyDefinition
+from .designers.base import Designer
+from .errors import NotFoundError
+from .store import Snapshot, Store, StudyDefinition
 
 log = logging.getLogger(__name__)
 
-_MAX_CACHED_DESIGNERS = 256
+_MAX_CACHED = 256
 _LATENCY_WINDOW = 1000
+# Suggestions made ahead per study. More costs a longer batch computation after each result;
+# fewer makes leases wait for one when many workers ask at once.
+AHEAD = 8
+# A batch is refreshed in the background once fewer than this many are left.
+LOW_WATER = AHEAD // 2
+
+_Key = tuple[str, int]  # database URL, study id
+
+
+@dataclass(frozen=True)
+class _Batch:
+    design: tuple[Any, ...]  # what the designer was built from; an edited study is a new one
+    base: int  # the trial number the first suggestion is for
+    completed: int  # finished trials in the snapshot it was made from
+    items: list[dict[str, Any]]
+
+    def slice(self, number: int, count: int) -> tuple[list[dict[str, Any]], int]:
+        """The suggestions for trials `number`.., and how many are left after them."""
+        offset = number - self.base
+        if offset < 0 or offset >= len(self.items):
+            return [], 0
+        got = self.items[offset : offset + count]
+        return got, len(self.items) - offset - len(got)
+
+
+def _design(study: StudyDefinition) -> tuple[Any, ...]:
+    """What a designer is built from (the creation time tells a study from one that got the
+    id of a deleted one)."""
+    return (
+        study.created_at,
+        study.algorithm,
+        study.goal,
+        study.parallel_trials,
+        study.seed,
+        study.space,
+    )
 
 
 class Suggester:
-    """Callable as the store's SuggestFn. Thread-safe; one per server process."""
+    """The store's SuggestionSource. Thread-safe; one per server process.
 
-    def __init__(self) -> None:
+    `background=False` makes suggestions only on demand (tests that want every call to happen
+    in the calling thread)."""
+
+    def __init__(self, *, ahead: int = AHEAD, background: bool = True) -> None:
+        self.ahead = ahead
         self._designers: OrderedDict[tuple[Any, ...], Designer] = OrderedDict()
+        self._batches: OrderedDict[_Key, _Batch] = OrderedDict()
+        self._computing: dict[_Key, threading.Lock] = {}
         self._lock = threading.Lock()
         self._latencies_ms: deque[float] = deque(maxlen=_LATENCY_WINDOW)
         self.calls = 0
         self.designer_errors = 0
+        self.misses = 0  # leases that found no ready suggestion and waited for one
+        self._refresher = _Refresher(self) if background else None
 
-    def __call__(
-        self,
-        study: StudyDefinition,
-        completed: list[Observation],
-        pending: list[dict[str, Any]],
-        count: int,
-    ) -> list[dict[str, Any]]:
+    # --- the store's side ----------------------------------------------------------------------
+
+    def take(self, store: Store, study: StudyDefinition, count: int) -> list[dict[str, Any]]:
+        key = (store.db.url, study.id)
+        with self._lock:
+            batch = self._batches.get(key)
+            got: list[dict[str, Any]] = []
+            left = 0
+            if batch is not None and batch.design == _design(study):
+                got, left = batch.slice(study.num_trials, count)
+            if len(got) < count:
+                self.misses += 1
+        if left < LOW_WATER:
+            self.refresh_later(store, study.id)
+        return got
+
+    def fill(self, store: Store, study_id: int) -> None:
+        """Make the study's next batch now, unless one is being made (then wait for it)."""
+        key = (store.db.url, study_id)
+        with self._lock:
+            computing = self._computing.setdefault(key, threading.Lock())
+        with computing:  # the snapshot inside: whoever waited sees what the other one made
+            self._compute(key, store.snapshot(study_id))
+
+    def refresh_later(self, store: Store, study_id: int) -> None:
+        """Results arrived or the batch runs low: remake it in the background."""
+        if self._refresher is not None:
+            self._refresher.request(store, study_id)
+
+    def warm_up(self) -> None:
+        """Pay the designers' one-time costs (importing scipy's samplers and optimizers, about a
+        second) in the background at start, not in a study's first lease."""
+        if self._refresher is not None:
+            self._refresher.call(_warm_up)
+
+    def close(self) -> None:
+        if self._refresher is not None:
+            self._refresher.stop()
+
+    # --- computing -----------------------------------------------------------------------------
+
+    def _compute(self, key: _Key, snap: Snapshot) -> None:
+        study = snap.definition
+        with self._lock:
+            old = self._batches.get(key)
+        if (
+            old is not None
+            and old.design == _design(study)
+            and old.base == study.num_trials
+            and old.completed == len(snap.completed)
+        ):
+            return  # nothing happened since it was made
+        count = min(self.ahead, study.max_trials - study.num_trials)
+        items = self.suggest(snap, count) if count > 0 else []
+        batch = _Batch(_design(study), study.num_trials, len(snap.completed), items)
+        with self._lock:
+            current = self._batches.get(key)
+            if current is None or current.base <= batch.base:
+                self._batches[key] = batch
+                self._batches.move_to_end(key)
+                if len(self._batches) > _MAX_CACHED:
+                    self._batches.popitem(last=False)
+
+    def suggest(self, snap: Snapshot, count: int) -> list[dict[str, Any]]:
+        """`count` suggestions from a snapshot: the study's designer, or random points when it
+        fails (a broken model must not stop a hundred workers; the status counts it)."""
+        study = snap.definition
         start = time.perf_counter()
         designer = self._designer(study)
         # The generator is a function of the study's seed and of how many trials it holds, so the
         # same history gives the same suggestions, in this process or any other.
         rng = np.random.default_rng([study.seed, study.num_trials])
         try:
-            out = designer.suggest(completed, pending, count, rng)
+            out = designer.suggest(snap.completed, snap.pending, count, rng)
         except Exception:
-            # A broken model must not stop a hundred workers: hand out random points, count it
-            # (the status endpoint shows it) and log the traceback for whoever fixes it.
             log.exception(
                 "designer %s failed on study %d; suggesting at random", study.algorithm, study.id
             )
             with self._lock:
                 self.designer_errors += 1
+            from .designers.registry import make_designer
+
             fallback = make_designer(
                 "random", study.space, goal="maximize", parallel_trials=1, seed=study.seed
             )
-            out = fallback.suggest(completed, pending, count, rng)
+            out = fallback.suggest(snap.completed, snap.pending, count, rng)
         with self._lock:
             self._latencies_ms.append((time.perf_counter() - start) * 1000)
             self.calls += 1
         return out
 
     def _designer(self, study: StudyDefinition) -> Designer:
-        # The key holds everything the designer is built from, so an edited study gets a new one.
-        key = (
-            study.id,
-            study.algorithm,
-            study.goal,
-            study.parallel_trials,
-            study.seed,
-            study.space,
-        )
+        from .designers.registry import make_designer  # scipy's import: ~1 s; see warm_up
+
+        key = (study.id, *_design(study))
         with self._lock:
             designer = self._designers.get(key)
             if designer is None:
@@ -83,7 +197,7 @@ class Suggester:
                     seed=study.seed,
                 )
                 self._designers[key] = designer
-                if len(self._designers) > _MAX_CACHED_DESIGNERS:
+                if len(self._designers) > _MAX_CACHED:
                     self._designers.popitem(last=False)
             self._designers.move_to_end(key)
             return designer
@@ -103,3 +217,70 @@ class Suggester:
             "gp_fits": sum(d.stats.fits for d in designers),
             "gp_fit_failures": sum(d.stats.fit_failures for d in designers) + self.designer_errors,
         }
+
+
+def _warm_up() -> None:
+    from .designers.base import Observation
+    from .designers.registry import make_designer
+    from .designers.space import FloatParam, SearchSpace
+
+    space = SearchSpace((FloatParam("a", 0.0, 1.0, "linear"), FloatParam("b", 0.0, 1.0, "linear")))
+    designer = make_designer("gp_bandit", space, goal="maximize", parallel_trials=2, seed=0)
+    rng = np.random.default_rng(0)
+    seen = [Observation(p, float(p["a"]) - float(p["b"])) for p in designer.suggest([], [], 4, rng)]
+    designer.suggest(seen, [], 1, rng)
+
+
+class _Refresher:
+    """One thread that remakes the batches of studies asked for, each once however often it
+    was asked since (a hundred completions in a burst cost one computation, on fresh data)."""
+
+    def __init__(self, suggester: Suggester) -> None:
+        self._suggester = suggester
+        self._wanted: OrderedDict[Any, Any] = OrderedDict()  # (store id, study id) -> store
+        self._cond = threading.Condition()
+        self._stopped = False
+        self._thread: threading.Thread | None = None
+
+    def request(self, store: Store, study_id: int) -> None:
+        self._put((id(store), study_id), store)
+
+    def call(self, fn: Callable[[], None]) -> None:
+        self._put(fn, fn)
+
+    def _put(self, key: Any, value: Any) -> None:
+        with self._cond:
+            if self._stopped:
+                return
+            self._wanted[key] = value
+            if self._thread is None:
+                self._thread = threading.Thread(
+                    target=self._run, name="autorl-suggestions", daemon=True
+                )
+                self._thread.start()
+            self._cond.notify()
+
+    def stop(self) -> None:
+        with self._cond:
+            self._stopped = True
+            self._cond.notify()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._wanted and not self._stopped:
+                    self._cond.wait()
+                if self._stopped:
+                    return
+                key, value = self._wanted.popitem(last=False)
+            try:
+                if callable(key):
+                    key()
+                else:
+                    self._suggester.fill(value, key[1])
+            except NotFoundError:
+                pass  # deleted meanwhile
+            except Exception:  # the database is away, say: the next lease makes its own
+                log.warning("background suggestions failed (%r)", key, exc_info=True)

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from alembic.script import ScriptDirectory
+from autorl.server.db import Database, alembic_config
 from helpers import ROOT, server_process
 
 
@@ -22,9 +24,11 @@ def autorl(*args: str) -> subprocess.CompletedProcess[str]:
 
 def test_db_upgrade_and_current(tmp_path: Path) -> None:
     db = str(tmp_path / "cli.db")
+    head = ScriptDirectory.from_config(alembic_config(Database(db))).get_current_head()
+    assert head is not None and head != "0001"
     up = autorl("db", "upgrade", "--db", db)
-    assert up.returncode == 0 and "database revision: 0001 (code head: 0001)" in up.stdout
-    assert "0001" in autorl("db", "current", "--db", db).stdout
+    assert up.returncode == 0 and f"database revision: {head} (code head: {head})" in up.stdout
+    assert head in autorl("db", "current", "--db", db).stdout
 
 
 def test_study_commands(sqlite_url: str) -> None:

@@ -16,7 +16,7 @@ import pytest
 import scipy.stats
 from autorl.server.designers import gp
 from autorl.server.designers.acquisition import BatchAcquisition, Snapper
-from autorl.server.designers.base import Observation, make_designer
+from autorl.server.designers.base import Observation
 from autorl.server.designers.gp_bandit import (
     GPBanditDesigner,
     half_rank_warp,
@@ -24,6 +24,7 @@ from autorl.server.designers.gp_bandit import (
     sobol_points,
 )
 from autorl.server.designers.random_search import RandomDesigner
+from autorl.server.designers.registry import make_designer
 from autorl.server.designers.space import (
     CategoricalParam,
     FloatParam,

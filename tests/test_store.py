@@ -8,7 +8,7 @@ import pytest
 from autorl.client import models as wire
 from autorl.server.db import Database, ensure_schema
 from autorl.server.errors import ConflictError, InvalidArgumentError, NotFoundError
-from autorl.server.store import Store
+from autorl.server.store import Snapshot, Store
 from autorl.server.suggestions import Suggester
 
 
@@ -36,7 +36,7 @@ def store(db_url: str, clock: Clock) -> Store:
     db.dispose()
 
 
-SUGGEST = Suggester()
+SUGGEST = Suggester(background=False)
 
 
 def spec(name: str = "s", **kw: object) -> wire.StudySpec:
@@ -199,12 +199,13 @@ def test_releases_are_not_failed_attempts(store: Store, clock: Clock) -> None:
 def test_lease_clock_starts_after_the_suggestion(store: Store, clock: Clock) -> None:
     """A suggestion that takes longer than the lease must not hand out an expired lease."""
 
-    def slow(*args: object) -> list[dict]:
-        clock.advance(120)  # twice the lease
-        return SUGGEST(*args)  # type: ignore[arg-type]
+    class Slow(Suggester):
+        def suggest(self, snap: Snapshot, count: int) -> list[dict]:
+            clock.advance(120)  # twice the lease
+            return super().suggest(snap, count)
 
     s = store.create_study(spec(parallel_trials=1, max_trials=1))
-    (t,) = store.lease(s.id, "w1", 1, slow)
+    (t,) = store.lease(s.id, "w1", 1, Slow(background=False))
     assert t.lease_expires_at == clock.now + timedelta(seconds=60)
     assert store.heartbeat(t.id, "w1").should_stop is False
 

@@ -12,7 +12,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from .space import Goal, SearchSpace, Value
+from .space import Value
 
 
 @dataclass(frozen=True)
@@ -48,21 +48,3 @@ class Designer(Protocol):
         trials, which the batch must spread away from.
         """
         ...
-
-
-def make_designer(
-    algorithm: str, space: SearchSpace, *, goal: Goal, parallel_trials: int, seed: int
-) -> Designer:
-    """The designer for a study's `algorithm` ("gp_bandit" or "random").
-
-    `seed` fixes the quasi-random sequence of the space-filling first suggestions, so that the
-    study's first `parallel_trials` points are one low-discrepancy set across many calls.
-    """
-    from .gp_bandit import GPBanditDesigner
-    from .random_search import RandomDesigner
-
-    if algorithm == "random":
-        return RandomDesigner(space, seed=seed)
-    if algorithm == "gp_bandit":
-        return GPBanditDesigner(space, goal=goal, num_seed_trials=parallel_trials, seed=seed)
-    raise ValueError(f"unknown algorithm {algorithm!r}; expected 'gp_bandit' or 'random'")

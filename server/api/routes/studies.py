@@ -15,9 +15,11 @@ Limit = Annotated[int, Query(ge=1, le=1000)]
 
 
 @router.post("", status_code=201, response_model=wire.Study)
-def create_study(spec: wire.StudySpec, store: StoreDep) -> wire.Study:
+def create_study(spec: wire.StudySpec, store: StoreDep, suggester: SuggesterDep) -> wire.Study:
     """Create a study. 409 if the name is taken, 422 if the definition is invalid."""
-    return store.create_study(spec)
+    study = store.create_study(spec)
+    suggester.refresh_later(store, study.id)  # its first suggestions are ready before a lease
+    return study
 
 
 @router.get("", response_model=wire.StudyPage)

@@ -6,7 +6,7 @@ from autorl.client import models as wire
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 
-from ..deps import StoreDep
+from ..deps import StoreDep, SuggesterDep
 
 router = APIRouter(prefix="/trials", tags=["trials"])
 
@@ -29,11 +29,15 @@ def add_measurement(trial_id: int, body: wire.MeasurementRequest, store: StoreDe
 
 
 @router.post("/{trial_id}/complete", response_model=wire.Trial)
-def complete(trial_id: int, body: wire.CompleteRequest, store: StoreDep) -> wire.Trial:
+def complete(
+    trial_id: int, body: wire.CompleteRequest, store: StoreDep, suggester: SuggesterDep
+) -> wire.Trial:
     """Finish with metrics (the objective among them) or with an infeasible_reason."""
-    return store.complete(
+    trial = store.complete(
         trial_id, body.worker_id, metrics=body.metrics, infeasible_reason=body.infeasible_reason
     )
+    suggester.refresh_later(store, trial.study_id)  # a result arrived: the next batch uses it
+    return trial
 
 
 @router.post("/{trial_id}/release", response_model=wire.Trial)
