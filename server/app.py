@@ -38,7 +38,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # Fail at start, not on the first request, when the schema is outdated.
     ensure_schema(db, auto_upgrade=settings.auto_upgrade)
 
-    suggester = Suggester()
+    suggester = Suggester(processes=settings.suggestion_processes)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:

@@ -30,6 +30,8 @@ class Settings(BaseSettings):
     max_artifact_bytes: int = Field(default=256 << 20, gt=0)
     worker_seen_seconds: float = Field(default=600.0, gt=0)
     auto_upgrade: bool = True
+    # Child processes that run the GP designers (0: in the server's own threads).
+    suggestion_processes: int = Field(default=1, ge=0, le=1)
 
     @field_validator("token")
     @classmethod

@@ -76,11 +76,15 @@ def _design(study: StudyDefinition) -> tuple[Any, ...]:
 class Suggester:
     """The store's SuggestionSource. Thread-safe; one per server process.
 
+    `processes=1` (the server's default) runs the GP designers in a child process, where they
+    stay warm: their numpy/scipy work then never holds this process's GIL while it answers
+    heartbeats and completions. `processes=0` runs them in the calling thread.
     `background=False` makes suggestions only on demand (tests that want every call to happen
     in the calling thread)."""
 
-    def __init__(self, *, ahead: int = AHEAD, background: bool = True) -> None:
+    def __init__(self, *, ahead: int = AHEAD, background: bool = True, processes: int = 0) -> None:
         self.ahead = ahead
+        self._pool = _DesignerPool() if processes > 0 else None
         self._designers: OrderedDict[tuple[Any, ...], Designer] = OrderedDict()
         self._batches: OrderedDict[_Key, _Batch] = OrderedDict()
         self._computing: dict[_Key, threading.Lock] = {}
@@ -124,11 +128,14 @@ class Suggester:
         """Pay the designers' one-time costs (importing scipy's samplers and optimizers, about a
         second) in the background at start, not in a study's first lease."""
         if self._refresher is not None:
-            self._refresher.call(_warm_up)
+            pool = self._pool
+            self._refresher.call(_warm_up if pool is None else pool.warm_up)
 
     def close(self) -> None:
         if self._refresher is not None:
             self._refresher.stop()
+        if self._pool is not None:
+            self._pool.close()
 
     # --- computing -----------------------------------------------------------------------------
 
@@ -160,11 +167,12 @@ class Suggester:
         study = snap.definition
         start = time.perf_counter()
         designer = self._designer(study)
-        # The generator is a function of the study's seed and of how many trials it holds, so the
-        # same history gives the same suggestions, in this process or any other.
-        rng = np.random.default_rng([study.seed, study.num_trials])
         try:
-            out = designer.suggest(snap.completed, snap.pending, count, rng)
+            if self._pool is not None and study.algorithm != "random":
+                out, stats = self._pool.suggest(snap, count)
+                designer.stats.fits, designer.stats.fit_failures = stats
+            else:
+                out = _run(designer, snap, count)
         except Exception:
             log.exception(
                 "designer %s failed on study %d; suggesting at random", study.algorithm, study.id
@@ -176,7 +184,7 @@ class Suggester:
             fallback = make_designer(
                 "random", study.space, goal="maximize", parallel_trials=1, seed=study.seed
             )
-            out = fallback.suggest(snap.completed, snap.pending, count, rng)
+            out = _run(fallback, snap, count)
         with self._lock:
             self._latencies_ms.append((time.perf_counter() - start) * 1000)
             self.calls += 1
@@ -217,6 +225,55 @@ class Suggester:
             "gp_fits": sum(d.stats.fits for d in designers),
             "gp_fit_failures": sum(d.stats.fit_failures for d in designers) + self.designer_errors,
         }
+
+
+class _DesignerPool:
+    """Designers in one child process, kept warm there between calls (the same key as in
+    `Suggester._designer`), fed snapshots by pickle."""
+
+    def __init__(self) -> None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self._executor = ProcessPoolExecutor(
+            max_workers=1,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_child_init,
+        )
+
+    def suggest(self, snap: Snapshot, count: int) -> tuple[list[dict[str, Any]], tuple[int, int]]:
+        return self._executor.submit(_child_suggest, snap, count).result()
+
+    def warm_up(self) -> None:
+        self._executor.submit(_warm_up).result()
+
+    def close(self) -> None:
+        self._executor.shutdown(wait=False, cancel_futures=True)
+
+
+_child: Suggester | None = None
+
+
+def _child_init() -> None:
+    global _child
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1)  # see app.py: small solves are fastest on one BLAS thread
+    _child = Suggester(background=False)
+
+
+def _child_suggest(snap: Snapshot, count: int) -> tuple[list[dict[str, Any]], tuple[int, int]]:
+    assert _child is not None
+    designer = _child._designer(snap.definition)
+    out = _run(designer, snap, count)
+    return out, (designer.stats.fits, designer.stats.fit_failures)
+
+
+def _run(designer: Designer, snap: Snapshot, count: int) -> list[dict[str, Any]]:
+    # The generator is a function of the study's seed and of how many trials it holds, so the
+    # same history gives the same suggestions, in this process or any other.
+    rng = np.random.default_rng([snap.definition.seed, snap.definition.num_trials])
+    return designer.suggest(snap.completed, snap.pending, count, rng)
 
 
 def _warm_up() -> None:

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import secrets
-from typing import Annotated
+from collections.abc import Callable
+from functools import partial
+from typing import Annotated, Any, TypeVar
 
+import anyio
+import anyio.to_thread
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
@@ -24,6 +28,21 @@ def get_settings(request: Request) -> Settings:
 
 def get_suggester(request: Request) -> Suggester:
     return request.app.state.suggester
+
+
+T = TypeVar("T")
+# Leases may wait for a suggestion (never under a lock, but for tens of milliseconds when none
+# was ready): they get threads of their own, so that however many workers ask at once, the
+# default pool keeps threads for heartbeats, measurements and completions.
+LEASE_THREADS = 16
+_lease_limiter: anyio.CapacityLimiter | None = None
+
+
+async def run_lease(fn: Callable[..., T], *args: Any) -> T:
+    global _lease_limiter
+    if _lease_limiter is None:  # made on first use: it belongs to the running event loop
+        _lease_limiter = anyio.CapacityLimiter(LEASE_THREADS)
+    return await anyio.to_thread.run_sync(partial(fn, *args), limiter=_lease_limiter)
 
 
 StoreDep = Annotated[Store, Depends(get_store)]

@@ -4,9 +4,8 @@ from typing import Annotated
 
 from autorl.client import models as wire
 from fastapi import APIRouter, Query
-from fastapi.concurrency import run_in_threadpool
 
-from ..deps import StoreDep, SuggesterDep
+from ..deps import StoreDep, SuggesterDep, run_lease
 
 router = APIRouter(prefix="/studies", tags=["studies"])
 
@@ -54,7 +53,7 @@ async def suggest(
     study_id: int, body: wire.SuggestRequest, store: StoreDep, suggester: SuggesterDep
 ) -> wire.SuggestResponse:
     """Lease up to `count` trials to the worker; an empty list when there is nothing left."""
-    trials = await run_in_threadpool(store.lease, study_id, body.worker_id, body.count, suggester)
+    trials = await run_lease(store.lease, study_id, body.worker_id, body.count, suggester)
     return wire.SuggestResponse(trials=trials)
 
 

@@ -2,9 +2,8 @@ from __future__ import annotations
 
 from autorl.client import models as wire
 from fastapi import APIRouter, Response
-from fastapi.concurrency import run_in_threadpool
 
-from ..deps import StoreDep, SuggesterDep
+from ..deps import StoreDep, SuggesterDep, run_lease
 
 router = APIRouter(tags=["work"])
 
@@ -14,5 +13,5 @@ async def work(
     body: wire.WorkRequest, store: StoreDep, suggester: SuggesterDep
 ) -> wire.Work | Response:
     """Lease one trial of any running study meant for the worker, with its study."""
-    found = await run_in_threadpool(store.lease_any, body.worker_id, body.executors, suggester)
+    found = await run_lease(store.lease_any, body.worker_id, body.executors, suggester)
     return Response(status_code=204) if found is None else found

@@ -1,0 +1,210 @@
+"""The paper's regime on one service: n_mc workers training at once, n_g trials, one GP study.
+
+100 simulated workers (threads, each with its own HTTP client, as `autorl-worker` processes
+would be) pull trials of one 1000-trial gp_bandit study with parallel_trials = 100 through
+POST /work, "train" each for a drawn time while heartbeating every second and posting a
+learning-curve point every other second, then complete it; once on a SQLite file and once on
+PostgreSQL (a throw-away cluster), each against its own `autorl server`.
+
+Prints, per backend: lease (POST /work) p50/p99, write (heartbeat, measurement, completion)
+p50/p99, the workers' idle fraction (time spent asking for a trial, waiting for one, or waiting
+for a completion to be acknowledged, over all worker time), the wall time against the ideal
+(the same trials list-scheduled on the same workers with no service time at all), and the
+number of trials leased twice at once (duplicates) and of trials lost (not completed).
+
+    .venv/bin/python bench/scale.py [--workers 100] [--trials 1000] [--train 2 6] [--backends ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import sys
+import tempfile
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from autorl.client import Client
+from helpers import PostgresCluster, server_process
+
+EXECUTOR = "bench-scale"
+DIM = 4
+
+
+@dataclass
+class Tally:
+    lease_s: list[float] = field(default_factory=list)
+    write_s: list[float] = field(default_factory=list)
+    idle_s: float = 0.0
+    busy_s: float = 0.0
+    leases: list[tuple[int, str]] = field(default_factory=list)
+    completed: list[int] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+def fitness(params: dict) -> float:
+    """A smooth objective of four reward weights, so the GP has real work to do."""
+    x = np.array([float(params[f"w{i}"]) for i in range(DIM)])
+    return float(-np.sum((x - np.array([0.3, 1.2, 0.7, 1.6])) ** 2))
+
+
+def durations(trials: int, low: float, high: float, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(low, high, size=trials)
+
+
+def ideal_wall(train: np.ndarray, workers: int) -> float:
+    """Trials in number order, each to the first free worker, no service time."""
+    free = [0.0] * workers
+    for d in train:
+        t = heapq.heappop(free)
+        heapq.heappush(free, t + float(d))
+    return max(free)
+
+
+def worker(url: str, wid: str, train: np.ndarray, tally: Tally, stop: threading.Event) -> None:
+    with Client(url, retries=20, backoff=0.05, max_backoff=1.0) as c:
+        while not stop.is_set():
+            t0 = time.perf_counter()
+            work = c.work(wid, executors=[EXECUTOR])
+            t1 = time.perf_counter()
+            with tally.lock:
+                tally.lease_s.append(t1 - t0)
+                tally.idle_s += t1 - t0
+            if work is None:
+                time.sleep(0.05)
+                with tally.lock:
+                    tally.idle_s += time.perf_counter() - t1
+                continue
+            trial = work.trial
+            with tally.lock:
+                tally.leases.append((trial.id, wid))
+            end = t1 + float(train[trial.number])
+            beat = 0
+            while (now := time.perf_counter()) < end:
+                time.sleep(min(1.0, end - now))
+                if time.perf_counter() >= end:
+                    break
+                beat += 1
+                w0 = time.perf_counter()
+                if beat % 2:
+                    c.heartbeat(trial.id, wid)
+                else:
+                    c.add_measurement(trial.id, wid, beat, {"fitness": fitness(trial.parameters)})
+                with tally.lock:
+                    tally.write_s.append(time.perf_counter() - w0)
+            w0 = time.perf_counter()
+            with tally.lock:
+                tally.busy_s += w0 - t1
+            try:
+                c.complete(trial.id, wid, {"fitness": fitness(trial.parameters)})
+            except Exception as exc:
+                with tally.lock:
+                    tally.errors.append(f"{wid} trial {trial.id}: {exc!r}")
+                continue
+            w1 = time.perf_counter()
+            with tally.lock:
+                tally.write_s.append(w1 - w0)
+                tally.idle_s += w1 - w0
+                tally.completed.append(trial.id)
+
+
+def measure(db_url: str, workers: int, trials: int, train: np.ndarray) -> dict[str, float]:
+    with server_process(db_url) as url:
+        with Client(url) as c:
+            study = c.create_study(
+                {
+                    "name": "scale",
+                    "algorithm": "gp_bandit",
+                    "parameters": [
+                        {"name": f"w{i}", "type": "float", "min": 0, "max": 2} for i in range(DIM)
+                    ],
+                    "max_trials": trials,
+                    "parallel_trials": workers,
+                    "executor": EXECUTOR,
+                }
+            )
+        tally, stop = Tally(), threading.Event()
+        threads = [
+            threading.Thread(target=worker, args=(url, f"w{i}", train, tally, stop), daemon=True)
+            for i in range(workers)
+        ]
+        t0 = time.perf_counter()
+        for t in threads:
+            t.start()
+        with Client(url) as c:
+            while c.get_study(study.id).state == "running":
+                time.sleep(0.25)
+            wall = time.perf_counter() - t0
+            stop.set()
+            for t in threads:
+                t.join(timeout=30)
+            final = c.all_trials(study.id)
+            figures = c.status()
+    held = Counter(trial_id for trial_id, _ in tally.leases)
+    lease = np.asarray(tally.lease_s) * 1000
+    write = np.asarray(tally.write_s) * 1000
+    return {
+        "lease_p50": float(np.percentile(lease, 50)),
+        "lease_p99": float(np.percentile(lease, 99)),
+        "write_p50": float(np.percentile(write, 50)),
+        "write_p99": float(np.percentile(write, 99)),
+        "idle": tally.idle_s / (tally.idle_s + tally.busy_s),
+        "wall": wall,
+        "duplicates": sum(n - 1 for n in held.values() if n > 1),
+        "lost": sum(1 for t in final if t.state != "completed"),
+        "completed": len(tally.completed),
+        "errors": len(tally.errors),
+        "suggest_p50": figures.suggestion_latency_ms.get("p50") or float("nan"),
+        "suggest_p99": figures.suggestion_latency_ms.get("p99") or float("nan"),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--workers", type=int, default=100)
+    ap.add_argument("--trials", type=int, default=1000)
+    ap.add_argument("--train", type=float, nargs=2, default=[2.0, 6.0], metavar=("MIN", "MAX"))
+    ap.add_argument("--backends", nargs="+", default=["sqlite", "postgresql"])
+    args = ap.parse_args()
+    train = durations(args.trials, *args.train)
+    ideal = ideal_wall(train, args.workers)
+    print(
+        f"{args.workers} workers, {args.trials}-trial gp_bandit study (parallel_trials="
+        f"{args.workers}), training {args.train[0]:g}-{args.train[1]:g} s, heartbeat 1 s; "
+        f"ideal wall time {ideal:.1f} s"
+    )
+    print(
+        f"{'backend':<11} {'lease p50':>10} {'lease p99':>10} {'write p50':>10} {'write p99':>10}"
+        f" {'idle':>7} {'wall':>7} {'vs ideal':>9} {'dupes':>6} {'lost':>5} {'errors':>6}"
+        f" {'suggest p50/p99':>16}"
+    )
+    for backend in args.backends:
+        cluster = None
+        if backend == "sqlite":
+            url = f"sqlite:///{Path(tempfile.mkdtemp()) / 'scale.db'}"
+        else:
+            cluster = PostgresCluster()
+            cluster.start()
+            url = cluster.new_database()
+        try:
+            r = measure(url, args.workers, args.trials, train)
+        finally:
+            if cluster is not None:
+                cluster.stop()
+        print(
+            f"{backend:<11} {r['lease_p50']:8.1f}ms {r['lease_p99']:8.1f}ms "
+            f"{r['write_p50']:8.1f}ms {r['write_p99']:8.1f}ms {r['idle']:7.2%} "
+            f"{r['wall']:6.1f}s {r['wall'] / ideal - 1:+8.1%} {r['duplicates']:6d} "
+            f"{r['lost']:5d} {r['errors']:6d} {r['suggest_p50']:7.1f}/{r['suggest_p99']:.1f}ms"
+        )
+
+
+if __name__ == "__main__":
+    main()
