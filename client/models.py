@@ -68,6 +68,29 @@ class ParameterSpec(_Request):
         return self
 
 
+class EarlyStopping(_Request):
+    """Stop unpromising trials from the learning curves their workers post (server-side;
+    server/designers/stopping.py has the rules). A stopped trial's worker evaluates the policy it
+    has and completes the trial with `stopped_early` 1.0 and the `train_steps` it reached."""
+
+    rule: Literal["none", "median", "asha"] = "none"
+    # The curve metric judged; None: the study's metric. The study's goal says which way is better.
+    metric: str | None = Field(default=None, min_length=1, max_length=200)
+    grace_steps: int = Field(default=0, ge=0)  # nothing is stopped at an earlier step
+    min_trials: int = Field(default=3, ge=1, le=1_000_000)  # others at the step, to decide at all
+    min_step: int | None = Field(default=None, ge=1)  # asha: the first rung
+    eta: int = Field(default=3, ge=2, le=1000)  # asha: rungs min_step * eta**k, top 1/eta go on
+
+    @model_validator(mode="after")
+    def _asha_rungs(self) -> EarlyStopping:
+        if self.rule == "asha" and self.min_step is None:
+            raise ValueError(
+                "early_stopping rule 'asha' needs min_step, the step of its first rung "
+                "(e.g. train_steps / eta**2)"
+            )
+        return self
+
+
 class StudySpec(_Request):
     name: str = Name
     goal: Literal["maximize", "minimize"] = "maximize"
@@ -79,6 +102,7 @@ class StudySpec(_Request):
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
     config: dict[str, Any] = Field(default_factory=dict)
     executor: str | None = Field(default=None, min_length=1, max_length=100)
+    early_stopping: EarlyStopping = Field(default_factory=EarlyStopping)
 
     @field_validator("parameters")
     @classmethod
@@ -177,6 +201,7 @@ class Study(BaseModel):
     seed: int
     config: dict[str, Any]
     executor: str | None = None
+    early_stopping: EarlyStopping = Field(default_factory=EarlyStopping)
     counts: dict[str, int] = Field(default_factory=dict)
     best_trial: Trial | None = None
     created_at: datetime | None = None
@@ -207,6 +232,9 @@ class Work(BaseModel):
 
 class Lease(BaseModel):
     should_stop: bool
+    # Why: the study was stopped, or its early-stopping rule stopped this trial. None: go on (or
+    # a server from before early stopping, which stopped trials only with their study).
+    stop_reason: Literal["study_stopped", "early_stopped"] | None = None
     lease_expires_at: datetime | None = None
 
 

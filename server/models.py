@@ -88,6 +88,8 @@ class Study(Base):
     config: Mapped[dict[str, Any]]
     # Which kind of worker runs this study's trials through POST /work; None: only /suggest.
     executor: Mapped[str | None] = mapped_column(String(100), index=True)
+    # The wire EarlyStopping as a dict; None: no early stopping (and studies from before it).
+    early_stopping: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
 

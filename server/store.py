@@ -40,6 +40,7 @@ from .designers.space import (
     SearchSpace,
     SpaceError,
 )
+from .designers.stopping import Curve, StoppingRule, should_stop
 from .errors import ConflictError, InvalidArgumentError, NotFoundError
 from .models import (
     Artifact,
@@ -118,6 +119,7 @@ class Store:
                 seed=spec.seed,
                 config=spec.config,
                 executor=spec.executor,
+                early_stopping=_early_stopping_column(spec.early_stopping),
                 state=StudyState.RUNNING.value,
             )
             s.add(study)
@@ -259,7 +261,7 @@ class Store:
             else:
                 existing.metrics = metrics
             self._touch_worker(s, worker_id, trial.id)
-            return self._lease_out(trial, study)
+            return self._lease_out(trial, study, early_stop=self._early_stop(s, trial, study, step))
 
     def complete(
         self,
@@ -627,9 +629,14 @@ class Store:
             )
         )
 
-    def _lease_out(self, trial: Trial, study: Study) -> wire.Lease:
+    def _lease_out(self, trial: Trial, study: Study, *, early_stop: bool = False) -> wire.Lease:
         stop = study.state != StudyState.RUNNING.value or trial.state != ACTIVE
-        return wire.Lease(should_stop=stop, lease_expires_at=trial.lease_expires_at)
+        reason = "study_stopped" if stop else "early_stopped" if early_stop else None
+        return wire.Lease(
+            should_stop=stop or early_stop,
+            stop_reason=reason,  # type: ignore[arg-type]
+            lease_expires_at=trial.lease_expires_at,
+        )
 
     def _study_out(
         self, s: Session, study: Study, counts: dict[int, dict[str, int]] | None = None
@@ -651,6 +658,7 @@ class Store:
             seed=study.seed,
             config=study.config,
             executor=study.executor,
+            early_stopping=wire.EarlyStopping.model_validate(study.early_stopping or {}),
             counts=counts.get(study.id, {}),
             best_trial=None if best is None else self._trial_out(s, best),
             created_at=study.created_at,
@@ -691,3 +699,49 @@ class Store:
             if measurements
             else [],
         )
+
+    def _early_stop(self, s: Session, trial: Trial, study: Study, step: int) -> bool:
+        """The study's early-stopping rule on the point just posted at `step`.
+
+        One query, bounded by the step: the judged metric of every point up to `step` of this
+        trial and of the study's trials that have reached `step` (the only ones the rules count).
+        """
+        spec = wire.EarlyStopping.model_validate(study.early_stopping or {})
+        if spec.rule == "none" or study.state != StudyState.RUNNING.value:
+            return False
+        value = Measurement.metrics[spec.metric or study.metric].as_float()
+        reached = (
+            select(Measurement.trial_id, func.max(Measurement.step).label("reached"))
+            .join(Trial, Trial.id == Measurement.trial_id)
+            .where(Trial.study_id == study.id)
+            .group_by(Measurement.trial_id)
+            .subquery()
+        )
+        rows = s.execute(
+            select(Measurement.trial_id, Measurement.step, value, reached.c.reached)
+            .join(reached, reached.c.trial_id == Measurement.trial_id)
+            .where(
+                Measurement.step <= step,
+                (reached.c.reached >= step) | (Measurement.trial_id == trial.id),
+                value.is_not(None),
+            )
+        ).all()
+        points: dict[int, list[tuple[int, float]]] = {}
+        last_step: dict[int, int] = {}
+        for tid, at, v, last in rows:
+            points.setdefault(tid, []).append((at, float(v)))
+            last_step[tid] = last
+        own = points.pop(trial.id, [])
+        others = [Curve(pts, last_step[tid]) for tid, pts in points.items()]
+        rule = StoppingRule(
+            rule=spec.rule,
+            grace_steps=spec.grace_steps,
+            min_trials=spec.min_trials,
+            min_step=spec.min_step or 1,
+            eta=spec.eta,
+        )
+        return should_stop(rule, goal=study.goal, step=step, own=own, others=others)
+
+
+def _early_stopping_column(spec: wire.EarlyStopping) -> dict[str, Any] | None:
+    return None if spec.rule == "none" else spec.model_dump(exclude_none=True)

@@ -1,0 +1,218 @@
+"""Early stopping: the pure rules, the store's answer on both backends, and a real worker whose
+trial the server stops."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+from autorl.client import models as wire
+from autorl.server.db import Database, ensure_schema
+from autorl.server.designers.stopping import Curve, StoppingRule, rungs, should_stop
+from autorl.server.store import Store
+from autorl.server.suggestions import Suggester
+from helpers import server_process
+from hypothesis import given
+from hypothesis import strategies as st
+from pydantic import ValidationError
+
+MEDIAN = StoppingRule(rule="median", min_trials=2)
+ASHA = StoppingRule(rule="asha", min_trials=2, min_step=100, eta=2)
+
+
+def curve(*values: float, every: int = 100, reached: int | None = None) -> Curve:
+    points = [(every * (i + 1), v) for i, v in enumerate(values)]
+    return Curve(points, reached if reached is not None else points[-1][0])
+
+
+# --- the pure rules ---------------------------------------------------------------------------
+
+
+def test_median_stops_a_trial_below_the_median_of_the_others() -> None:
+    others = [curve(1.0, 2.0), curve(1.5, 2.5), curve(0.5, 3.0)]
+    # at step 200 the others' best so far are 2.0, 2.5, 3.0: median 2.5
+    assert should_stop(
+        MEDIAN, goal="maximize", step=200, own=[(100, 0.1), (200, 2.4)], others=others
+    )
+    assert not should_stop(
+        MEDIAN, goal="maximize", step=200, own=[(100, 0.1), (200, 2.5)], others=others
+    )
+    # its best so far counts, not its last point
+    assert not should_stop(
+        MEDIAN, goal="maximize", step=200, own=[(100, 2.6), (200, 0.0)], others=others
+    )
+
+
+def test_median_respects_the_goal() -> None:
+    others = [curve(1.0), curve(2.0), curve(3.0)]
+    assert should_stop(MEDIAN, goal="minimize", step=100, own=[(100, 2.5)], others=others)
+    assert not should_stop(MEDIAN, goal="minimize", step=100, own=[(100, 0.5)], others=others)
+    assert not should_stop(MEDIAN, goal="maximize", step=100, own=[(100, 2.5)], others=others)
+
+
+def test_only_trials_that_reached_the_step_count_and_only_their_points_up_to_it() -> None:
+    behind = [curve(9.0), curve(9.0)]  # at step 100 only: no value at step 200 yet
+    assert not should_stop(MEDIAN, goal="maximize", step=200, own=[(200, 0.0)], others=behind)
+    # reached 300, but judged on the points up to 200
+    ahead = [curve(1.0, 1.0, 9.0), curve(1.0, 1.0, 9.0)]
+    truncated = [Curve(c.points[:2], 300) for c in ahead]
+    for others in (ahead, truncated):
+        assert not should_stop(MEDIAN, goal="maximize", step=200, own=[(200, 1.5)], others=others)
+
+
+def test_grace_period_and_min_trials() -> None:
+    others = [curve(5.0, 5.0), curve(5.0, 5.0)]
+    graced = StoppingRule(rule="median", min_trials=2, grace_steps=150)
+    assert not should_stop(graced, goal="maximize", step=100, own=[(100, 0.0)], others=others)
+    assert should_stop(graced, goal="maximize", step=200, own=[(200, 0.0)], others=others)
+    needy = StoppingRule(rule="median", min_trials=3)
+    assert not should_stop(needy, goal="maximize", step=200, own=[(200, 0.0)], others=others)
+    off = StoppingRule(rule="none", min_trials=1)
+    assert not should_stop(off, goal="maximize", step=200, own=[(200, 0.0)], others=others)
+
+
+def test_rungs() -> None:
+    assert rungs(100, 3, 1000) == [100, 300, 900]
+    assert rungs(100, 2, 99) == []
+
+
+def test_asha_keeps_the_top_1_over_eta_at_a_rung() -> None:
+    others = [curve(1.0), curve(2.0), curve(3.0)]  # with itself 4 trials at rung 100: top 2 go on
+    assert not should_stop(ASHA, goal="maximize", step=100, own=[(100, 2.5)], others=others)
+    assert should_stop(ASHA, goal="maximize", step=100, own=[(100, 1.5)], others=others)
+    assert should_stop(ASHA, goal="minimize", step=100, own=[(100, 2.5)], others=others)
+
+
+def test_asha_judges_only_the_point_that_crosses_a_rung() -> None:
+    others = [curve(1.0, 5.0, 5.0, 5.0), curve(2.0, 5.0, 5.0, 5.0)]
+    own = [(100, 3.0), (200, 3.0), (300, 3.0)]
+    # 300 is no rung (100, 200, 400): promoted at 200 by then? no, judged at 200 and stopped
+    assert should_stop(ASHA, goal="maximize", step=200, own=own[:2], others=others)
+    assert not should_stop(ASHA, goal="maximize", step=300, own=own, others=others)
+    # a coarse curve crosses rungs 100 and 200 with its first point, at 250
+    coarse = [Curve([(250, 5.0)], 250), Curve([(250, 6.0)], 250)]
+    assert should_stop(ASHA, goal="maximize", step=250, own=[(250, 1.0)], others=coarse)
+
+
+@given(
+    values=st.lists(st.floats(-1e6, 1e6), min_size=1, max_size=6),
+    own=st.floats(-1e6, 1e6),
+    rule=st.sampled_from([MEDIAN, ASHA]),
+)
+def test_the_best_trial_is_never_stopped_and_the_goal_is_symmetric(
+    values: list[float], own: float, rule: StoppingRule
+) -> None:
+    others = [curve(v) for v in values]
+    flipped = [curve(-v) for v in values]
+    stop = should_stop(rule, goal="maximize", step=100, own=[(100, own)], others=others)
+    assert stop == should_stop(rule, goal="minimize", step=100, own=[(100, -own)], others=flipped)
+    if own >= max(values):
+        assert not stop
+    if own < min(values) and len(values) >= rule.min_trials:
+        assert stop
+
+
+def test_the_wire_spec_asks_asha_for_its_first_rung() -> None:
+    with pytest.raises(ValidationError, match="needs min_step"):
+        wire.EarlyStopping(rule="asha")
+    with pytest.raises(ValidationError):
+        wire.EarlyStopping(rule="median", grace_steps=-1)
+    assert wire.StudySpec(name="s").early_stopping.rule == "none"
+
+
+# --- the store, on every backend --------------------------------------------------------------
+
+
+@pytest.fixture
+def store(db_url: str) -> Iterator[Store]:
+    db = Database(db_url)
+    ensure_schema(db)
+    yield Store(db, lease_seconds=60)
+    db.dispose()
+
+
+def _study(store: Store, goal: str = "maximize", **rule: object) -> wire.Study:
+    return store.create_study(
+        wire.StudySpec.model_validate(
+            {
+                "name": f"es-{goal}",
+                "goal": goal,
+                "algorithm": "random",
+                "parameters": [{"name": "x", "type": "float", "min": 0.0, "max": 1.0}],
+                "max_trials": 6,
+                "parallel_trials": 6,
+                "early_stopping": {"min_trials": 2, **rule},
+            }
+        )
+    )
+
+
+@pytest.mark.parametrize("goal", ["maximize", "minimize"])
+def test_a_measurement_below_the_median_gets_should_stop(store: Store, goal: str) -> None:
+    sign = 1.0 if goal == "maximize" else -1.0
+    study = _study(store, goal, rule="median")
+    assert store.get_study(study.id).early_stopping.rule == "median"
+    a, b, c, d = store.lease(study.id, "w", 4, Suggester())
+    for t, values in ((a, (1.0, 2.0)), (b, (1.5, 2.5))):
+        for i, v in enumerate(values):
+            lease = store.add_measurement(t.id, "w", 100 * (i + 1), {"fitness": sign * v})
+            assert not lease.should_stop
+    # c is compared with a and b at step 100 (best so far 1.0 and 1.5: median 1.25)
+    low = store.add_measurement(c.id, "w", 100, {"fitness": sign * 0.1})
+    assert low.should_stop and low.stop_reason == "early_stopped" and low.lease_expires_at
+    high = store.add_measurement(d.id, "w", 100, {"fitness": sign * 1.3})
+    assert not high.should_stop and high.stop_reason is None
+    # a point without the judged metric decides nothing; the heartbeat does not re-judge
+    assert not store.add_measurement(d.id, "w", 200, {"other": 0.0}).should_stop
+    assert not store.heartbeat(c.id, "w").should_stop
+    # the stopped trial completes as a normal trial, evaluated where it stopped
+    done = store.complete(c.id, "w", metrics={"fitness": 0.2, "stopped_early": 1.0})
+    assert done.state == "completed" and done.value == 0.2
+
+
+def test_asha_on_the_store_and_the_study_stop_says_why(store: Store) -> None:
+    study = _study(store, rule="asha", min_step=100, eta=2)
+    a, b, c = store.lease(study.id, "w", 3, Suggester())
+    store.add_measurement(a.id, "w", 100, {"fitness": 3.0})
+    store.add_measurement(b.id, "w", 100, {"fitness": 2.0})
+    assert store.add_measurement(c.id, "w", 100, {"fitness": 1.0}).should_stop
+    store.stop_study(study.id)
+    lease = store.heartbeat(a.id, "w")
+    assert lease.should_stop and lease.stop_reason == "study_stopped"
+
+
+def test_a_bad_rule_is_refused_and_nothing_stored(sqlite_url: str) -> None:
+    with server_process(sqlite_url) as url, httpx.Client(base_url=url) as http:
+        r = http.post(
+            "/api/v1/studies",
+            json={"name": "bad", "early_stopping": {"rule": "asha", "eta": 3}},
+        )
+        assert r.status_code == 422 and "min_step" in str(r.json()["detail"])
+        assert r.json()["code"]
+        r = http.post("/api/v1/studies", json={"name": "bad", "early_stopping": {"rule": "x"}})
+        assert r.status_code == 422
+        assert http.get("/api/v1/studies").json()["total"] == 0
+
+
+def test_a_database_from_before_early_stopping_reads_as_none(tmp_path: Path) -> None:
+    """0002 adds the column as NULL for the studies that exist."""
+    from autorl.server.db import upgrade
+    from sqlalchemy import text
+
+    db = Database(f"sqlite:///{tmp_path / 'old.db'}")
+    upgrade(db, "0001")
+    with db.engine.begin() as conn:
+        conn.execute(
+            text(
+                "INSERT INTO studies (name, state, goal, metric, algorithm, parameters, max_trials,"
+                " parallel_trials, seed, config, created_at, updated_at) VALUES ('old', 'running',"
+                " 'maximize', 'fitness', 'random', '[]', 1, 1, 0, '{}', '2026-01-01', '2026-01-01')"
+            )
+        )
+    upgrade(db)
+    store = Store(db)
+    (old,) = store.list_studies().studies
+    assert old.early_stopping.rule == "none"
+    db.dispose()
