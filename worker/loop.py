@@ -94,6 +94,7 @@ class _Follower(threading.Thread):
         self.measurements: queue.Queue[tuple[int, dict[str, float]]] = queue.Queue()
         self.done = threading.Event()
         self.should_stop = threading.Event()  # the server asked the trial to stop
+        self.stop_reason: str | None = None  # why (wire.Lease.stop_reason), set before the flag
         self.lost = threading.Event()  # the lease passed to another worker (or the trial went)
         self.steps = 0  # written by the training thread (on_step), read here
         self.total_steps = total_steps
@@ -168,7 +169,8 @@ class _Follower(threading.Thread):
             log.info("trial %d: the server is back", self.trial.id)
             self._failing = False
         if lease.should_stop and not self.should_stop.is_set():
-            log.info("trial %d: the server asked to stop", self.trial.id)
+            self.stop_reason = lease.stop_reason
+            log.info("trial %d: the server asked to stop (%s)", self.trial.id, lease.stop_reason)
             self.should_stop.set()
         self.interval = _heartbeat_interval(lease.lease_expires_at)
         return True
@@ -348,8 +350,12 @@ class Worker:
             log.exception("trial %d: unexpected error; the worker stops", trial.id)
             raise
         metrics = dict(out.metrics)
-        if out.stopped_early:
-            metrics["stopped_early"] = 1.0
+        # A trial the study's early-stopping rule stopped is a normal completed trial evaluated
+        # at `train_steps` < the budget; one stopped with its study says so apart.
+        early = out.stopped_early and follower.stop_reason == "early_stopped"
+        metrics["stopped_early"] = 1.0 if early else 0.0
+        if out.stopped_early and not early:
+            metrics["study_stopped"] = 1.0
         log.info(
             "trial %d done: fitness=%.4g in %d steps (%.0f steps/s, %.0fs)%s",
             trial.id,
