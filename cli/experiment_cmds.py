@@ -96,6 +96,12 @@ def add_experiment_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ht-seeds", type=int, default=None, help="HT trials (default 3)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--box", choices=["default", "paper"], default=None)
+    p.add_argument(
+        "--early-stopping",
+        choices=["none", "median", "asha"],
+        default=None,
+        help="stop lagging HP and AutoRL trials from their learning curves (default none)",
+    )
 
 
 # --- run --------------------------------------------------------------------------------------
@@ -116,6 +122,7 @@ def experiment_from_args(args: argparse.Namespace) -> Any:
         "ht_seeds": args.ht_seeds,
         "seed": args.seed,
         "box": args.box,
+        "early_stopping": args.early_stopping,
     }
     base = load_experiment(args.experiment) if args.experiment else QUICK
     base = base.with_overrides(**overrides)

@@ -52,6 +52,12 @@ def add_create_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--box", choices=["default", "paper"], default="default")
     p.add_argument("--name", default=None)
+    p.add_argument(
+        "--early-stopping",
+        choices=["none", "median", "asha"],
+        default="none",
+        help="stop unpromising trials from their learning curves (needs --eval-interval > 0)",
+    )
 
 
 def status(args: argparse.Namespace) -> int:
@@ -150,6 +156,7 @@ def create_study(args: argparse.Namespace) -> int:
         seed=args.seed,
         box=args.box,
         name=args.name,
+        early_stopping=args.early_stopping,
     )
     with client_from(args) as c:
         study = c.create_study(spec)

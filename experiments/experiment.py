@@ -30,6 +30,7 @@ The file format (TOML; every key but `name` is optional, defaults are the quick 
     parallel = 2               # n_mc: trials of one arm trained at once
     ht_seeds = 3               # trials of the HT arm
     box = "default"            # the reward box: "default" | "paper"
+    early_stopping = "none"    # "none" | "median" | "asha": stop HP/AutoRL trials that lag
 
     [hyperparameters]          # fixed for every arm (SB3 names); see `fixed_hyperparameters`
     n_envs = 8
@@ -89,6 +90,9 @@ class Experiment:
     parallel: int = 2
     ht_seeds: int = 3
     box: str = "default"
+    # A rule (worker.studies.early_stopping_spec) for the searching arms, HP and AutoRL; HT's
+    # seeds always train to the end (they are the baseline's spread, not a search).
+    early_stopping: str = "none"
     hyperparameters: dict[str, Any] = field(default_factory=dict)
     description: str = ""
 
@@ -148,6 +152,7 @@ class Experiment:
             name=self.study_name(arm),
             box=self.box,
             hyperparameters=fixed,
+            early_stopping="none" if arm == "ht" else self.early_stopping,
         )
         if start:
             seeds = [{"parameters": {**body["parameters"], **start}} for body in seeds]
@@ -168,6 +173,8 @@ class Experiment:
         out = self.to_dict()
         for key in ("name", "description", "parallel"):
             out.pop(key)
+        if out["early_stopping"] == "none":  # runs from before the option stay the same
+            out.pop("early_stopping")
         return out
 
     def digest(self) -> str:
@@ -210,7 +217,7 @@ QUICK = Experiment(
 _LAYOUT: dict[str | None, tuple[str, ...]] = {
     None: ("name", "description", "task", "algorithm", "objective", "seed"),
     "budget": ("train_steps", "eval_episodes", "eval_interval"),
-    "search": ("trials", "parallel", "ht_seeds", "box"),
+    "search": ("trials", "parallel", "ht_seeds", "box", "early_stopping"),
 }
 
 

@@ -3,17 +3,21 @@ trial the server stops."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
 import pytest
+from autorl.client import Client
 from autorl.client import models as wire
 from autorl.server.db import Database, ensure_schema
 from autorl.server.designers.stopping import Curve, StoppingRule, rungs, should_stop
 from autorl.server.store import Store
 from autorl.server.suggestions import Suggester
-from helpers import server_process
+from autorl.worker.studies import EXECUTOR, build_study_spec
+from helpers import ROOT, server_process, stop_process
 from hypothesis import given
 from hypothesis import strategies as st
 from pydantic import ValidationError
@@ -216,3 +220,95 @@ def test_a_database_from_before_early_stopping_reads_as_none(tmp_path: Path) -> 
     (old,) = store.list_studies().studies
     assert old.early_stopping.rule == "none"
     db.dispose()
+
+
+# --- a real worker ----------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_a_worker_trial_stopped_early_completes_with_stopped_early(
+    sqlite_url: str, tmp_path: Path
+) -> None:
+    """A reference trial's curve (posted by hand) is far above anything 500 steps of PPO reach:
+    the median rule stops the real trial at its first point, and it completes normally."""
+    budget = 100_000
+    spec, _ = build_study_spec(
+        task="Hopper-v5",
+        algorithm="ppo",
+        search="none",
+        objective="task",
+        train_steps=budget,
+        eval_episodes=2,
+        eval_interval=500,
+        trials=2,
+        parallel=1,
+        early_stopping="median",
+    )
+    spec["early_stopping"].update(grace_steps=0, min_trials=1)
+    with server_process(sqlite_url) as url, Client(url) as c:
+        study = c.create_study(spec)
+        assert study.early_stopping.rule == "median"
+        ref = c.work("reference", [EXECUTOR])
+        assert ref is not None
+        for step in range(500, budget + 1, 500):
+            lease = c.add_measurement(ref.trial.id, "reference", step, {"fitness": 1e6})
+            assert not lease.should_stop
+        c.complete(ref.trial.id, "reference", {"fitness": 1e6, "stopped_early": 0.0})
+        log = open(tmp_path / "worker.log", "w")  # noqa: SIM115 - closed with the process
+        cmd = [sys.executable, "-m", "autorl.worker.cli", "--server", url]
+        cmd += ["--worker-id", "w", "--outbox", str(tmp_path / "outbox"), "--device", "cpu"]
+        cmd += ["--exit-when-idle", "--poll-max", "1"]
+        worker = subprocess.Popen(
+            cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+        )
+        try:
+            assert worker.wait(timeout=300) == 0
+        finally:
+            stop_process(worker)
+            log.close()
+        trial = next(t for t in c.all_trials(study.id) if t.id != ref.trial.id)
+        assert trial.state == "completed" and trial.metrics is not None
+        assert trial.metrics["stopped_early"] == 1.0 and "study_stopped" not in trial.metrics
+        assert 500 <= trial.metrics["train_steps"] < budget
+        assert trial.value == trial.metrics["fitness"] and trial.has_artifact
+        assert c.get_study(study.id).state == "completed"
+
+
+# --- the study definitions and the flags ------------------------------------------------------
+
+
+def test_study_definitions_carry_the_rule_sized_to_the_budget() -> None:
+    from autorl.experiments.experiment import QUICK
+    from autorl.worker.tasks import InvalidConfig
+
+    kw: dict = dict(
+        task="Hopper-v5", algorithm="ppo", search="reward", objective="task", eval_episodes=2
+    )
+    spec, _ = build_study_spec(**kw, train_steps=9000, trials=4, parallel=2, early_stopping="asha")
+    assert wire.StudySpec.model_validate(spec).early_stopping.min_step == 1000
+    plain, _ = build_study_spec(**kw, train_steps=9000, trials=4, parallel=2)
+    assert "early_stopping" not in plain  # a server from before the option takes it
+    with pytest.raises(InvalidConfig, match="eval_interval"):
+        build_study_spec(
+            **kw, train_steps=9000, trials=4, parallel=2, eval_interval=0, early_stopping="median"
+        )
+    stopping = QUICK.with_overrides(early_stopping="median")
+    assert stopping.arm_spec("autorl")[0]["early_stopping"]["rule"] == "median"
+    assert stopping.arm_spec("hp")[0]["early_stopping"]["rule"] == "median"
+    assert "early_stopping" not in stopping.arm_spec("ht")[0]  # HT's seeds run to the end
+    assert "early_stopping" not in QUICK.definition()  # old runs resume as the same experiment
+    assert stopping.digest() != QUICK.digest()
+
+
+def test_the_cli_flags(tmp_path: Path) -> None:
+    from autorl.cli.experiment_cmds import experiment_from_args
+    from autorl.cli.main import build_parser
+
+    run = build_parser().parse_args(["run", "--early-stopping", "asha"])
+    assert experiment_from_args(run).early_stopping == "asha"
+    create = build_parser().parse_args(["study", "create", "--early-stopping", "median"])
+    assert create.early_stopping == "median"
+    toml = tmp_path / "e.toml"
+    toml.write_text('[search]\nearly_stopping = "median"\n')
+    run = build_parser().parse_args(["run", str(toml)])
+    assert experiment_from_args(run).early_stopping == "median"

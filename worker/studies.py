@@ -291,6 +291,31 @@ def check_parameters(config: StudyConfig, parameters: Mapping[str, Any]) -> dict
 
 # --- study definitions -----------------------------------------------------------------------
 
+EARLY_STOPPING: tuple[str, ...] = ("none", "median", "asha")
+
+
+def early_stopping_spec(
+    rule: str, train_steps: int, eval_interval: int | None
+) -> dict[str, Any] | None:
+    """The wire `early_stopping` of a rule named on the command line, sized to the budget.
+
+    median: judged from a quarter of the budget on (early RL curves are mostly noise), once 3
+    other trials have got as far. asha: eta 3, rungs at 1/9 and 1/3 of the budget (then the end),
+    3 others at a rung before anyone is stopped there. Both judge the curve's `fitness`.
+    """
+    if rule not in EARLY_STOPPING:
+        raise InvalidConfig(f"early_stopping={rule!r} must be one of {list(EARLY_STOPPING)}")
+    if rule == "none":
+        return None
+    if not eval_interval:
+        raise InvalidConfig(
+            f"early_stopping={rule!r} judges learning curves: give an eval_interval > 0"
+        )
+    if rule == "median":
+        return {"rule": "median", "grace_steps": train_steps // 4, "min_trials": 3}
+    return {"rule": "asha", "min_step": max(train_steps // 9, 1), "eta": 3, "min_trials": 3}
+
+
 
 def build_study_spec(
     *,
@@ -307,6 +332,7 @@ def build_study_spec(
     name: str | None = None,
     box: str = "default",
     hyperparameters: Mapping[str, Any] | None = None,
+    early_stopping: str = "none",
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """The wire-format study definition and its seed trials (TrialCreate bodies).
 
@@ -319,6 +345,7 @@ def build_study_spec(
     seed, trial_seed(seed, trial number), which the worker derives from the trial number.
 
     `eval_interval` None picks a tenth of `train_steps` (ten learning-curve points).
+    `early_stopping` names a rule (early_stopping_spec); "none" leaves the key out.
     """
     if not _is_int(trials) or trials < 1:
         raise InvalidConfig(f"trials={trials!r} must be a positive integer")
@@ -362,4 +389,7 @@ def build_study_spec(
         "executor": EXECUTOR,
         "config": config.to_dict(),
     }
+    stopping = early_stopping_spec(early_stopping, config.train_steps, config.eval_interval)
+    if stopping is not None:
+        spec["early_stopping"] = stopping
     return spec, [{"parameters": p} for p in seeds]
