@@ -23,8 +23,8 @@ def autorl(*args: str) -> subprocess.CompletedProcess[str]:
 def test_db_upgrade_and_current(tmp_path: Path) -> None:
     db = str(tmp_path / "cli.db")
     up = autorl("db", "upgrade", "--db", db)
-    assert up.returncode == 0 and "database revision: 0001 (code head: 0001)" in up.stdout
-    assert "0001" in autorl("db", "current", "--db", db).stdout
+    assert up.returncode == 0 and "database revision: 0002 (code head: 0002)" in up.stdout
+    assert "0002" in autorl("db", "current", "--db", db).stdout
 
 
 def test_study_commands(sqlite_url: str) -> None:
