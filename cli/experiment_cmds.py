@@ -283,12 +283,21 @@ def best_cmd(args: argparse.Namespace) -> int:
             trial, paths = save_best(c, study, out)
             saved.append({"study": study.name, "trial_id": trial.id, "fitness": trial.value})
             saved[-1].update({k: str(v) for k, v in paths.items()})
+            # The best measured policy, even one stopped early; but say that it trained less.
+            metrics = trial.metrics or {}
+            saved[-1]["stopped_early"] = bool(metrics.get("stopped_early"))
+            saved[-1]["train_steps"] = metrics.get("train_steps")
+            saved[-1]["budget_steps"] = study.config.get("train_steps")
     if args.json:
         print(json.dumps(saved, indent=2))
     else:
         for s in saved:
+            note = ""
+            if s["stopped_early"]:
+                note = f", stopped early at {s['train_steps']:.0f} of {s['budget_steps']} steps"
             console.print(
-                f"{s['study']}: trial {s['trial_id']} (fitness {s['fitness']:.4g}) -> {s['policy']}"
+                f"{s['study']}: trial {s['trial_id']} (fitness {s['fitness']:.4g}{note}) "
+                f"-> {s['policy']}"
             )
     return 0
 

@@ -6,12 +6,15 @@
 - optimization_history.png: each trial's fitness by trial number, with the best so far;
 - reward_weights.png: each reward weight of the AutoRL trials against their fitness;
 - hyperparameters.png: the same for the HP arm's hyperparameters.
+
+Trials stopped early by the study's rule are drawn hollow: their fitness is that of a policy
+trained less than the budget.
 """
 
 from __future__ import annotations
 
 import statistics
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +23,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
 from .experiment import ARM_LABELS
-from .report import ArmData
+from .report import ArmData, stopped_early
 
 # The paper's colours: HT green, HP blue, AutoRL orange.
 COLORS = {"ht": "#2CA02C", "hp": "#1F77C4", "autorl": "#FF7F0E"}
@@ -68,6 +71,8 @@ def _plot_arm_curve(ax: Axes, arm: str, data: ArmData, key: str) -> None:
     if final is not None and (not steps or final[0] > steps[-1]):
         steps, values = [*steps, final[0]], [*values, final[1]]
     label = f"{ARM_LABELS[arm]} best (#{best.number})"
+    if stopped_early(best):
+        label += ", stopped early"
     ax.plot(steps, values, color=color, marker=".", label=label)
 
 
@@ -97,12 +102,13 @@ def optimization_history(arms: Mapping[str, ArmData], path: Path) -> Path:
     fig = Figure(figsize=(7, 4), layout="constrained")
     ax = fig.subplots()
     for arm, data in arms.items():
-        points = [(t.number, float(t.value)) for t in data.trials if t.state == "completed"]
+        done = [t for t in data.trials if t.state == "completed"]
+        points = [(t.number, float(t.value)) for t in done]
         if not points:
             continue
         color = COLORS.get(arm, "grey")
         xs, ys = zip(*points, strict=True)
-        ax.scatter(xs, ys, color=color, s=18, alpha=0.7, label=ARM_LABELS[arm])
+        _scatter(ax, xs, ys, [stopped_early(t) for t in done], color, label=ARM_LABELS[arm])
         running, best = [], float("-inf")
         for v in ys:
             best = max(best, v)
@@ -111,7 +117,7 @@ def optimization_history(arms: Mapping[str, ArmData], path: Path) -> Path:
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("trial number")
     ax.set_ylabel("fitness")
-    ax.set_title("optimization history (dots: trials, line: best so far)")
+    ax.set_title("optimization history (dots: trials, hollow: stopped early; line: best so far)")
     ax.grid(alpha=0.3)
     if ax.has_data():
         ax.legend(fontsize="small")
@@ -130,9 +136,10 @@ def parameters_vs_fitness(data: ArmData, path: Path, *, title: str) -> Path | No
     best = data.best
     color = COLORS.get(data.arm, "grey")
     for ax, spec in zip(axes, [p for p in data.study.parameters if p.name in names], strict=True):
-        xs = [float(t.parameters[spec.name]) for t in done if spec.name in t.parameters]
-        ys = [float(t.value or 0.0) for t in done if spec.name in t.parameters]
-        ax.scatter(xs, ys, color=color, s=18, alpha=0.7)
+        having = [t for t in done if spec.name in t.parameters]
+        xs = [float(t.parameters[spec.name]) for t in having]
+        ys = [float(t.value or 0.0) for t in having]
+        _scatter(ax, xs, ys, [stopped_early(t) for t in having], color)
         if best is not None and spec.name in best.parameters:
             ax.scatter([best.parameters[spec.name]], [best.value], color="black", marker="*", s=90)
         if spec.scale == "log":
@@ -143,6 +150,19 @@ def parameters_vs_fitness(data: ArmData, path: Path, *, title: str) -> Path | No
     fig.suptitle(title)
     fig.savefig(path, dpi=110)
     return path
+
+
+def _scatter(
+    ax: Axes,
+    xs: Sequence[float],
+    ys: Sequence[float],
+    stopped: Sequence[bool],
+    color: str,
+    label: str | None = None,
+) -> None:
+    """Trials as dots; those stopped early hollow."""
+    facecolors = ["none" if s else color for s in stopped]
+    ax.scatter(xs, ys, edgecolors=color, facecolors=facecolors, s=18, alpha=0.7, label=label)
 
 
 def write_plots(arms: Mapping[str, ArmData], out_dir: Path) -> list[Path]:

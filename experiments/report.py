@@ -5,6 +5,12 @@ trials, and the improvement of each arm's best over HT's and HP's in percent,
 (best_arm - best_ref) / |best_ref| * 100. The cross-evaluation: each arm's best policy scored
 on the task objective and on the standard return (every trial's final evaluation measures both,
 on the same evaluation episodes).
+
+Trials the study's early-stopping rule stopped are completed trials evaluated where they stopped
+(metric `stopped_early` 1.0, `train_steps` below the budget): they count as trials like any
+other, the best may be one of them (its fitness was measured like the others', after less
+training) and the report then says so; `compute` is the train steps spent against the budget
+(max_trials x train_steps) and the fraction of it that stopping saved.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ __all__ = [
     "find_experiment",
     "percent",
     "print_report",
+    "stopped_early",
 ]
 
 DEFAULT_TOP = 5
@@ -136,6 +143,30 @@ def fetch_experiment(client: Client, name: str) -> dict[str, ArmData]:
 # --- the numbers ------------------------------------------------------------------------------
 
 
+def stopped_early(t: Trial) -> bool:
+    """The study's early-stopping rule stopped this trial (not a stop of the whole study)."""
+    return bool((t.metrics or {}).get("stopped_early"))
+
+
+def compute_used(trials: list[Trial], *, max_trials: int, train_steps: int | None) -> dict:
+    """Train steps spent (completed trials' `train_steps`) against the budget, and what early
+    stopping saved: the steps its trials did not train, as a fraction of the budget."""
+    budget = max_trials * train_steps if train_steps else None
+    done = [t for t in trials if t.state == "completed" and t.metrics]
+    used = sum(int((t.metrics or {}).get("train_steps", 0)) for t in done)
+    stopped = [t for t in done if stopped_early(t)]
+    saved = sum(
+        max((train_steps or 0) - int((t.metrics or {}).get("train_steps", 0)), 0) for t in stopped
+    )
+    return {
+        "train_steps_used": used,
+        "train_steps_budget": budget,
+        "stopped_early": len(stopped),
+        "train_steps_saved": saved,
+        "saved_fraction": saved / budget if budget else None,
+    }
+
+
 def percent(value: float | None, reference: float | None) -> float | None:
     """(value - reference) / |reference| * 100; None when either is missing or reference is 0."""
     if value is None or reference is None or reference == 0:
@@ -155,6 +186,8 @@ def _trial_summary(t: Trial) -> dict[str, Any]:
         "parameters": t.parameters,
         "metrics": t.metrics or {},
         "has_artifact": t.has_artifact,
+        "stopped_early": stopped_early(t),
+        "train_steps": (t.metrics or {}).get("train_steps"),
     }
 
 
@@ -181,6 +214,10 @@ def arm_summary(data: ArmData, top: int) -> dict[str, Any]:
         "std": _spread(values) if values else None,
         # by trial number, None where the trial did not complete: the optimization history
         "fitness_by_trial": [t.value if t.state == "completed" else None for t in data.trials],
+        "early_stopping": study.early_stopping.rule,
+        "compute": compute_used(
+            data.trials, max_trials=study.max_trials, train_steps=study.config.get("train_steps")
+        ),
     }
 
 
@@ -220,6 +257,22 @@ def build_report(arms: Mapping[str, ArmData], *, name: str | None, top: int = DE
         "improvement_percent": improvement,
         "improvement_percent_top_mean": improvement_top,
         "cross_evaluation": {arm: cross_evaluation(d) for arm, d in arms.items()},
+        "compute": _total_compute(summaries),
+    }
+
+
+def _total_compute(summaries: Mapping[str, Any]) -> dict[str, Any]:
+    parts = [s["compute"] for s in summaries.values()]
+    budgets = [p["train_steps_budget"] for p in parts]
+    budget = sum(budgets) if all(b is not None for b in budgets) else None
+    saved = sum(p["train_steps_saved"] for p in parts)
+    return {
+        "train_steps_used": sum(p["train_steps_used"] for p in parts),
+        "train_steps_budget": budget,
+        "stopped_early": sum(p["stopped_early"] for p in parts),
+        "train_steps_saved": saved,
+        "saved_fraction": saved / budget if budget else None,
+        "rules": {arm: s["early_stopping"] for arm, s in summaries.items()},
     }
 
 
@@ -267,10 +320,14 @@ def comparison_table(report: Mapping[str, Any]) -> Table:
         done = f"{s['completed']}/{s['max_trials']}"
         if s["infeasible"] or s["failed"]:
             done += f" ({s['infeasible'] + s['failed']} failed)"
+        stopped = s.get("compute", {}).get("stopped_early", 0)
+        if stopped:
+            done += f" ({stopped} stopped early)"
+        best_stopped = bool(s["best"] and s["best"].get("stopped_early"))
         table.add_row(
             ARM_LABELS.get(arm, arm),
             done,
-            _num(s["best_fitness"]),
+            _num(s["best_fitness"]) + (" †" if best_stopped else ""),
             _pm(s["top_mean"], s["top_std"]),
             _pct(imp.get(f"{arm}_over_ht")) if arm != "ht" else "",
             _pct(imp.get(f"{arm}_over_hp")) if arm == "autorl" else "",
@@ -296,8 +353,38 @@ def cross_table(report: Mapping[str, Any]) -> Table:
     return table
 
 
+def compute_lines(report: Mapping[str, Any]) -> list[str]:
+    """What early stopping did, in words (nothing when no arm had a rule)."""
+    total = report.get("compute")
+    if not total or all(r == "none" for r in total["rules"].values()):
+        return []
+    arms = report["arms"]
+    lines = []
+    for arm, s in arms.items():
+        best = s["best"]
+        if best and best.get("stopped_early"):
+            lines.append(
+                f"† {ARM_LABELS.get(arm, arm)}'s best trial #{best['number']} was stopped early "
+                f"at {best['train_steps']:.0f} of {report['train_steps']} steps: its policy "
+                "trained less than the budget (its configuration may do better trained to the end)"
+            )
+    rules = ", ".join(
+        f"{ARM_LABELS.get(a, a)} {r}" for a, r in total["rules"].items() if r != "none"
+    )
+    frac, budget = total["saved_fraction"], total["train_steps_budget"]
+    lines.append(
+        f"early stopping ({rules}): {total['stopped_early']} trials stopped early; "
+        f"{total['train_steps_used']:,} train steps used of a budget of "
+        f"{'?' if budget is None else format(budget, ',')}"
+        + ("" if frac is None else f"; {frac:.1%} of the budget saved")
+    )
+    return lines
+
+
 def print_report(report: Mapping[str, Any], console: Console) -> None:
     console.print(comparison_title(report), highlight=False, soft_wrap=True)
     console.print(comparison_table(report))
+    for line in compute_lines(report):
+        console.print(line, highlight=False, soft_wrap=True)
     console.print("cross-evaluation: each arm's best policy on both objectives")
     console.print(cross_table(report))

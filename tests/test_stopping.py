@@ -312,3 +312,53 @@ def test_the_cli_flags(tmp_path: Path) -> None:
     toml.write_text('[search]\nearly_stopping = "median"\n')
     run = build_parser().parse_args(["run", str(toml)])
     assert experiment_from_args(run).early_stopping == "median"
+
+
+# --- the report, the plots ------------------------------------------------------------------
+
+
+def test_the_report_counts_stopped_trials_and_the_compute_saved(
+    sqlite_url: str, tmp_path: Path
+) -> None:
+    from autorl.experiments.plots import write_plots
+    from autorl.experiments.report import build_report, compute_lines, fetch_study
+
+    spec, _ = build_study_spec(
+        task="Hopper-v5",
+        algorithm="ppo",
+        search="reward",
+        objective="task",
+        train_steps=1000,
+        eval_episodes=2,
+        trials=3,
+        parallel=3,
+        early_stopping="median",
+        name="r-autorl",
+    )
+    # trial 0 ran to the end; 1 was stopped at 250 steps; 2 at 500 yet scored best
+    outcomes = [(1000, 1.0, 0.0), (250, 0.5, 1.0), (500, 2.0, 1.0)]
+    with server_process(sqlite_url) as url, Client(url) as c:
+        study = c.create_study(spec)
+        for steps, fitness, stopped in outcomes:
+            work = c.work("w", [EXECUTOR])
+            assert work is not None
+            c.add_measurement(work.trial.id, "w", steps, {"fitness": fitness})
+            metrics = {"fitness": fitness, "train_steps": steps, "stopped_early": stopped}
+            c.complete(work.trial.id, "w", metrics)
+        data = fetch_study(c, study, "autorl")
+    report = build_report({"autorl": data}, name="r")
+    arm = report["arms"]["autorl"]
+    assert arm["early_stopping"] == "median" and arm["best"]["stopped_early"]
+    assert report["compute"] == {
+        "train_steps_used": 1750,
+        "train_steps_budget": 3000,
+        "stopped_early": 2,
+        "train_steps_saved": 1250,
+        "saved_fraction": pytest.approx(1250 / 3000),
+        "rules": {"autorl": "median"},
+    }
+    lines = compute_lines(report)
+    assert "stopped early at 500 of 1000 steps" in lines[0]
+    assert "41.7% of the budget saved" in lines[-1]
+    written = write_plots({"autorl": data}, tmp_path / "plots")
+    assert all(p.stat().st_size > 0 for p in written)
