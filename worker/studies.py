@@ -316,7 +316,6 @@ def early_stopping_spec(
     return {"rule": "asha", "min_step": max(train_steps // 9, 1), "eta": 3, "min_trials": 3}
 
 
-
 def build_study_spec(
     *,
     task: str,
