@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from matplotlib.axes import Axes
+from matplotlib.colors import to_rgba
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
@@ -160,9 +161,11 @@ def _scatter(
     color: str,
     label: str | None = None,
 ) -> None:
-    """Trials as dots; those stopped early hollow."""
-    facecolors = ["none" if s else color for s in stopped]
-    ax.scatter(xs, ys, edgecolors=color, facecolors=facecolors, s=18, alpha=0.7, label=label)
+    """Trials as dots; those stopped early hollow. (The transparency goes into the colours: a
+    scatter's `alpha` would turn "none" faces black.)"""
+    filled, hollow = to_rgba(color, 0.7), (0.0, 0.0, 0.0, 0.0)
+    faces = [hollow if s else filled for s in stopped]
+    ax.scatter(xs, ys, edgecolors=[filled] * len(faces), facecolors=faces, s=18, label=label)
 
 
 def write_plots(arms: Mapping[str, ArmData], out_dir: Path) -> list[Path]:
