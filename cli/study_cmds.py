@@ -126,8 +126,9 @@ def show_study(args: argparse.Namespace) -> int:
     table = Table("#", "state", "value", "worker", "attempt", "parameters")
     for t in trials:
         params = ", ".join(f"{k}={_fmt(v)}" for k, v in t.parameters.items())
+        state = t.state + (" (stopped early)" if (t.metrics or {}).get("stopped_early") else "")
         table.add_row(
-            str(t.number), t.state, _fmt(t.value), t.worker_id or "", str(t.attempt), params
+            str(t.number), state, _fmt(t.value), t.worker_id or "", str(t.attempt), params
         )
     console.print(table)
     return 0
