@@ -96,6 +96,12 @@ def add_experiment_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ht-seeds", type=int, default=None, help="HT trials (default 3)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--box", choices=["default", "paper"], default=None)
+    p.add_argument(
+        "--early-stopping",
+        choices=["none", "median", "asha"],
+        default=None,
+        help="stop lagging HP and AutoRL trials from their learning curves (default none)",
+    )
 
 
 # --- run --------------------------------------------------------------------------------------
@@ -116,6 +122,7 @@ def experiment_from_args(args: argparse.Namespace) -> Any:
         "ht_seeds": args.ht_seeds,
         "seed": args.seed,
         "box": args.box,
+        "early_stopping": args.early_stopping,
     }
     base = load_experiment(args.experiment) if args.experiment else QUICK
     base = base.with_overrides(**overrides)
@@ -276,12 +283,21 @@ def best_cmd(args: argparse.Namespace) -> int:
             trial, paths = save_best(c, study, out)
             saved.append({"study": study.name, "trial_id": trial.id, "fitness": trial.value})
             saved[-1].update({k: str(v) for k, v in paths.items()})
+            # The best measured policy, even one stopped early; but say that it trained less.
+            metrics = trial.metrics or {}
+            saved[-1]["stopped_early"] = bool(metrics.get("stopped_early"))
+            saved[-1]["train_steps"] = metrics.get("train_steps")
+            saved[-1]["budget_steps"] = study.config.get("train_steps")
     if args.json:
         print(json.dumps(saved, indent=2))
     else:
         for s in saved:
+            note = ""
+            if s["stopped_early"]:
+                note = f", stopped early at {s['train_steps']:.0f} of {s['budget_steps']} steps"
             console.print(
-                f"{s['study']}: trial {s['trial_id']} (fitness {s['fitness']:.4g}) -> {s['policy']}"
+                f"{s['study']}: trial {s['trial_id']} (fitness {s['fitness']:.4g}{note}) "
+                f"-> {s['policy']}"
             )
     return 0
 

@@ -52,6 +52,12 @@ def add_create_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--box", choices=["default", "paper"], default="default")
     p.add_argument("--name", default=None)
+    p.add_argument(
+        "--early-stopping",
+        choices=["none", "median", "asha"],
+        default="none",
+        help="stop unpromising trials from their learning curves (needs --eval-interval > 0)",
+    )
 
 
 def status(args: argparse.Namespace) -> int:
@@ -120,8 +126,9 @@ def show_study(args: argparse.Namespace) -> int:
     table = Table("#", "state", "value", "worker", "attempt", "parameters")
     for t in trials:
         params = ", ".join(f"{k}={_fmt(v)}" for k, v in t.parameters.items())
+        state = t.state + (" (stopped early)" if (t.metrics or {}).get("stopped_early") else "")
         table.add_row(
-            str(t.number), t.state, _fmt(t.value), t.worker_id or "", str(t.attempt), params
+            str(t.number), state, _fmt(t.value), t.worker_id or "", str(t.attempt), params
         )
     console.print(table)
     return 0
@@ -150,6 +157,7 @@ def create_study(args: argparse.Namespace) -> int:
         seed=args.seed,
         box=args.box,
         name=args.name,
+        early_stopping=args.early_stopping,
     )
     with client_from(args) as c:
         study = c.create_study(spec)
