@@ -4,16 +4,70 @@ models) and the SDK (which parses responses into them). Field names are part of 
 from __future__ import annotations
 
 import math
+import re
 from datetime import datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    field_validator,
+    model_validator,
+)
 
 TrialStateName = Literal["queued", "active", "completed", "infeasible", "failed", "stopped"]
 StudyStateName = Literal["running", "stopped", "completed"]
-ParamValue = bool | int | float | str
-Name = Field(min_length=1, max_length=200)
-WorkerId = Field(min_length=1, max_length=200, pattern=r"^[\w.@:/+-]+$")
+
+# The widest integer the server stores or looks up: PostgreSQL's INTEGER (int4). SQLite would take
+# more, but both backends must answer alike.
+INT32_MAX = 2**31 - 1
+# Integers a float (a search-space bound, the GP's encoding) holds exactly.
+SAFE_INT = 2**53
+
+# A name has a visible character and no control character (NUL breaks PostgreSQL, the others
+# break logs and tables). The pattern is published in the schema; the validator gives the message.
+_CONTROL = r"\x00-\x1f\x7f-\x9f"
+NAME_PATTERN = rf"^[^{_CONTROL}]*[^\s{_CONTROL}][^{_CONTROL}]*$"
+NO_NUL_PATTERN = r"^[^\x00]*$"
+
+
+def _check_name(value: str) -> str:
+    if not re.fullmatch(NAME_PATTERN, value):
+        raise ValueError(
+            f"{value!r} is not a usable name: it needs a visible character and may hold no "
+            "control characters (such as NUL, tab or newline)"
+        )
+    return value
+
+
+def _check_no_nul(value: str) -> str:
+    if "\x00" in value:
+        raise ValueError("text may not contain NUL characters")
+    return value
+
+
+_NameRule = AfterValidator(_check_name)
+Name = Annotated[
+    str, Field(min_length=1, max_length=200, json_schema_extra={"pattern": NAME_PATTERN}), _NameRule
+]
+ShortName = Annotated[
+    str, Field(min_length=1, max_length=100, json_schema_extra={"pattern": NAME_PATTERN}), _NameRule
+]
+# A dict key: pydantic would publish a key pattern as patternProperties, which admits other keys.
+MetricName = Annotated[str, Field(min_length=1, max_length=200), _NameRule]
+MetricsField = Field(
+    json_schema_extra={
+        "propertyNames": {"minLength": 1, "maxLength": 200, "pattern": NAME_PATTERN},
+        "additionalProperties": {"type": "number"},
+    }
+)
+WORKER_ID_PATTERN = r"^[\w.@:/+-]+$"
+WorkerId = Annotated[str, Field(min_length=1, max_length=200, pattern=WORKER_ID_PATTERN)]
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+SafeInt = Annotated[int, Field(ge=-SAFE_INT, le=SAFE_INT)]
+ParamValue = bool | SafeInt | FiniteFloat | str
 
 
 class _Request(BaseModel):
@@ -34,12 +88,12 @@ def _finite_metrics(metrics: dict[str, float]) -> dict[str, float]:
 
 
 class ParameterSpec(_Request):
-    name: str = Field(min_length=1, max_length=100)
+    name: ShortName
     type: Literal["float", "int", "categorical"]
-    min: float | None = None
-    max: float | None = None
+    min: FiniteFloat | None = None
+    max: FiniteFloat | None = None
     scale: Literal["linear", "log"] = "linear"
-    values: list[ParamValue] | None = None
+    values: list[ParamValue] | None = Field(default=None, max_length=1000)
 
     @model_validator(mode="after")
     def _consistent(self) -> ParameterSpec:
@@ -57,6 +111,8 @@ class ParameterSpec(_Request):
             raise ValueError(f"{self.type} parameter {self.name!r} needs both min and max")
         if not (math.isfinite(self.min) and math.isfinite(self.max)):
             raise ValueError(f"parameter {self.name!r} has a non-finite bound")
+        if not math.isfinite(self.max - self.min):
+            raise ValueError(f"parameter {self.name!r} spans more than a float can hold")
         if self.min >= self.max:
             raise ValueError(
                 f"parameter {self.name!r} has min {self.min} >= max {self.max}; min must be less"
@@ -65,20 +121,22 @@ class ParameterSpec(_Request):
             raise ValueError(f"log-scale parameter {self.name!r} needs min > 0, got {self.min}")
         if self.type == "int" and (self.min != int(self.min) or self.max != int(self.max)):
             raise ValueError(f"int parameter {self.name!r} needs integer bounds")
+        if self.type == "int" and max(abs(self.min), abs(self.max)) > SAFE_INT:
+            raise ValueError(f"int parameter {self.name!r} needs bounds within ±2**53")
         return self
 
 
 class StudySpec(_Request):
-    name: str = Name
+    name: Name
     goal: Literal["maximize", "minimize"] = "maximize"
-    metric: str = Field(default="fitness", min_length=1, max_length=200)
+    metric: Name = "fitness"
     algorithm: Literal["gp_bandit", "random"] = "gp_bandit"
     parameters: list[ParameterSpec] = Field(default_factory=list, max_length=100)
     max_trials: int = Field(default=100, ge=1, le=1_000_000)
     parallel_trials: int = Field(default=10, ge=1, le=100_000)
     seed: int = Field(default=0, ge=0, le=2**31 - 1)
     config: dict[str, Any] = Field(default_factory=dict)
-    executor: str | None = Field(default=None, min_length=1, max_length=100)
+    executor: ShortName | None = None
 
     @field_validator("parameters")
     @classmethod
@@ -91,28 +149,28 @@ class StudySpec(_Request):
 
 
 class TrialCreate(_Request):
-    parameters: dict[str, ParamValue]
+    parameters: dict[str, ParamValue] = Field(max_length=100)
 
 
 class SuggestRequest(_Request):
-    worker_id: str = WorkerId
+    worker_id: WorkerId
     count: int = Field(default=1, ge=1, le=1000)
 
 
 class WorkRequest(_Request):
-    worker_id: str = WorkerId
+    worker_id: WorkerId
     # Only studies whose `executor` is one of these; None: any running study.
-    executors: list[str] | None = None
+    executors: list[ShortName] | None = Field(default=None, max_length=100)
 
 
 class WorkerRequest(_Request):
-    worker_id: str = WorkerId
+    worker_id: WorkerId
 
 
 class MeasurementRequest(_Request):
-    worker_id: str = WorkerId
-    step: int = Field(ge=0)
-    metrics: dict[str, float]
+    worker_id: WorkerId
+    step: int = Field(ge=0, le=INT32_MAX)
+    metrics: dict[MetricName, float] = MetricsField
 
     @field_validator("metrics")
     @classmethod
@@ -121,9 +179,16 @@ class MeasurementRequest(_Request):
 
 
 class CompleteRequest(_Request):
-    worker_id: str = WorkerId
-    metrics: dict[str, float] | None = None
-    infeasible_reason: str | None = Field(default=None, min_length=1, max_length=10_000)
+    worker_id: WorkerId
+    metrics: Annotated[dict[MetricName, float], MetricsField] | None = None
+    infeasible_reason: (
+        Annotated[
+            str,
+            Field(min_length=1, max_length=10_000, json_schema_extra={"pattern": NO_NUL_PATTERN}),
+            AfterValidator(_check_no_nul),
+        ]
+        | None
+    ) = None
 
     @model_validator(mode="after")
     def _one_outcome(self) -> CompleteRequest:
@@ -135,6 +200,25 @@ class CompleteRequest(_Request):
 
 
 # --- responses --------------------------------------------------------------------------------
+
+
+class ErrorBody(BaseModel):
+    """Every error answer: a message for people and a stable code for programs."""
+
+    detail: str
+    code: str
+
+
+class FieldError(BaseModel):
+    loc: list[str | int]
+    msg: str
+    type: str
+
+
+class ValidationErrorBody(ErrorBody):
+    """A 422: `detail` names each bad field; `errors` lists them one by one."""
+
+    errors: list[FieldError] = Field(default_factory=list)
 
 
 class Measurement(BaseModel):

@@ -63,7 +63,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app.add_middleware(BodyLimitMiddleware, limit_for=limit_for)
     errors.install(app)
-    api = APIRouter(prefix=API_PREFIX, dependencies=[Depends(require_token)])
+    # Every API call can meet these, whatever the route (see api/errors.py).
+    api = APIRouter(
+        prefix=API_PREFIX,
+        dependencies=[Depends(require_token)],
+        responses=errors.responses(401, 413, 503),
+    )
     for module in (status, studies, trials, work):
         api.include_router(module.router)
     app.include_router(status.health_router)

@@ -324,3 +324,203 @@ def test_refuses_public_address_without_token(tmp_path: Path) -> None:
         timeout=60,
     )
     assert r.returncode == 2 and "at least 16" in r.stderr
+
+
+# --- issue 7: strict JSON, bounded integers, usable names -------------------------------------
+
+BIG = 10**400  # a 400-digit number
+
+NON_FINITE_STUDIES = {
+    # case: (raw JSON body with {name} to fill in, field the 422 must name)
+    "categorical value NaN": (
+        '{{"name": "{name}", "parameters": '
+        '[{{"name": "c", "type": "categorical", "values": [1, NaN]}}]}}',
+        "parameters.0.values.1",
+    ),
+    "bound Infinity": (
+        '{{"name": "{name}", "parameters": [{{"name": "a", "type": "float", "min": 0, '
+        '"max": Infinity}}]}}',
+        "parameters.0.max",
+    ),
+    "bound 1e999": (
+        '{{"name": "{name}", "parameters": [{{"name": "a", "type": "float", "min": -1e999, '
+        '"max": 1}}]}}',
+        "parameters.0.min",
+    ),
+    "config -Infinity": (
+        '{{"name": "{name}", "config": {{"task": "x", "deep": {{"lr": [-Infinity]}}}}}}',
+        "config.deep.lr.0",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(NON_FINITE_STUDIES))
+def test_non_finite_numbers_are_refused_anywhere(case: str, http: httpx.Client) -> None:
+    template, field = NON_FINITE_STUDIES[case]
+    name = f"nonfinite-{next(_names)}"
+    r = http.post(
+        "/studies",
+        content=template.format(name=name),
+        headers={"Content-Type": "application/json"},
+    )
+    assert r.status_code == 422, r.text
+    body = r.json()
+    assert body["code"] == "invalid" and field in body["detail"], body
+    assert "finite" in body["detail"]
+    assert [field] == [".".join(str(p) for p in e["loc"][1:]) for e in body["errors"]]
+    names = [s["name"] for s in http.get("/studies", params={"limit": 1000}).json()["studies"]]
+    assert name not in names
+
+
+def test_non_finite_seed_trial_is_refused(client: Client, http: httpx.Client) -> None:
+    study = client.create_study(study_body())
+    raw = '{"parameters": {"achievement": NaN, "lr": 3e-4, "batch_size": 64, "activation": "relu"}}'
+    r = http.post(
+        f"/studies/{study.id}/trials", content=raw, headers={"Content-Type": "application/json"}
+    )
+    assert r.status_code == 422 and "parameters.achievement" in r.json()["detail"], r.text
+    assert client.list_trials(study.id).total == 0
+
+
+@pytest.mark.parametrize(
+    "path",
+    [
+        f"/studies/{2**31}",
+        f"/studies/{2**63}",
+        f"/studies/{BIG}",
+        "/studies/0",
+        "/studies/-1",
+        f"/studies/{2**31}/trials",
+        f"/trials/{2**31}",
+        f"/trials/{2**63}",
+        f"/trials/{BIG}",
+        f"/trials/{2**31}/artifact",
+    ],
+)
+def test_ids_past_the_column_range_are_not_server_errors(path: str, http: httpx.Client) -> None:
+    r = http.get(path)
+    assert r.status_code in (404, 422), r.text
+    assert r.json()["code"] in ("not_found", "invalid")
+
+
+def test_integers_are_bounded(client: Client, http: httpx.Client) -> None:
+    study = client.create_study(study_body())
+    (t,) = client.suggest(study.id, "w1", 1)
+    cases = [
+        ("POST", f"/trials/{2**31}/heartbeat", {"worker_id": "w1"}, None),
+        (
+            "POST",
+            f"/trials/{t.id}/measurements",
+            {"worker_id": "w1", "step": 2**31, "metrics": {}},
+            "step",
+        ),
+        (
+            "POST",
+            f"/trials/{t.id}/measurements",
+            {"worker_id": "w1", "step": BIG, "metrics": {}},
+            "step",
+        ),
+        ("POST", f"/studies/{study.id}/suggest", {"worker_id": "w1", "count": BIG}, "count"),
+        ("POST", "/studies", study_body(seed=BIG), "seed"),
+        ("POST", "/studies", study_body(max_trials=2**63), "max_trials"),
+        (
+            "POST",
+            "/studies",
+            study_body(parameters=[{"name": "n", "type": "int", "min": 0, "max": BIG}]),
+            "max",
+        ),
+        (
+            "POST",
+            "/studies",
+            study_body(parameters=[{"name": "n", "type": "int", "min": 0, "max": 2**60}]),
+            "2**53",
+        ),
+        (
+            "POST",
+            "/studies",
+            study_body(parameters=[{"name": "x", "type": "float", "min": -1e308, "max": 1e308}]),
+            "float can hold",
+        ),
+        (
+            "POST",
+            f"/studies/{study.id}/trials",
+            {
+                "parameters": {
+                    "achievement": 1.0,
+                    "lr": 3e-4,
+                    "batch_size": BIG,
+                    "activation": "relu",
+                }
+            },
+            "batch_size",
+        ),
+    ]
+    for method, path, body, field in cases:
+        r = http.request(method, path, json=body)
+        assert r.status_code in (404, 422), (path, body, r.text)
+        if field is not None:
+            assert r.status_code == 422 and field in r.json()["detail"], r.text
+    for params in ({"offset": 2**31}, {"offset": 2**63}, {"offset": BIG}, {"limit": BIG}):
+        for path in ("/studies", f"/studies/{study.id}/trials"):
+            r = http.get(path, params=params)
+            assert r.status_code == 422 and next(iter(params)) in r.json()["detail"], r.text
+    assert client.get_trial(t.id).measurements == [] and client.list_trials(study.id).total == 1
+
+
+BAD_NAMES = ["", " ", "   ", "\t", "nul\x00inside", "new\nline", "\x7f"]
+
+
+@pytest.mark.parametrize("bad", BAD_NAMES)
+def test_unusable_names_are_refused(bad: str, client: Client, http: httpx.Client) -> None:
+    before = http.get("/studies", params={"limit": 1000}).json()["total"]
+    float_param = {"name": "a", "type": "float", "min": 0, "max": 1}
+    for patch in (
+        {"name": bad},
+        {"metric": bad},
+        {"executor": bad},
+        {"parameters": [{**float_param, "name": bad}]},
+    ):
+        r = http.post("/studies", json=study_body(**patch))
+        assert r.status_code == 422, (patch, r.text)
+        field = next(iter(patch))
+        assert r.json()["code"] == "invalid" and field in r.json()["detail"], r.text
+    assert http.get("/studies", params={"limit": 1000}).json()["total"] == before
+    study = client.create_study(study_body())
+    (t,) = client.suggest(study.id, "w1", 1)
+    refused = [
+        http.post(f"/studies/{study.id}/suggest", json={"worker_id": bad}),
+        http.post("/work", json={"worker_id": "w1", "executors": [bad]}),
+        http.post(f"/trials/{t.id}/heartbeat", json={"worker_id": bad}),
+        http.post(f"/trials/{t.id}/complete", json={"worker_id": "w1", "metrics": {bad: 1.0}}),
+        http.post(
+            f"/trials/{t.id}/measurements",
+            json={"worker_id": "w1", "step": 1, "metrics": {bad: 1.0}},
+        ),
+        http.put(
+            f"/trials/{t.id}/artifact",
+            params={"worker_id": bad},
+            content=b"x",
+            headers={"Content-Type": "application/octet-stream"},
+        ),
+    ]
+    assert [r.status_code for r in refused] == [422] * len(refused), [r.text for r in refused]
+    got = client.get_trial(t.id)
+    assert got.state == "active" and got.measurements == [] and not got.has_artifact
+
+
+def test_nul_in_texts_and_lone_surrogates_are_refused(client: Client, http: httpx.Client) -> None:
+    study = client.create_study(study_body())
+    (t,) = client.suggest(study.id, "w1", 1)
+    r = http.post(
+        f"/trials/{t.id}/complete", json={"worker_id": "w1", "infeasible_reason": "bad\x00"}
+    )
+    assert r.status_code == 422 and "NUL" in r.json()["detail"], r.text
+    raw = '{"worker_id": "w1", "infeasible_reason": "half \\ud800 a character"}'
+    r = http.post(
+        f"/trials/{t.id}/complete", content=raw, headers={"Content-Type": "application/json"}
+    )
+    assert r.status_code == 422 and "infeasible_reason" in r.json()["detail"], r.text
+    deep = '{"name": "deep", "config": ' + '{"a": ' * 100 + "1" + "}" * 100 + "}"
+    r = http.post("/studies", content=deep, headers={"Content-Type": "application/json"})
+    assert r.status_code == 422 and "nested deeper" in r.json()["detail"], r.text
+    assert client.get_trial(t.id).state == "active"

@@ -1,13 +1,20 @@
-"""The one place where domain errors become HTTP responses: {"detail": message, "code": code}."""
+"""The one place where domain errors become HTTP responses: {"detail": message, "code": code}.
+
+`responses(...)` publishes the same bodies in the OpenAPI schema, so the schema says what the
+server really answers.
+"""
 
 from __future__ import annotations
 
 import logging
+from typing import Any
 
+from autorl.client.models import ErrorBody, ValidationErrorBody
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from ..errors import (
     AutorlError,
@@ -31,6 +38,26 @@ STATUS = {
     UnavailableError: 503,
     SchemaOutdatedError: 503,
 }
+
+
+_WHEN = {
+    401: "the bearer token is missing or wrong",
+    404: "no such study or trial",
+    409: "the request contradicts the stored state (a taken name, a lease held elsewhere, "
+    "a stopped or full study, active trials)",
+    413: "the request body is over the server's limit",
+    422: "the request is malformed; `detail` names each bad field",
+    503: "the database is busy or unreachable, or its schema is outdated; nothing was done, "
+    "retry (see Retry-After)",
+}
+
+
+def responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI entries for these error statuses, with the body each really has."""
+    return {
+        s: {"model": ValidationErrorBody if s == 422 else ErrorBody, "description": _WHEN[s]}
+        for s in statuses
+    }
 
 
 def _body(code: str, message: str, **extra: object) -> dict[str, object]:
@@ -69,13 +96,42 @@ async def _http_error(_req: Request, exc: Exception) -> JSONResponse:
     )
 
 
-async def _unexpected(_req: Request, exc: Exception) -> JSONResponse:
-    log.exception("unexpected error", exc_info=exc)
-    return JSONResponse(_body("internal", "internal server error; see the server log"), 500)
+class UnexpectedErrorMiddleware:
+    """Answers an unexpected exception with a JSON 500 and keeps the connection usable.
+
+    Starlette's own handler for `Exception` re-raises after answering, and uvicorn then drops
+    the keep-alive connection without `Connection: close`, so a client's next request on it
+    fails with a reset. Here the exception ends with the answer. It must sit outside
+    BodyLimitMiddleware, which turns its own exception into a 413.
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = False
+
+        async def tracking_send(message: Message) -> None:
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, receive, tracking_send)
+        except Exception:
+            if started:  # too late for an answer; uvicorn closes the connection
+                raise
+            log.exception("unexpected error in %s %s", scope["method"], scope["path"])
+            body = _body("internal", "internal server error; see the server log")
+            await JSONResponse(body, status_code=500)(scope, receive, send)
 
 
 def install(app: FastAPI) -> None:
+    """Map errors to answers; call after adding the other middleware (this one goes outside)."""
     app.add_exception_handler(AutorlError, _domain_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)
-    app.add_exception_handler(Exception, _unexpected)
+    app.add_middleware(UnexpectedErrorMiddleware)

@@ -7,9 +7,10 @@ from fastapi import APIRouter, Request
 
 from ... import __version__
 from ..deps import SettingsDep, StoreDep, SuggesterDep
+from ..errors import responses
 
 router = APIRouter(tags=["status"])
-health_router = APIRouter(tags=["status"])
+health_router = APIRouter(tags=["status"], responses=responses(413))
 
 
 @health_router.get("/healthz")

@@ -1,44 +1,60 @@
 from __future__ import annotations
 
-from typing import Annotated
-
 from autorl.client import models as wire
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Response
 from fastapi.concurrency import run_in_threadpool
 
 from ..deps import StoreDep, SuggesterDep
+from ..errors import responses
+from ..params import Limit, Offset, StudyId
+from ..strict_json import StrictJSONRoute
 
-router = APIRouter(prefix="/studies", tags=["studies"])
-
-Offset = Annotated[int, Query(ge=0)]
-Limit = Annotated[int, Query(ge=1, le=1000)]
+router = APIRouter(prefix="/studies", tags=["studies"], route_class=StrictJSONRoute)
 
 
-@router.post("", status_code=201, response_model=wire.Study)
+@router.post("", status_code=201, response_model=wire.Study, responses=responses(409, 422))
 def create_study(spec: wire.StudySpec, store: StoreDep) -> wire.Study:
     """Create a study. 409 if the name is taken, 422 if the definition is invalid."""
     return store.create_study(spec)
 
 
-@router.get("", response_model=wire.StudyPage)
+@router.get("", response_model=wire.StudyPage, responses=responses(422))
 def list_studies(store: StoreDep, offset: Offset = 0, limit: Limit = 100) -> wire.StudyPage:
     return store.list_studies(offset=offset, limit=limit)
 
 
-@router.get("/{study_id}", response_model=wire.Study)
-def get_study(study_id: int, store: StoreDep) -> wire.Study:
+@router.get("/{study_id}", response_model=wire.Study, responses=responses(404, 422))
+def get_study(study_id: StudyId, store: StoreDep) -> wire.Study:
     return store.get_study(study_id)
 
 
-@router.post("/{study_id}/trials", status_code=201, response_model=wire.Trial)
-def add_trial(study_id: int, body: wire.TrialCreate, store: StoreDep) -> wire.Trial:
+@router.delete(
+    "/{study_id}",
+    status_code=204,
+    response_class=Response,
+    responses={204: {"description": "deleted"}, **responses(404, 409, 422)},
+)
+def delete_study(study_id: StudyId, store: StoreDep, force: bool = False) -> Response:
+    """Remove a study with its trials, measurements and artifacts. 409 while trials are
+    active, unless `force` (their workers then get 404s and stop)."""
+    store.delete_study(study_id, force=force)
+    return Response(status_code=204)
+
+
+@router.post(
+    "/{study_id}/trials",
+    status_code=201,
+    response_model=wire.Trial,
+    responses=responses(404, 409, 422),
+)
+def add_trial(study_id: StudyId, body: wire.TrialCreate, store: StoreDep) -> wire.Trial:
     """Add a trial with given parameters (a seed trial); it is handed out before suggestions."""
     return store.add_trial(study_id, body.parameters)
 
 
-@router.get("/{study_id}/trials", response_model=wire.TrialPage)
+@router.get("/{study_id}/trials", response_model=wire.TrialPage, responses=responses(404, 422))
 def list_trials(
-    study_id: int,
+    study_id: StudyId,
     store: StoreDep,
     state: wire.TrialStateName | None = None,
     offset: Offset = 0,
@@ -47,15 +63,17 @@ def list_trials(
     return store.list_trials(study_id, state=state, offset=offset, limit=limit)
 
 
-@router.post("/{study_id}/suggest", response_model=wire.SuggestResponse)
+@router.post(
+    "/{study_id}/suggest", response_model=wire.SuggestResponse, responses=responses(404, 422)
+)
 async def suggest(
-    study_id: int, body: wire.SuggestRequest, store: StoreDep, suggester: SuggesterDep
+    study_id: StudyId, body: wire.SuggestRequest, store: StoreDep, suggester: SuggesterDep
 ) -> wire.SuggestResponse:
     """Lease up to `count` trials to the worker; an empty list when there is nothing left."""
     trials = await run_in_threadpool(store.lease, study_id, body.worker_id, body.count, suggester)
     return wire.SuggestResponse(trials=trials)
 
 
-@router.post("/{study_id}/stop", response_model=wire.Study)
-def stop_study(study_id: int, store: StoreDep) -> wire.Study:
+@router.post("/{study_id}/stop", response_model=wire.Study, responses=responses(404, 422))
+def stop_study(study_id: StudyId, store: StoreDep) -> wire.Study:
     return store.stop_study(study_id)

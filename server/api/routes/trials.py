@@ -7,37 +7,44 @@ from fastapi import APIRouter, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 
 from ..deps import StoreDep
+from ..errors import responses
+from ..params import TrialId
+from ..strict_json import StrictJSONRoute
 
-router = APIRouter(prefix="/trials", tags=["trials"])
+router = APIRouter(prefix="/trials", tags=["trials"], route_class=StrictJSONRoute)
+# What a worker's call on a trial can meet besides success.
+HELD = responses(404, 409, 422)
 
 
-@router.get("/{trial_id}", response_model=wire.Trial)
-def get_trial(trial_id: int, store: StoreDep) -> wire.Trial:
+@router.get("/{trial_id}", response_model=wire.Trial, responses=responses(404, 422))
+def get_trial(trial_id: TrialId, store: StoreDep) -> wire.Trial:
     return store.get_trial(trial_id)
 
 
-@router.post("/{trial_id}/heartbeat", response_model=wire.Lease)
-def heartbeat(trial_id: int, body: wire.WorkerRequest, store: StoreDep) -> wire.Lease:
+@router.post("/{trial_id}/heartbeat", response_model=wire.Lease, responses=HELD)
+def heartbeat(trial_id: TrialId, body: wire.WorkerRequest, store: StoreDep) -> wire.Lease:
     """Extend the lease; 409 when it has passed to another worker."""
     return store.heartbeat(trial_id, body.worker_id)
 
 
-@router.post("/{trial_id}/measurements", response_model=wire.Lease)
-def add_measurement(trial_id: int, body: wire.MeasurementRequest, store: StoreDep) -> wire.Lease:
+@router.post("/{trial_id}/measurements", response_model=wire.Lease, responses=HELD)
+def add_measurement(
+    trial_id: TrialId, body: wire.MeasurementRequest, store: StoreDep
+) -> wire.Lease:
     """A point of the learning curve; extends the lease."""
     return store.add_measurement(trial_id, body.worker_id, body.step, body.metrics)
 
 
-@router.post("/{trial_id}/complete", response_model=wire.Trial)
-def complete(trial_id: int, body: wire.CompleteRequest, store: StoreDep) -> wire.Trial:
+@router.post("/{trial_id}/complete", response_model=wire.Trial, responses=HELD)
+def complete(trial_id: TrialId, body: wire.CompleteRequest, store: StoreDep) -> wire.Trial:
     """Finish with metrics (the objective among them) or with an infeasible_reason."""
     return store.complete(
         trial_id, body.worker_id, metrics=body.metrics, infeasible_reason=body.infeasible_reason
     )
 
 
-@router.post("/{trial_id}/release", response_model=wire.Trial)
-def release(trial_id: int, body: wire.WorkerRequest, store: StoreDep) -> wire.Trial:
+@router.post("/{trial_id}/release", response_model=wire.Trial, responses=HELD)
+def release(trial_id: TrialId, body: wire.WorkerRequest, store: StoreDep) -> wire.Trial:
     """Give the trial back to the queue now, for another worker (a worker shutting down)."""
     return store.release(trial_id, body.worker_id)
 
@@ -45,6 +52,7 @@ def release(trial_id: int, body: wire.WorkerRequest, store: StoreDep) -> wire.Tr
 @router.put(
     "/{trial_id}/artifact",
     response_model=wire.ArtifactInfo,
+    responses=HELD,
     openapi_extra={
         "requestBody": {
             "content": {
@@ -55,10 +63,10 @@ def release(trial_id: int, body: wire.WorkerRequest, store: StoreDep) -> wire.Tr
     },
 )
 async def put_artifact(
-    trial_id: int,
+    trial_id: TrialId,
     request: Request,
     store: StoreDep,
-    worker_id: Annotated[str, Query(min_length=1, max_length=200)],
+    worker_id: Annotated[str, Query(min_length=1, max_length=200, pattern=wire.WORKER_ID_PATTERN)],
 ) -> wire.ArtifactInfo:
     """Upload the trained policy (the raw bytes as the body; size-limited)."""
     content = await request.body()
@@ -68,9 +76,17 @@ async def put_artifact(
 @router.get(
     "/{trial_id}/artifact",
     response_class=Response,
-    responses={200: {"content": {"application/octet-stream": {}}}},
+    responses={
+        200: {
+            "description": "the artifact's bytes",
+            "content": {
+                "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}
+            },
+        },
+        **responses(404, 422),
+    },
 )
-def get_artifact(trial_id: int, store: StoreDep) -> Response:
+def get_artifact(trial_id: TrialId, store: StoreDep) -> Response:
     content, sha256 = store.get_artifact(trial_id)
     return Response(
         content,

@@ -5,11 +5,17 @@ from fastapi import APIRouter, Response
 from fastapi.concurrency import run_in_threadpool
 
 from ..deps import StoreDep, SuggesterDep
+from ..errors import responses
+from ..strict_json import StrictJSONRoute
 
-router = APIRouter(tags=["work"])
+router = APIRouter(tags=["work"], route_class=StrictJSONRoute)
 
 
-@router.post("/work", response_model=wire.Work, responses={204: {"description": "no work"}})
+@router.post(
+    "/work",
+    response_model=wire.Work,
+    responses={204: {"description": "no work"}, **responses(422)},
+)
 async def work(
     body: wire.WorkRequest, store: StoreDep, suggester: SuggesterDep
 ) -> wire.Work | Response:
