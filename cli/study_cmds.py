@@ -1,4 +1,4 @@
-"""`autorl study list|show|stop|create` and `autorl status`: the SDK from the shell."""
+"""`autorl study list|show|stop|delete|create` and `autorl status`: the SDK from the shell."""
 
 from __future__ import annotations
 
@@ -33,6 +33,11 @@ def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], No
         p.add_argument("study", help="study id or name")
         client_options(p)
         p.set_defaults(func=func)
+    p = ssub.add_parser("delete", help="delete a study with its trials and artifacts")
+    p.add_argument("study", help="study id or name")
+    p.add_argument("--force", action="store_true", help="even while trials are active")
+    client_options(p)
+    p.set_defaults(func=delete_study)
     create = ssub.add_parser("create", help="create an RL study (reward, HP or hand-tuned)")
     add_create_options(create)
     client_options(create)
@@ -131,6 +136,15 @@ def stop_study(args: argparse.Namespace) -> int:
     with client_from(args) as c:
         study = c.stop_study(c.lookup_study(args.study).id)
     print(study.model_dump_json(indent=2) if args.json else f"study {study.id} is {study.state}")
+    return 0
+
+
+def delete_study(args: argparse.Namespace) -> int:
+    with client_from(args) as c:
+        study = c.lookup_study(args.study)
+        c.delete_study(study.id, force=args.force)
+    out = {"id": study.id, "name": study.name, "deleted": True}
+    print(json.dumps(out) if args.json else f"study {study.id} ({study.name}) deleted")
     return 0
 
 

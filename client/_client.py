@@ -99,6 +99,13 @@ class Client:
     def stop_study(self, study_id: int) -> m.Study:
         return self._call("POST", f"/studies/{study_id}/stop", m.Study)
 
+    def delete_study(self, study_id: int, *, force: bool = False) -> None:
+        """Remove the study with its trials, measurements and artifacts. Conflict while trials
+        are active, unless `force`. NotFound if there is no such study (also when a retried
+        call finds the first one had done it)."""
+        params = {"force": "true"} if force else None
+        self._request("DELETE", f"{API}/studies/{study_id}", params=params)
+
     def add_trial(self, study_id: int, parameters: Mapping[str, Any]) -> m.Trial:
         return self._call(
             "POST",

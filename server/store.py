@@ -156,6 +156,31 @@ class Store:
                     t.completed_at = self.clock()
             return self._study_out(s, study)
 
+    def delete_study(self, study_id: int, *, force: bool = False) -> None:
+        """Remove a study with its trials, measurements and artifacts.
+
+        Raises ConflictError while trials are active, unless `force`: their workers then meet
+        NotFoundError on their next call and stop.
+        """
+        with self.db.transaction(write=True) as s:
+            study = self._study(s, study_id, lock=True)
+            active = s.scalar(
+                select(func.count(Trial.id)).where(
+                    Trial.study_id == study.id, Trial.state == ACTIVE
+                )
+            )
+            if active and not force:
+                raise ConflictError(
+                    f"study {study.id} has {active} active trial(s); stop it and let them "
+                    "finish, or delete with force=true"
+                )
+            # Children first, not left to ON DELETE CASCADE: the same on every backend.
+            trial_ids = select(Trial.id).where(Trial.study_id == study.id).scalar_subquery()
+            s.execute(delete(Artifact).where(Artifact.trial_id.in_(trial_ids)))
+            s.execute(delete(Measurement).where(Measurement.trial_id.in_(trial_ids)))
+            s.execute(delete(Trial).where(Trial.study_id == study.id))
+            s.execute(delete(Study).where(Study.id == study.id))
+
     # --- trials -------------------------------------------------------------------------------
 
     def add_trial(self, study_id: int, parameters: dict[str, Any]) -> wire.Trial:

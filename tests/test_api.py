@@ -524,3 +524,121 @@ def test_nul_in_texts_and_lone_surrogates_are_refused(client: Client, http: http
     r = http.post("/studies", content=deep, headers={"Content-Type": "application/json"})
     assert r.status_code == 422 and "nested deeper" in r.json()["detail"], r.text
     assert client.get_trial(t.id).state == "active"
+
+
+# --- issue 7: DELETE a study; an error answer keeps the connection -----------------------------
+
+
+def _rows(db_url: str, trial_ids: list[int]) -> dict[str, int]:
+    """Rows left in each child table for these trials, read straight from the database."""
+    from autorl.server.db import Database
+    from autorl.server.models import Artifact, Measurement, Trial
+    from sqlalchemy import func, select
+
+    db = Database(db_url)
+    try:
+        with db.transaction(write=False) as s:
+            return {
+                "trials": s.scalar(select(func.count()).where(Trial.id.in_(trial_ids))) or 0,
+                "measurements": s.scalar(
+                    select(func.count()).where(Measurement.trial_id.in_(trial_ids))
+                )
+                or 0,
+                "artifacts": s.scalar(select(func.count()).where(Artifact.trial_id.in_(trial_ids)))
+                or 0,
+            }
+    finally:
+        db.dispose()
+
+
+def test_delete_study(server: str, db_url: str, capsys: pytest.CaptureFixture[str]) -> None:
+    from autorl.cli.main import main
+
+    with Client(server, retries=0) as c:
+        keep = c.create_study(study_body())
+        (kept,) = c.suggest(keep.id, "w1", 1)
+        study = c.create_study(study_body())
+        done, active = c.suggest(study.id, "w1", 2)
+        c.add_measurement(done.id, "w1", 10, {"fitness": 0.5})
+        c.complete(done.id, "w1", {"fitness": 1.0})
+        c.upload_artifact(done.id, "w1", b"policy")
+        c.add_measurement(active.id, "w1", 10, {"fitness": 0.1})
+        ids = [done.id, active.id]
+        assert _rows(db_url, ids) == {"trials": 2, "measurements": 2, "artifacts": 1}
+
+        with pytest.raises(Conflict, match="1 active trial"):
+            c.delete_study(study.id)
+        assert main(["study", "delete", study.name, "--server", server]) == 1
+        assert "force" in capsys.readouterr().err
+        assert _rows(db_url, ids) == {"trials": 2, "measurements": 2, "artifacts": 1}
+
+        assert main(["study", "delete", study.name, "--force", "--server", server]) == 0
+        assert f"study {study.id} ({study.name}) deleted" in capsys.readouterr().out
+        assert _rows(db_url, ids) == {"trials": 0, "measurements": 0, "artifacts": 0}
+        with pytest.raises(NotFound):
+            c.get_study(study.id)
+        with pytest.raises(NotFound):
+            c.heartbeat(active.id, "w1")  # its worker is told, and stops
+        with pytest.raises(NotFound):
+            c.delete_study(study.id)
+        assert c.get_trial(kept.id).state == "active"  # the other study is untouched
+        c.complete(kept.id, "w1", {"fitness": 2.0})
+        c.delete_study(keep.id)  # nothing active: no force needed
+        assert c.list_studies().total == 0
+
+
+def test_unexpected_error_keeps_the_connection(server: str, db_url: str) -> None:
+    """A 500 is a JSON answer on a connection that stays usable (uvicorn dropped it before)."""
+    import http.client
+    import json
+    from urllib.parse import urlsplit
+
+    from autorl.client import ServerError
+    from autorl.server.db import Database
+    from autorl.server.models import Study
+    from sqlalchemy import update
+
+    with Client(server, retries=0) as c:
+        broken = c.create_study(study_body())
+    # A row no request could have written (as an old or hand-edited database might hold):
+    # reading it fails inside the server, past every validation.
+    db = Database(db_url)
+    with db.transaction(write=True) as s:
+        s.execute(update(Study).where(Study.id == broken.id).values(parameters=[{"type": "?"}]))
+    db.dispose()
+
+    netloc = urlsplit(server).netloc
+    conn = http.client.HTTPConnection(netloc, timeout=30)
+    try:
+        conn.request("GET", f"/api/v1/studies/{broken.id}")
+        first = conn.getresponse()
+        body = json.loads(first.read())
+        assert first.status == 500 and body["code"] == "internal", body
+        assert first.getheader("content-type") == "application/json"
+        sock = conn.sock
+        assert sock is not None and not first.will_close
+        conn.request("GET", "/healthz")
+        second = conn.getresponse()
+        assert second.status == 200 and json.loads(second.read()) == {"status": "ok"}
+        assert conn.sock is sock  # the same connection served both
+    finally:
+        conn.close()
+    with Client(server, retries=0) as c:
+        with pytest.raises(ServerError, match="internal server error"):
+            c.get_study(broken.id)
+        assert c.list_trials(broken.id).total == 0  # the next call on the same client works
+        c.delete_study(broken.id)
+
+
+def test_sdk_survives_a_server_restart_on_idle_connections(sqlite_url: str) -> None:
+    """The pooled keep-alive connections die with the server; idempotent calls carry on."""
+    from helpers import free_port
+
+    port = free_port()
+    with server_process(sqlite_url, port=port) as url:
+        c = Client(url, retries=3, backoff=0.05)
+        study = c.create_study(study_body())
+        assert c.get_study(study.id).id == study.id
+    with server_process(sqlite_url, port=port), c:
+        assert c.get_study(study.id).id == study.id
+        assert c.list_studies().total == 1
