@@ -25,6 +25,7 @@ from schemathesis.specs.openapi.checks import (
     response_schema_conformance,
     status_code_conformance,
 )
+from threadpoolctl import threadpool_limits
 
 TOKEN = "schema-token-0123456789abcdef"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -67,7 +68,8 @@ def _spec() -> dict[str, Any]:
     from autorl.server.app import create_app
     from autorl.server.config import Settings
 
-    with tempfile.TemporaryDirectory() as tmp:
+    # create_app pins BLAS to one thread for good; keep that out of the test process.
+    with tempfile.TemporaryDirectory() as tmp, threadpool_limits(limits=None):
         app = create_app(Settings(database_url=f"sqlite:///{tmp}/schema.db"))
         spec = app.openapi()
         app.state.store.db.dispose()
