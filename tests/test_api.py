@@ -642,3 +642,22 @@ def test_sdk_survives_a_server_restart_on_idle_connections(sqlite_url: str) -> N
     with server_process(sqlite_url, port=port), c:
         assert c.get_study(study.id).id == study.id
         assert c.list_studies().total == 1
+
+
+@pytest.mark.parametrize(
+    ("raw", "message"),
+    [
+        ('{"name": "x", "seed": ' + "9" * 5000 + "}", "invalid JSON"),
+        ('{"name": "x", "config": {"\\udc80": 1}}', "surrogate"),
+        ('{"name": "x", "config": ' + "[" * 20_000 + "]" * 20_000 + "}", "invalid JSON"),
+        ('{"name": "x", "config": {"a": NaN, "b": [Infinity, -Infinity]}}', "config.b.1"),
+        ("{not json", "line 1 col 2"),
+    ],
+    ids=["5000 digits", "surrogate key", "20k nesting", "three at once", "malformed"],
+)
+def test_strict_json_edge_cases(raw: str, message: str, http: httpx.Client) -> None:
+    before = http.get("/studies").json()["total"]
+    r = http.post("/studies", content=raw, headers={"Content-Type": "application/json"})
+    assert r.status_code == 422 and r.json()["code"] == "invalid", r.text
+    assert message in r.json()["detail"], r.text
+    assert http.get("/studies").json()["total"] == before
