@@ -324,3 +324,340 @@ def test_refuses_public_address_without_token(tmp_path: Path) -> None:
         timeout=60,
     )
     assert r.returncode == 2 and "at least 16" in r.stderr
+
+
+# --- issue 7: strict JSON, bounded integers, usable names -------------------------------------
+
+BIG = 10**400  # a 400-digit number
+
+NON_FINITE_STUDIES = {
+    # case: (raw JSON body with {name} to fill in, field the 422 must name)
+    "categorical value NaN": (
+        '{{"name": "{name}", "parameters": '
+        '[{{"name": "c", "type": "categorical", "values": [1, NaN]}}]}}',
+        "parameters.0.values.1",
+    ),
+    "bound Infinity": (
+        '{{"name": "{name}", "parameters": [{{"name": "a", "type": "float", "min": 0, '
+        '"max": Infinity}}]}}',
+        "parameters.0.max",
+    ),
+    "bound 1e999": (
+        '{{"name": "{name}", "parameters": [{{"name": "a", "type": "float", "min": -1e999, '
+        '"max": 1}}]}}',
+        "parameters.0.min",
+    ),
+    "config -Infinity": (
+        '{{"name": "{name}", "config": {{"task": "x", "deep": {{"lr": [-Infinity]}}}}}}',
+        "config.deep.lr.0",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(NON_FINITE_STUDIES))
+def test_non_finite_numbers_are_refused_anywhere(case: str, http: httpx.Client) -> None:
+    template, field = NON_FINITE_STUDIES[case]
+    name = f"nonfinite-{next(_names)}"
+    r = http.post(
+        "/studies",
+        content=template.format(name=name),
+        headers={"Content-Type": "application/json"},
+    )
+    assert r.status_code == 422, r.text
+    body = r.json()
+    assert body["code"] == "invalid" and field in body["detail"], body
+    assert "finite" in body["detail"]
+    assert [field] == [".".join(str(p) for p in e["loc"][1:]) for e in body["errors"]]
+    names = [s["name"] for s in http.get("/studies", params={"limit": 1000}).json()["studies"]]
+    assert name not in names
+
+
+def test_non_finite_seed_trial_is_refused(client: Client, http: httpx.Client) -> None:
+    study = client.create_study(study_body())
+    raw = '{"parameters": {"achievement": NaN, "lr": 3e-4, "batch_size": 64, "activation": "relu"}}'
+    r = http.post(
+        f"/studies/{study.id}/trials", content=raw, headers={"Content-Type": "application/json"}
+    )
+    assert r.status_code == 422 and "parameters.achievement" in r.json()["detail"], r.text
+    assert client.list_trials(study.id).total == 0
+
+
+@pytest.mark.parametrize(
+    "path",
+    [
+        f"/studies/{2**31}",
+        f"/studies/{2**63}",
+        f"/studies/{BIG}",
+        "/studies/0",
+        "/studies/-1",
+        f"/studies/{2**31}/trials",
+        f"/trials/{2**31}",
+        f"/trials/{2**63}",
+        f"/trials/{BIG}",
+        f"/trials/{2**31}/artifact",
+    ],
+)
+def test_ids_past_the_column_range_are_not_server_errors(path: str, http: httpx.Client) -> None:
+    r = http.get(path)
+    assert r.status_code in (404, 422), r.text
+    assert r.json()["code"] in ("not_found", "invalid")
+
+
+def test_integers_are_bounded(client: Client, http: httpx.Client) -> None:
+    study = client.create_study(study_body())
+    (t,) = client.suggest(study.id, "w1", 1)
+    cases = [
+        ("POST", f"/trials/{2**31}/heartbeat", {"worker_id": "w1"}, None),
+        (
+            "POST",
+            f"/trials/{t.id}/measurements",
+            {"worker_id": "w1", "step": 2**31, "metrics": {}},
+            "step",
+        ),
+        (
+            "POST",
+            f"/trials/{t.id}/measurements",
+            {"worker_id": "w1", "step": BIG, "metrics": {}},
+            "step",
+        ),
+        ("POST", f"/studies/{study.id}/suggest", {"worker_id": "w1", "count": BIG}, "count"),
+        ("POST", "/studies", study_body(seed=BIG), "seed"),
+        ("POST", "/studies", study_body(max_trials=2**63), "max_trials"),
+        (
+            "POST",
+            "/studies",
+            study_body(parameters=[{"name": "n", "type": "int", "min": 0, "max": BIG}]),
+            "max",
+        ),
+        (
+            "POST",
+            "/studies",
+            study_body(parameters=[{"name": "n", "type": "int", "min": 0, "max": 2**60}]),
+            "2**53",
+        ),
+        (
+            "POST",
+            "/studies",
+            study_body(parameters=[{"name": "x", "type": "float", "min": -1e308, "max": 1e308}]),
+            "float can hold",
+        ),
+        (
+            "POST",
+            f"/studies/{study.id}/trials",
+            {
+                "parameters": {
+                    "achievement": 1.0,
+                    "lr": 3e-4,
+                    "batch_size": BIG,
+                    "activation": "relu",
+                }
+            },
+            "batch_size",
+        ),
+    ]
+    for method, path, body, field in cases:
+        r = http.request(method, path, json=body)
+        assert r.status_code in (404, 422), (path, body, r.text)
+        if field is not None:
+            assert r.status_code == 422 and field in r.json()["detail"], r.text
+    for params in ({"offset": 2**31}, {"offset": 2**63}, {"offset": BIG}, {"limit": BIG}):
+        for path in ("/studies", f"/studies/{study.id}/trials"):
+            r = http.get(path, params=params)
+            assert r.status_code == 422 and next(iter(params)) in r.json()["detail"], r.text
+    assert client.get_trial(t.id).measurements == [] and client.list_trials(study.id).total == 1
+
+
+BAD_NAMES = ["", " ", "   ", "\t", "nul\x00inside", "new\nline", "\x7f"]
+
+
+@pytest.mark.parametrize("bad", BAD_NAMES)
+def test_unusable_names_are_refused(bad: str, client: Client, http: httpx.Client) -> None:
+    before = http.get("/studies", params={"limit": 1000}).json()["total"]
+    float_param = {"name": "a", "type": "float", "min": 0, "max": 1}
+    for patch in (
+        {"name": bad},
+        {"metric": bad},
+        {"executor": bad},
+        {"parameters": [{**float_param, "name": bad}]},
+    ):
+        r = http.post("/studies", json=study_body(**patch))
+        assert r.status_code == 422, (patch, r.text)
+        field = next(iter(patch))
+        assert r.json()["code"] == "invalid" and field in r.json()["detail"], r.text
+    assert http.get("/studies", params={"limit": 1000}).json()["total"] == before
+    study = client.create_study(study_body())
+    (t,) = client.suggest(study.id, "w1", 1)
+    refused = [
+        http.post(f"/studies/{study.id}/suggest", json={"worker_id": bad}),
+        http.post("/work", json={"worker_id": "w1", "executors": [bad]}),
+        http.post(f"/trials/{t.id}/heartbeat", json={"worker_id": bad}),
+        http.post(f"/trials/{t.id}/complete", json={"worker_id": "w1", "metrics": {bad: 1.0}}),
+        http.post(
+            f"/trials/{t.id}/measurements",
+            json={"worker_id": "w1", "step": 1, "metrics": {bad: 1.0}},
+        ),
+        http.put(
+            f"/trials/{t.id}/artifact",
+            params={"worker_id": bad},
+            content=b"x",
+            headers={"Content-Type": "application/octet-stream"},
+        ),
+    ]
+    assert [r.status_code for r in refused] == [422] * len(refused), [r.text for r in refused]
+    got = client.get_trial(t.id)
+    assert got.state == "active" and got.measurements == [] and not got.has_artifact
+
+
+def test_nul_in_texts_and_lone_surrogates_are_refused(client: Client, http: httpx.Client) -> None:
+    study = client.create_study(study_body())
+    (t,) = client.suggest(study.id, "w1", 1)
+    r = http.post(
+        f"/trials/{t.id}/complete", json={"worker_id": "w1", "infeasible_reason": "bad\x00"}
+    )
+    assert r.status_code == 422 and "NUL" in r.json()["detail"], r.text
+    raw = '{"worker_id": "w1", "infeasible_reason": "half \\ud800 a character"}'
+    r = http.post(
+        f"/trials/{t.id}/complete", content=raw, headers={"Content-Type": "application/json"}
+    )
+    assert r.status_code == 422 and "infeasible_reason" in r.json()["detail"], r.text
+    deep = '{"name": "deep", "config": ' + '{"a": ' * 100 + "1" + "}" * 100 + "}"
+    r = http.post("/studies", content=deep, headers={"Content-Type": "application/json"})
+    assert r.status_code == 422 and "nested deeper" in r.json()["detail"], r.text
+    assert client.get_trial(t.id).state == "active"
+
+
+# --- issue 7: DELETE a study; an error answer keeps the connection -----------------------------
+
+
+def _rows(db_url: str, trial_ids: list[int]) -> dict[str, int]:
+    """Rows left in each child table for these trials, read straight from the database."""
+    from autorl.server.db import Database
+    from autorl.server.models import Artifact, Measurement, Trial
+    from sqlalchemy import func, select
+
+    db = Database(db_url)
+    try:
+        with db.transaction(write=False) as s:
+            return {
+                "trials": s.scalar(select(func.count()).where(Trial.id.in_(trial_ids))) or 0,
+                "measurements": s.scalar(
+                    select(func.count()).where(Measurement.trial_id.in_(trial_ids))
+                )
+                or 0,
+                "artifacts": s.scalar(select(func.count()).where(Artifact.trial_id.in_(trial_ids)))
+                or 0,
+            }
+    finally:
+        db.dispose()
+
+
+def test_delete_study(server: str, db_url: str, capsys: pytest.CaptureFixture[str]) -> None:
+    from autorl.cli.main import main
+
+    with Client(server, retries=0) as c:
+        keep = c.create_study(study_body())
+        (kept,) = c.suggest(keep.id, "w1", 1)
+        study = c.create_study(study_body())
+        done, active = c.suggest(study.id, "w1", 2)
+        c.add_measurement(done.id, "w1", 10, {"fitness": 0.5})
+        c.complete(done.id, "w1", {"fitness": 1.0})
+        c.upload_artifact(done.id, "w1", b"policy")
+        c.add_measurement(active.id, "w1", 10, {"fitness": 0.1})
+        ids = [done.id, active.id]
+        assert _rows(db_url, ids) == {"trials": 2, "measurements": 2, "artifacts": 1}
+
+        with pytest.raises(Conflict, match="1 active trial"):
+            c.delete_study(study.id)
+        assert main(["study", "delete", study.name, "--server", server]) == 1
+        assert "force" in capsys.readouterr().err
+        assert _rows(db_url, ids) == {"trials": 2, "measurements": 2, "artifacts": 1}
+
+        assert main(["study", "delete", study.name, "--force", "--server", server]) == 0
+        assert f"study {study.id} ({study.name}) deleted" in capsys.readouterr().out
+        assert _rows(db_url, ids) == {"trials": 0, "measurements": 0, "artifacts": 0}
+        with pytest.raises(NotFound):
+            c.get_study(study.id)
+        with pytest.raises(NotFound):
+            c.heartbeat(active.id, "w1")  # its worker is told, and stops
+        with pytest.raises(NotFound):
+            c.delete_study(study.id)
+        assert c.get_trial(kept.id).state == "active"  # the other study is untouched
+        c.complete(kept.id, "w1", {"fitness": 2.0})
+        c.delete_study(keep.id)  # nothing active: no force needed
+        assert c.list_studies().total == 0
+
+
+def test_unexpected_error_keeps_the_connection(server: str, db_url: str) -> None:
+    """A 500 is a JSON answer on a connection that stays usable (uvicorn dropped it before)."""
+    import http.client
+    import json
+    from urllib.parse import urlsplit
+
+    from autorl.client import ServerError
+    from autorl.server.db import Database
+    from autorl.server.models import Study
+    from sqlalchemy import update
+
+    with Client(server, retries=0) as c:
+        broken = c.create_study(study_body())
+    # A row no request could have written (as an old or hand-edited database might hold):
+    # reading it fails inside the server, past every validation.
+    db = Database(db_url)
+    with db.transaction(write=True) as s:
+        s.execute(update(Study).where(Study.id == broken.id).values(parameters=[{"type": "?"}]))
+    db.dispose()
+
+    netloc = urlsplit(server).netloc
+    conn = http.client.HTTPConnection(netloc, timeout=30)
+    try:
+        conn.request("GET", f"/api/v1/studies/{broken.id}")
+        first = conn.getresponse()
+        body = json.loads(first.read())
+        assert first.status == 500 and body["code"] == "internal", body
+        assert first.getheader("content-type") == "application/json"
+        sock = conn.sock
+        assert sock is not None and not first.will_close
+        conn.request("GET", "/healthz")
+        second = conn.getresponse()
+        assert second.status == 200 and json.loads(second.read()) == {"status": "ok"}
+        assert conn.sock is sock  # the same connection served both
+    finally:
+        conn.close()
+    with Client(server, retries=0) as c:
+        with pytest.raises(ServerError, match="internal server error"):
+            c.get_study(broken.id)
+        assert c.list_trials(broken.id).total == 0  # the next call on the same client works
+        c.delete_study(broken.id)
+
+
+def test_sdk_survives_a_server_restart_on_idle_connections(sqlite_url: str) -> None:
+    """The pooled keep-alive connections die with the server; idempotent calls carry on."""
+    from helpers import free_port
+
+    port = free_port()
+    with server_process(sqlite_url, port=port) as url:
+        c = Client(url, retries=3, backoff=0.05)
+        study = c.create_study(study_body())
+        assert c.get_study(study.id).id == study.id
+    with server_process(sqlite_url, port=port), c:
+        assert c.get_study(study.id).id == study.id
+        assert c.list_studies().total == 1
+
+
+@pytest.mark.parametrize(
+    ("raw", "message"),
+    [
+        ('{"name": "x", "seed": ' + "9" * 5000 + "}", "invalid JSON"),
+        ('{"name": "x", "config": {"\\udc80": 1}}', "surrogate"),
+        ('{"name": "x", "config": ' + "[" * 20_000 + "]" * 20_000 + "}", "invalid JSON"),
+        ('{"name": "x", "config": {"a": NaN, "b": [Infinity, -Infinity]}}', "config.b.1"),
+        ("{not json", "line 1 col 2"),
+    ],
+    ids=["5000 digits", "surrogate key", "20k nesting", "three at once", "malformed"],
+)
+def test_strict_json_edge_cases(raw: str, message: str, http: httpx.Client) -> None:
+    before = http.get("/studies").json()["total"]
+    r = http.post("/studies", content=raw, headers={"Content-Type": "application/json"})
+    assert r.status_code == 422 and r.json()["code"] == "invalid", r.text
+    assert message in r.json()["detail"], r.text
+    assert http.get("/studies").json()["total"] == before
