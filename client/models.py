@@ -243,3 +243,56 @@ class Status(BaseModel):
     suggestions: int
     gp_fits: int
     gp_fit_failures: int
+
+
+# --- dashboard reads: cheap, incremental views for pages that poll ----------------------------
+
+
+class StudyMeasurement(Measurement):
+    id: int
+    trial_id: int
+
+
+class MeasurementPage(BaseModel):
+    """Learning-curve points of a study in id order. `last_id` is the largest id returned (or the
+    request's `after_id` when none), the next call's `after_id`; `more` says a page was full."""
+
+    measurements: list[StudyMeasurement]
+    last_id: int
+    more: bool
+
+
+class StudyThroughput(BaseModel):
+    study_id: int
+    finished_in_window: int  # trials completed, infeasible or failed within the window
+    per_hour: float  # that count over the window, or over the time since the first start if less
+    first_started_at: datetime | None = None
+
+
+class Throughput(BaseModel):
+    window_seconds: float
+    studies: list[StudyThroughput]
+
+
+class WorkerError(BaseModel):
+    trial_id: int
+    study_id: int
+    state: TrialStateName
+    reason: str | None = None
+    at: datetime | None = None
+
+
+class WorkerSummary(BaseModel):
+    id: str
+    first_seen: datetime
+    last_seen: datetime
+    trial_id: int | None = None  # the trial it runs now
+    study_id: int | None = None
+    completed_last_hour: int = 0
+    completed_total: int = 0
+    last_error: WorkerError | None = None  # its latest infeasible or failed trial
+
+
+class WorkerList(BaseModel):
+    workers: list[WorkerSummary]
+    seen_seconds: float

@@ -691,3 +691,178 @@ class Store:
             if measurements
             else [],
         )
+
+    # --- dashboard reads (appended: incremental views for pages that poll) -------------------
+
+    def trials_changed_since(
+        self, study_id: int, since: datetime, *, offset: int = 0, limit: int = 100
+    ) -> wire.TrialPage:
+        """The trials that may have changed at or after `since`: every open (queued or active)
+        one, and those created, started or finished since. Every state change either leaves a
+        trial open or stamps one of those times, so a poller that keeps the previous answer and
+        passes the latest time it saw (less a margin for transactions still in flight) misses
+        nothing while reading a few rows instead of the whole study."""
+        with self.db.transaction(write=False) as s:
+            self._study(s, study_id)
+            changed = (
+                Trial.state.in_((ACTIVE, QUEUED))
+                | (Trial.created_at >= since)
+                | (Trial.started_at >= since)
+                | (Trial.completed_at >= since)
+            )
+            where = [Trial.study_id == study_id, changed]
+            total = s.scalar(select(func.count(Trial.id)).where(*where)) or 0
+            rows = s.scalars(
+                select(Trial).where(*where).order_by(Trial.number).offset(offset).limit(limit)
+            ).all()
+            with_artifact = self._artifact_ids(s, [t.id for t in rows])
+            return wire.TrialPage(
+                trials=[self._trial_out(s, t, has_artifact=t.id in with_artifact) for t in rows],
+                total=total,
+                offset=offset,
+                limit=limit,
+            )
+
+    def study_measurements(
+        self, study_id: int, *, after_id: int = 0, limit: int = 1000
+    ) -> wire.MeasurementPage:
+        """The study's learning-curve points with an id above `after_id`, in id order (a range
+        of the primary key, so a poll reads only what is new)."""
+        with self.db.transaction(write=False) as s:
+            self._study(s, study_id)
+            rows = s.execute(
+                select(Measurement)
+                .join(Trial, Trial.id == Measurement.trial_id)
+                .where(Trial.study_id == study_id, Measurement.id > after_id)
+                .order_by(Measurement.id)
+                .limit(limit)
+            ).scalars()
+            points = [
+                wire.StudyMeasurement(
+                    id=m.id,
+                    trial_id=m.trial_id,
+                    step=m.step,
+                    metrics=m.metrics,
+                    created_at=m.created_at,
+                )
+                for m in rows
+            ]
+            return wire.MeasurementPage(
+                measurements=points,
+                last_id=points[-1].id if points else after_id,
+                more=len(points) == limit,
+            )
+
+    def throughput(self, *, window_seconds: float) -> wire.Throughput:
+        """Trials finished per hour, per study, over the last `window_seconds`."""
+        now = self.clock()
+        start = now - timedelta(seconds=window_seconds)
+        finished = (
+            TrialState.COMPLETED.value,
+            TrialState.INFEASIBLE.value,
+            TrialState.FAILED.value,
+        )
+        with self.db.transaction(write=False) as s:
+            first = dict(
+                s.execute(
+                    select(Trial.study_id, func.min(Trial.started_at)).group_by(Trial.study_id)
+                ).all()
+            )
+            recent = dict(
+                s.execute(
+                    select(Trial.study_id, func.count(Trial.id))
+                    .where(Trial.state.in_(finished), Trial.completed_at >= start)
+                    .group_by(Trial.study_id)
+                ).all()
+            )
+            ids = list(s.scalars(select(Study.id).order_by(Study.id)))
+        out = []
+        for sid in ids:
+            began, n = first.get(sid), recent.get(sid, 0)
+            # A study younger than the window: its rate over its own life, at least a minute.
+            span = (
+                window_seconds
+                if began is None
+                else min(window_seconds, (now - began).total_seconds())
+            )
+            out.append(
+                wire.StudyThroughput(
+                    study_id=sid,
+                    finished_in_window=n,
+                    per_hour=n * 3600 / max(span, 60.0),
+                    first_started_at=began,
+                )
+            )
+        return wire.Throughput(window_seconds=window_seconds, studies=out)
+
+    def workers_summary(self, *, seen_seconds: float) -> wire.WorkerList:
+        """Workers seen within `seen_seconds`: what each runs, its completions, its last error."""
+        now = self.clock()
+        errors = (TrialState.INFEASIBLE.value, TrialState.FAILED.value)
+        with self.db.transaction(write=False) as s:
+            workers = list(
+                s.scalars(
+                    select(Worker)
+                    .where(Worker.last_seen >= now - timedelta(seconds=seen_seconds))
+                    .order_by(Worker.id)
+                )
+            )
+            ids = [w.id for w in workers]
+            done = Trial.state == TrialState.COMPLETED.value
+            hour = now - timedelta(hours=1)
+            per_worker = (
+                select(Trial.worker_id, func.count(Trial.id))
+                .where(done, Trial.worker_id.in_(ids))
+                .group_by(Trial.worker_id)
+            )
+            total = dict(s.execute(per_worker).all())
+            last_hour = dict(s.execute(per_worker.where(Trial.completed_at >= hour)).all())
+            counts = {wid: (total.get(wid, 0), last_hour.get(wid, 0)) for wid in ids}
+            latest = (
+                select(Trial.worker_id, func.max(Trial.id).label("tid"))
+                .where(Trial.state.in_(errors), Trial.worker_id.in_(ids))
+                .group_by(Trial.worker_id)
+                .subquery()
+            )
+            failed = {
+                t.worker_id: t
+                for t in s.scalars(select(Trial).join(latest, Trial.id == latest.c.tid))
+            }
+            running = dict(
+                s.execute(
+                    select(Trial.id, Trial.study_id).where(
+                        Trial.id.in_([w.trial_id for w in workers if w.trial_id is not None])
+                    )
+                ).all()
+            )
+            return wire.WorkerList(
+                seen_seconds=seen_seconds,
+                workers=[
+                    self._worker_out(w, counts.get(w.id, (0, 0)), failed.get(w.id), running)
+                    for w in workers
+                ],
+            )
+
+    @staticmethod
+    def _worker_out(
+        w: Worker, counts: tuple[int, int], failed: Trial | None, running: dict[int, int]
+    ) -> wire.WorkerSummary:
+        error = None
+        if failed is not None:
+            error = wire.WorkerError(
+                trial_id=failed.id,
+                study_id=failed.study_id,
+                state=failed.state,  # type: ignore[arg-type]
+                reason=failed.reason,
+                at=failed.completed_at,
+            )
+        return wire.WorkerSummary(
+            id=w.id,
+            first_seen=w.first_seen,
+            last_seen=w.last_seen,
+            trial_id=w.trial_id,
+            study_id=running.get(w.trial_id) if w.trial_id is not None else None,
+            completed_total=counts[0],
+            completed_last_hour=counts[1],
+            last_error=error,
+        )

@@ -1,11 +1,13 @@
 from __future__ import annotations
 
+from datetime import datetime, timezone
 from typing import Annotated
 
 from autorl.client import models as wire
 from fastapi import APIRouter, Query
 from fastapi.concurrency import run_in_threadpool
 
+from ...errors import InvalidArgumentError
 from ..deps import StoreDep, SuggesterDep
 
 router = APIRouter(prefix="/studies", tags=["studies"])
@@ -43,8 +45,34 @@ def list_trials(
     state: wire.TrialStateName | None = None,
     offset: Offset = 0,
     limit: Limit = 100,
+    updated_since: Annotated[
+        datetime | None,
+        Query(
+            description="only the trials that may have changed at or after this time (ISO 8601; "
+            "UTC when no offset is given): the open ones and those created, started or finished "
+            "since. Poll with the latest time seen, less a margin, to follow a study cheaply."
+        ),
+    ] = None,
 ) -> wire.TrialPage:
-    return store.list_trials(study_id, state=state, offset=offset, limit=limit)
+    if updated_since is None:
+        return store.list_trials(study_id, state=state, offset=offset, limit=limit)
+    if state is not None:
+        raise InvalidArgumentError("give either state or updated_since, not both")
+    since = updated_since if updated_since.tzinfo else updated_since.replace(tzinfo=timezone.utc)
+    return store.trials_changed_since(study_id, since, offset=offset, limit=limit)
+
+
+@router.get("/{study_id}/measurements", response_model=wire.MeasurementPage)
+def list_measurements(
+    study_id: int,
+    store: StoreDep,
+    after_id: Annotated[int, Query(ge=0, description="the previous page's last_id")] = 0,
+    limit: Annotated[int, Query(ge=1, le=10_000)] = 1000,
+) -> wire.MeasurementPage:
+    """The learning-curve points of every trial of the study, in id order, from `after_id` on.
+
+    A trial that starts a new attempt loses its earlier points (its `attempt` goes up)."""
+    return store.study_measurements(study_id, after_id=after_id, limit=limit)
 
 
 @router.post("/{study_id}/suggest", response_model=wire.SuggestResponse)
