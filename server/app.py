@@ -19,11 +19,12 @@ from . import __version__
 from .api import errors
 from .api.deps import require_token
 from .api.limits import BodyLimitMiddleware
-from .api.routes import status, studies, trials, work
+from .api.routes import activity, status, studies, trials, work
 from .config import Settings
 from .db import Database, ensure_schema
 from .store import Store
 from .suggestions import Suggester
+from .ui import install as install_ui
 
 log = logging.getLogger(__name__)
 API_PREFIX = "/api/v1"
@@ -48,6 +49,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=__version__,
         summary="Evolving rewards for reinforcement learning: a GP-bandit study service",
         lifespan=lifespan,
+        # The docs pages come from server/ui with local assets (a CDN is not there offline).
+        docs_url=None,
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.store = Store(
@@ -64,8 +68,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(BodyLimitMiddleware, limit_for=limit_for)
     errors.install(app)
     api = APIRouter(prefix=API_PREFIX, dependencies=[Depends(require_token)])
-    for module in (status, studies, trials, work):
+    for module in (status, studies, trials, work, activity):
         api.include_router(module.router)
     app.include_router(status.health_router)
     app.include_router(api)
+    install_ui(app)
     return app
