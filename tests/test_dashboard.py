@@ -258,6 +258,10 @@ def test_studies_page_groups_the_arms(tab: Page, site: tuple[str, dict[str, int]
     assert "10/16 finished" not in reward.inner_text()  # 11 finished: 10 completed + 1 infeasible
     assert "11/16 finished" in reward.inner_text()
     tab.shot("studies")
+    reward.locator("a").click()  # to the study's page, and on to a trial's, without a reload
+    page.wait_for_selector("#trials tbody tr")
+    page.locator("#trials tbody tr a").first.click()
+    page.wait_for_selector("#params tr")
 
 
 def test_study_page_charts_and_table(tab: Page, site: tuple[str, dict[str, int]]) -> None:

@@ -21,7 +21,6 @@ const banner = document.getElementById("banner");
 const live = document.getElementById("live");
 let current = null; // { page, state }
 let timer = null;
-let busy = false;
 
 function route() {
   for (const [re, page] of ROUTES) {
@@ -39,15 +38,18 @@ function showBanner(text) {
 const forget = document.getElementById("forget");
 
 async function refresh() {
-  if (!current || busy) return;
+  const c = current; // a refresh still running when the page changes must not block the next
+  if (!c || c.busy) return;
+  c.busy = true;
   forget.hidden = !token.get();
-  busy = true;
   try {
-    await current.page.refresh(current.state);
+    await c.page.refresh(c.state);
+    if (c !== current) return;
     showBanner("");
     live.textContent = `updated ${new Date().toLocaleTimeString()}`;
     live.className = "live ok";
   } catch (err) {
+    if (c !== current) return;
     if (err instanceof AuthError) {
       askToken(token.get() ? "The stored token was refused; type it again." : "");
     } else {
@@ -57,7 +59,7 @@ async function refresh() {
       if (!(err instanceof ApiError)) console.error(err);
     }
   } finally {
-    busy = false;
+    c.busy = false;
   }
 }
 
@@ -69,7 +71,7 @@ async function open() {
   for (const a of document.querySelectorAll("nav a[data-nav]")) {
     a.classList.toggle("active", a.dataset.nav === page.NAV);
   }
-  current = { page, state: page.mount(main, ...args) };
+  current = { page, state: page.mount(main, ...args), busy: false };
   await refresh();
   timer = setInterval(() => document.hidden || refresh(), POLL_MS);
 }
