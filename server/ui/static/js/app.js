@@ -7,7 +7,8 @@ import * as study from "./pages/study.js";
 import * as trial from "./pages/trial.js";
 import * as workers from "./pages/workers.js";
 
-const POLL_MS = Number(new URLSearchParams(location.search).get("poll_ms")) || 5000;
+// ?poll_ms= makes tests quick; never faster than 5 refreshes a second.
+const POLL_MS = Math.max(200, Number(new URLSearchParams(location.search).get("poll_ms")) || 5000);
 const ROUTES = [
   [/^#?\/?$/, studies],
   [/^#\/studies\/?$/, studies],
