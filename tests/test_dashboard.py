@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -330,6 +331,44 @@ def test_study_page_follows_the_study_without_reload(
         "() => Chart.getChart('chart-history').data.datasets[0].data.length === 3"
     )
     assert page.evaluate("() => window.notReloaded") is True
+
+
+def test_a_new_attempt_replaces_the_curve(browser: Any, tmp_path: Path) -> None:
+    """A lease that expires hands the trial to another worker, whose attempt starts the curve
+    afresh (the server drops the old points); the page must drop them too."""
+    with server_process(f"sqlite:///{tmp_path / 'autorl.db'}", lease_seconds=1) as url:
+        with Client(url) as c:
+            sid = c.create_study(
+                {
+                    "name": "retry",
+                    "algorithm": "random",
+                    "max_trials": 2,
+                    "parallel_trials": 1,
+                    "parameters": REWARD_PARAMS,
+                }
+            ).id
+            (t,) = c.suggest(sid, "worker-a", 1)
+            _curve(c, t.id, "worker-a", 3.0, 3)
+        tab = Page(browser, url, viewport={"width": 1280, "height": 900})
+        try:
+            page = tab.open(f"#/studies/{sid}")
+            page.wait_for_function(
+                "() => Chart.getChart('chart-curves').data.datasets.length === 1"
+            )
+            assert tab.count("chart-curves") == 3
+            with Client(url) as c:
+                while c.get_trial(t.id).lease_expires_at > datetime.now(UTC):
+                    time.sleep(0.2)  # worker-a stopped beating: wait out its lease
+                (again,) = c.suggest(sid, "worker-b", 1)
+                assert again.id == t.id and again.attempt == 2
+                c.add_measurement(t.id, "worker-b", 500, {"fitness": 0.5})
+            page.wait_for_selector(f"#trials tr[data-trial-id='{t.id}'] td:has-text('worker-b')")
+            page.wait_for_function(
+                "() => Chart.getChart('chart-curves').data.datasets[0].data.length === 1"
+            )
+        finally:
+            tab.close()
+    assert tab.errors == []
 
 
 def test_trial_page(tab: Page, site: tuple[str, dict[str, int]]) -> None:

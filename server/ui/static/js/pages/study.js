@@ -164,9 +164,13 @@ function confirmStop(st) {
   dialog.addEventListener("close", async () => {
     dialog.remove();
     if (dialog.returnValue !== "stop") return;
-    st.study = await post(`/studies/${st.id}/stop`);
-    st.dirty = true;
-    await refresh(st);
+    try {
+      st.study = await post(`/studies/${st.id}/stop`);
+      st.dirty = true;
+      await refresh(st);
+    } catch (err) {
+      st.el.head.append(h("p", { class: "error", id: "stop-error", role: "alert" }, `Not stopped: ${err.message}`));
+    }
   });
   document.body.append(dialog);
   dialog.showModal();
