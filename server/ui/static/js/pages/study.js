@@ -48,7 +48,7 @@ export function mount(root, id) {
       el.table));
   const st = {
     id, el, study: null, trials: new Map(), curves: new Map(), since: 0, cursors: [],
-    sort: { key: "number", dir: 1 }, charts: null, dirty: true,
+    sort: { key: "number", dir: 1 }, charts: null, dirty: true, curvesDirty: false,
   };
   const rerender = () => { st.dirty = true; render(st); };
   for (const c of [el.curveMetric, el.param, el.stateFilter]) c.addEventListener("change", rerender);
@@ -85,6 +85,7 @@ async function loadTrials(st) {
       // A new attempt: the server dropped the old curve; take the trial's current points.
       const full = await get(`/trials/${t.id}`);
       st.curves.set(t.id, new Map(full.measurements.map((m) => [m.step, m.metrics])));
+      st.curvesDirty = true;
     }
     const fresh = { ...t, measurements: [] };
     if (!old || JSON.stringify(old) !== JSON.stringify(fresh)) st.dirty = true;
@@ -104,7 +105,7 @@ async function loadPoints(st) {
       if (!st.curves.has(m.trial_id)) st.curves.set(m.trial_id, new Map());
       const curve = st.curves.get(m.trial_id);
       const old = curve.get(m.step);
-      if (!old || JSON.stringify(old) !== JSON.stringify(m.metrics)) st.dirty = true;
+      if (!old || JSON.stringify(old) !== JSON.stringify(m.metrics)) st.curvesDirty = true;
       curve.set(m.step, m.metrics);
     }
     after = page.last_id;
@@ -117,16 +118,18 @@ async function loadPoints(st) {
 // --- rendering -----------------------------------------------------------------------------
 
 function render(st) {
-  if (!st.study || !st.dirty) return;
-  st.dirty = false;
+  if (!st.study || !(st.dirty || st.curvesDirty)) return;
   const s = st.study;
   const unit = unitOf(s, s.metric);
   const trials = [...st.trials.values()].sort((a, b) => a.number - b.number);
   const done = trials.filter((t) => t.state === "completed" && t.value !== null);
-  renderHead(st, s, unit);
   if (!st.charts) st.charts = makeCharts(st, s, unit);
-  renderHistory(st, s, done, unit);
   renderCurves(st, s, trials);
+  st.curvesDirty = false;
+  if (!st.dirty) return; // new points only: the trials, and so the rest, are as they were
+  st.dirty = false;
+  renderHead(st, s, unit);
+  renderHistory(st, s, done, unit);
   renderScatter(st, s, done, unit);
   renderImportance(st, s, done);
   renderTable(st, s, trials, unit);
