@@ -14,6 +14,7 @@ from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
+from urllib.parse import parse_qs, urlsplit
 
 import httpx
 import pytest
@@ -331,6 +332,24 @@ def test_study_page_follows_the_study_without_reload(
         "() => Chart.getChart('chart-history').data.datasets[0].data.length === 3"
     )
     assert page.evaluate("() => window.notReloaded") is True
+
+
+def test_refreshes_read_only_what_changed(tab: Page, site: tuple[str, dict[str, int]]) -> None:
+    """After the first load, no refresh reads the whole study again."""
+    sid = site[1]["hopper-reward"]
+    page = tab.open(f"#/studies/{sid}")
+    points = f"/api/v1/studies/{sid}/measurements"
+    trials = f"/api/v1/studies/{sid}/trials"
+    page.wait_for_function(
+        f"() => performance.getEntriesByType('resource')"
+        f".filter((e) => e.name.includes('{points}')).length >= 5"
+    )
+    reads = [parse_qs(urlsplit(u).query) for u in tab.requests if points in u]
+    assert reads[0]["after_id"] == ["0"]
+    assert all(int(q["after_id"][0]) > 0 for q in reads[1:]), reads
+    lists = [parse_qs(urlsplit(u).query) for u in tab.requests if trials in u]
+    assert "updated_since" not in lists[0]
+    assert all("updated_since" in q for q in lists[1:]), lists
 
 
 def test_a_new_attempt_replaces_the_curve(browser: Any, tmp_path: Path) -> None:

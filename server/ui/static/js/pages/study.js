@@ -97,8 +97,9 @@ async function loadTrials(st) {
 }
 
 async function loadPoints(st) {
-  const from = st.cursors.length > REREAD_POLLS ? st.cursors[st.cursors.length - 1 - REREAD_POLLS] : 0;
-  let after = from;
+  // From the cursor of a few polls back (the first load's, at first): never the whole study again.
+  const n = st.cursors.length;
+  let after = n ? st.cursors[Math.max(0, n - 1 - REREAD_POLLS)] : 0;
   for (;;) {
     const page = await get(`/studies/${st.id}/measurements`, { after_id: after, limit: 5000 });
     for (const m of page.measurements) {
