@@ -69,6 +69,7 @@ async function open() {
   if (current && current.page.unmount) current.page.unmount(current.state);
   const { page, args } = route();
   main.replaceChildren();
+  document.title = `${page.NAV} · autorl`;
   for (const a of document.querySelectorAll("nav a[data-nav]")) {
     a.classList.toggle("active", a.dataset.nav === page.NAV);
   }

@@ -143,6 +143,7 @@ function renderHead(st, s, unit) {
     : null;
   const finished = FINISHED.reduce((n, k) => n + (s.counts[k] || 0), 0);
   const best = s.best_trial;
+  document.title = `${s.name} · autorl`;
   st.el.head.replaceChildren(
     h("div", { class: "crumbs" }, link("#/", "Studies"), " / ",
       arm ? `${arm.experiment} · ${armLabel(arm.arm)}` : s.name),

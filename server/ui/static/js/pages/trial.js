@@ -48,6 +48,7 @@ export async function refresh(st) {
 function render(st) {
   const { trial: t, study: s } = st;
   const unit = unitOf(s, s.metric);
+  document.title = `trial ${t.number} of ${s.name} · autorl`;
   st.el.head.replaceChildren(
     h("div", { class: "crumbs" }, link("#/", "Studies"), " / ", link(`#/studies/${s.id}`, s.name), ` / trial ${t.number}`),
     h("div", { class: "title-row" }, h("h1", {}, `Trial ${t.number}`), stateBadge(t.state),
