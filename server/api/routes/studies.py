@@ -1,8 +1,13 @@
 from __future__ import annotations
 
-from autorl.client import models as wire
-from fastapi import APIRouter, Response
+from datetime import datetime, timezone
+from typing import Annotated
 
+from autorl.client import models as wire
+from autorl.client.models import INT32_MAX
+from fastapi import APIRouter, Query, Response
+
+from ...errors import InvalidArgumentError
 from ..deps import StoreDep, SuggesterDep, run_lease
 from ..errors import responses
 from ..params import Limit, Offset, StudyId
@@ -60,8 +65,38 @@ def list_trials(
     state: wire.TrialStateName | None = None,
     offset: Offset = 0,
     limit: Limit = 100,
+    updated_since: Annotated[
+        datetime | None,
+        Query(
+            description="only the trials that may have changed at or after this time (ISO 8601; "
+            "UTC when no offset is given): the open ones and those created, started or finished "
+            "since. Poll with the latest time seen, less a margin, to follow a study cheaply."
+        ),
+    ] = None,
 ) -> wire.TrialPage:
-    return store.list_trials(study_id, state=state, offset=offset, limit=limit)
+    if updated_since is None:
+        return store.list_trials(study_id, state=state, offset=offset, limit=limit)
+    if state is not None:
+        raise InvalidArgumentError("give either state or updated_since, not both")
+    since = updated_since if updated_since.tzinfo else updated_since.replace(tzinfo=timezone.utc)
+    return store.trials_changed_since(study_id, since, offset=offset, limit=limit)
+
+
+@router.get(
+    "/{study_id}/measurements", response_model=wire.MeasurementPage, responses=responses(404, 422)
+)
+def list_measurements(
+    study_id: StudyId,
+    store: StoreDep,
+    after_id: Annotated[
+        int, Query(ge=0, le=INT32_MAX, description="the previous page's last_id")
+    ] = 0,
+    limit: Annotated[int, Query(ge=1, le=10_000)] = 1000,
+) -> wire.MeasurementPage:
+    """The learning-curve points of every trial of the study, in id order, from `after_id` on.
+
+    A trial that starts a new attempt loses its earlier points (its `attempt` goes up)."""
+    return store.study_measurements(study_id, after_id=after_id, limit=limit)
 
 
 @router.post(
