@@ -96,6 +96,15 @@ def add_experiment_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ht-seeds", type=int, default=None, help="HT trials (default 3)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--box", choices=["default", "paper"], default=None)
+    p.add_argument(
+        "--preset", choices=["default", "paper"], default=None, help="hand-tuned hyperparameters"
+    )
+    p.add_argument(
+        "--quasi-random-start",
+        action="store_true",
+        default=None,
+        help="the paper's protocol: no seed trials, the first n_mc trials quasi-random",
+    )
 
 
 # --- run --------------------------------------------------------------------------------------
@@ -116,6 +125,8 @@ def experiment_from_args(args: argparse.Namespace) -> Any:
         "ht_seeds": args.ht_seeds,
         "seed": args.seed,
         "box": args.box,
+        "preset": args.preset,
+        "quasi_random_start": args.quasi_random_start,
     }
     base = load_experiment(args.experiment) if args.experiment else QUICK
     base = base.with_overrides(**overrides)

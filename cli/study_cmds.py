@@ -51,6 +51,25 @@ def add_create_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--parallel", type=int, default=2, help="n_mc: agents trained at once")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--box", choices=["default", "paper"], default="default")
+    p.add_argument(
+        "--preset",
+        choices=["default", "paper"],
+        default="default",
+        help="hand-tuned hyperparameters: today's default, or the paper's PPO (docs/rl.md)",
+    )
+    p.add_argument(
+        "--hyperparameter",
+        "-H",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="fix a hyperparameter (SB3 name; VALUE as JSON, e.g. -H n_envs=30); repeatable",
+    )
+    p.add_argument(
+        "--quasi-random-start",
+        action="store_true",
+        help="the paper's protocol: no seed trial, the first n_mc trials quasi-random",
+    )
     p.add_argument("--name", default=None)
 
 
@@ -150,6 +169,9 @@ def create_study(args: argparse.Namespace) -> int:
         seed=args.seed,
         box=args.box,
         name=args.name,
+        preset=args.preset,
+        hyperparameters=parse_assignments(args.hyperparameter),
+        quasi_random_start=args.quasi_random_start,
     )
     with client_from(args) as c:
         study = c.create_study(spec)
@@ -158,6 +180,20 @@ def create_study(args: argparse.Namespace) -> int:
         study = c.get_study(study.id)
     print(study.model_dump_json(indent=2) if args.json else study.id)
     return 0
+
+
+def parse_assignments(items: list[str]) -> dict[str, Any]:
+    """NAME=VALUE pairs, each VALUE read as JSON (a bare word stays a string)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or not name:
+            raise ValueError(f"--hyperparameter {item!r}: use NAME=VALUE, e.g. n_envs=30")
+        try:
+            out[name] = json.loads(text)
+        except json.JSONDecodeError:
+            out[name] = text
+    return out
 
 
 def _fmt(v: Any) -> str:

@@ -30,9 +30,14 @@ The file format (TOML; every key but `name` is optional, defaults are the quick 
     parallel = 2               # n_mc: trials of one arm trained at once
     ht_seeds = 3               # trials of the HT arm
     box = "default"            # the reward box: "default" | "paper"
+    quasi_random_start = false # the paper's protocol: no seed trial, n_mc quasi-random first
 
-    [hyperparameters]          # fixed for every arm (SB3 names); see `fixed_hyperparameters`
+    [hyperparameters]          # fixed for every arm (SB3 names); see `arm_spec`
+    preset = "default"         # the hand-tuned values they override: "default" | "paper"
     n_envs = 8
+
+The file maps onto the `Experiment` model: an unknown key or a bad value is refused with its
+location in the file (`search.trials: Input should be greater than or equal to 1 (got 0)`).
 """
 
 from __future__ import annotations
@@ -42,12 +47,27 @@ import json
 import re
 import tomllib
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
-from autorl.worker.studies import CONFIG_KEYS, build_study_spec
-from autorl.worker.tasks import BOXES, InvalidConfig, get_task, hyperparameter_space
+from autorl.worker.spec import Int, PositiveInt, error_lines, hyperparameter_overrides
+from autorl.worker.studies import build_study_spec
+from autorl.worker.tasks import (
+    check_algorithm,
+    check_preset,
+    get_task,
+    hyperparameter_space,
+)
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 __all__ = [
     "ARMS",
@@ -75,40 +95,69 @@ class ExperimentError(ValueError):
     """An experiment file or definition that cannot be run, or that clashes with a stored one."""
 
 
-@dataclass(frozen=True)
-class Experiment:
+class Experiment(BaseModel):
+    """One experiment: the same per-trial budget for the three arms (see the module docstring).
+
+    Every way of making one (a file, flags, a stored run's experiment.json) validates here;
+    `ExperimentError` names the bad value by its TOML location (`load_experiment`)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
     name: str
     task: str = "Walker2d-v5"
     algorithm: str = "ppo"
-    objective: str = "task"
-    seed: int = 0
-    train_steps: int = 30_000
-    eval_episodes: int = 5
-    eval_interval: int | None = 5_000
-    trials: int = 8
-    parallel: int = 2
-    ht_seeds: int = 3
-    box: str = "default"
-    hyperparameters: dict[str, Any] = field(default_factory=dict)
+    objective: Literal["task", "standard"] = "task"
+    seed: Annotated[Int, Field(ge=0)] = 0
+    train_steps: PositiveInt = 30_000
+    eval_episodes: PositiveInt = 5
+    eval_interval: Annotated[Int, Field(ge=0)] | None = 5_000
+    trials: PositiveInt = 8
+    parallel: PositiveInt = 2
+    ht_seeds: PositiveInt = 3
+    box: Literal["default", "paper"] = "default"
+    quasi_random_start: StrictBool = False
+    preset: str = "default"
+    hyperparameters: dict[str, Any] = Field(default_factory=dict)
     description: str = ""
 
-    def __post_init__(self) -> None:
-        if not _NAME.match(self.name):
-            raise ExperimentError(
-                f"experiment name {self.name!r} must be lower-case letters, digits, '.', '_' "
+    @field_validator("name")
+    @classmethod
+    def _name(cls, value: str) -> str:
+        if not _NAME.match(value):
+            raise ValueError(
+                f"experiment name {value!r} must be lower-case letters, digits, '.', '_' "
                 "or '-' (it names the run folder and the studies)"
             )
-        for key in ("train_steps", "eval_episodes", "trials", "parallel", "ht_seeds"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ExperimentError(f"{key} = {value!r} must be a positive integer")
-        if self.box not in BOXES:
-            raise ExperimentError(f"box = {self.box!r} must be one of {list(BOXES)}")
-        try:  # the worker's own checks, on every arm, before anything reaches a server
-            for arm in ARMS:
-                self.arm_spec(arm)
-        except InvalidConfig as exc:
-            raise ExperimentError(str(exc)) from exc
+        return value
+
+    @field_validator("task", mode="before")
+    @classmethod
+    def _task(cls, value: Any) -> str:
+        return get_task(value).env_id
+
+    @field_validator("algorithm", mode="before")
+    @classmethod
+    def _algorithm(cls, value: Any) -> str:
+        return check_algorithm(value)
+
+    @field_validator("preset", mode="before")
+    @classmethod
+    def _preset(cls, value: Any) -> str:
+        return check_preset(value)
+
+    @field_validator("hyperparameters")
+    @classmethod
+    def _hyperparameters(cls, value: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
+        algorithm, preset = info.data.get("algorithm"), info.data.get("preset")
+        if algorithm is None or preset is None:
+            return value
+        return hyperparameter_overrides(algorithm, value, preset, nested=True)
+
+    @model_validator(mode="after")
+    def _arms(self) -> Experiment:
+        for arm in ARMS:  # the worker's own checks, on every arm, before anything reaches a server
+            self.arm_spec(arm)
+        return self
 
     # --- the arms -----------------------------------------------------------------------------
 
@@ -148,26 +197,33 @@ class Experiment:
             name=self.study_name(arm),
             box=self.box,
             hyperparameters=fixed,
+            preset=self.preset,
+            quasi_random_start=self.quasi_random_start,
         )
         if start:
-            seeds = [{"parameters": {**body["parameters"], **start}} for body in seeds]
-        if "experiment" in CONFIG_KEYS:
-            # The worker checks config keys strictly; it passes this one through from the
-            # version that lists it. Until then reports find the arms by their study names.
-            spec["config"]["experiment"] = {"name": self.name, "arm": arm}
+            if seeds:
+                seeds = [{"parameters": {**body["parameters"], **start}} for body in seeds]
+            else:  # no seed trial to start from: the values stay fixed
+                spec["config"]["hyperparameters"].update(start)
+                spec["parameters"] = [p for p in spec["parameters"] if p["name"] not in start]
+        spec["config"]["experiment"] = {"name": self.name, "arm": arm}
         return spec, seeds
 
     # --- (de)serialization --------------------------------------------------------------------
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        return self.model_dump()
 
     def definition(self) -> dict[str, Any]:
         """What makes two runs the same experiment: everything but the name, the description
-        and the parallelism (which may change between a run and its resume)."""
+        and the parallelism (which may change between a run and its resume). Settings added
+        later count only when changed from their default, so earlier runs keep their digest."""
         out = self.to_dict()
         for key in ("name", "description", "parallel"):
             out.pop(key)
+        for key, default in _LATER_DEFAULTS.items():
+            if out[key] == default:
+                out.pop(key)
         return out
 
     def digest(self) -> str:
@@ -176,16 +232,12 @@ class Experiment:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Experiment:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ExperimentError(f"unknown experiment keys {unknown}")
-        return cls(**data)
+        return _validated(dict(data))
 
     def with_overrides(self, **overrides: Any) -> Experiment:
         """A copy with the given fields changed (None values are ignored)."""
         given = {k: v for k, v in overrides.items() if v is not None}
-        return replace(self, **given) if given else self
+        return _validated({**self.to_dict(), **given}) if given else self
 
     def check_same(self, other: Experiment) -> None:
         """Raise ExperimentError when `other` (a stored run) is a different experiment."""
@@ -210,44 +262,57 @@ QUICK = Experiment(
 _LAYOUT: dict[str | None, tuple[str, ...]] = {
     None: ("name", "description", "task", "algorithm", "objective", "seed"),
     "budget": ("train_steps", "eval_episodes", "eval_interval"),
-    "search": ("trials", "parallel", "ht_seeds", "box"),
+    "search": ("trials", "parallel", "ht_seeds", "box", "quasi_random_start"),
+    "hyperparameters": ("preset",),  # and the hyperparameters themselves
 }
+_SECTION = {key: section for section, keys in _LAYOUT.items() if section for key in keys}
+# Settings added after runs were stored: left out of `definition` at these values.
+_LATER_DEFAULTS: dict[str, Any] = {"preset": "default", "quasi_random_start": False}
+
+
+def _validated(values: dict[str, Any]) -> Experiment:
+    """An Experiment, or ExperimentError naming each bad value by its place in the TOML file."""
+    try:
+        return Experiment.model_validate(values)
+    except ValidationError as exc:
+        lines = error_lines(exc, Experiment)
+        raise ExperimentError("; ".join(_placed(loc, text) for loc, text in lines)) from None
+
+
+def _placed(loc: str, text: str) -> str:
+    # A flat field's place in the file: "trials" is in [search], so "search.trials".
+    if not loc:
+        return text
+    key = loc.split(".")[0]
+    return f"{_SECTION[key]}.{loc}: {text}" if key in _SECTION else f"{loc}: {text}"
 
 
 def experiment_from_toml(data: Mapping[str, Any], *, default_name: str) -> Experiment:
     """Build an experiment from parsed TOML (see the module docstring for the layout)."""
     values: dict[str, Any] = {}
     for key, value in data.items():
-        if key == "hyperparameters":
+        if key in _LAYOUT and key is not None:
             if not isinstance(value, dict):
-                raise ExperimentError("[hyperparameters] must be a table")
-            values["hyperparameters"] = dict(value)
-        elif key in _LAYOUT and key is not None:
-            if not isinstance(value, dict):
-                raise ExperimentError(f"[{key}] must be a table")
+                raise ExperimentError(f"{key}: must be a table [{key}]")
             for sub, subvalue in value.items():
-                if sub not in _LAYOUT[key]:
+                if key == "hyperparameters" and sub not in _LAYOUT[key]:
+                    values.setdefault("hyperparameters", {})[sub] = subvalue
+                elif sub in _LAYOUT[key]:
+                    values[sub] = subvalue
+                else:
                     raise ExperimentError(
-                        f"unknown key {sub!r} in [{key}]; known: {list(_LAYOUT[key])}"
+                        f"{key}.{sub}: unknown key; [{key}] has {', '.join(_LAYOUT[key])}"
                     )
-                values[sub] = subvalue
         elif key in _LAYOUT[None]:
             values[key] = value
         else:
-            sections = ", ".join(f"[{s}]" for s in _LAYOUT if s) + ", [hyperparameters]"
+            sections = ", ".join(f"[{s}]" for s in _LAYOUT if s)
             raise ExperimentError(
-                f"unknown key {key!r}; top-level keys are {list(_LAYOUT[None])}, "
+                f"{key}: unknown key; top-level keys are {', '.join(_LAYOUT[None])}, "
                 f"tables are {sections}"
             )
     values.setdefault("name", default_name)
-    try:
-        get_task(values.get("task", QUICK.task))
-    except InvalidConfig as exc:
-        raise ExperimentError(str(exc)) from exc
-    try:
-        return Experiment(**values)
-    except TypeError as exc:  # a value of the wrong type reaching a comparison
-        raise ExperimentError(f"invalid experiment: {exc}") from exc
+    return _validated(values)
 
 
 def load_experiment(path: str | Path) -> Experiment:

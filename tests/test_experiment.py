@@ -343,13 +343,23 @@ def test_searched_fixed_hyperparameters_start_the_hp_search() -> None:
 @pytest.mark.parametrize(
     ("text", "match"),
     [
-        ('name = "x"\ncolour = 1', "unknown key 'colour'"),
-        ('name = "x"\n[budget]\nsteps = 1', "unknown key 'steps' in \\[budget\\]"),
-        ('name = "x"\ntask = "Pong-v5"', "unknown task"),
-        ('name = "x"\n[search]\ntrials = 0', "trials = 0 must be a positive integer"),
-        ('name = "x"\nalgorithm = "dqn"', "unknown algorithm"),
-        ('name = "X Y"', "must be lower-case"),
-        ('name = "x"\n[hyperparameters]\nwarp = 9', "unknown ppo hyperparameters"),
+        ('name = "x"\ncolour = 1', "colour: unknown key"),
+        ('name = "x"\n[budget]\nsteps = 1', "budget.steps: unknown key"),
+        ('name = "x"\ntask = "Pong-v5"', "task: unknown task"),
+        ('name = "x"\n[search]\ntrials = 0', r"search.trials: .* 1 \(got 0\)"),
+        ('name = "x"\n[budget]\ntrain_steps = "9"', r"budget.train_steps: must be a number"),
+        ('name = "x"\n[search]\nquasi_random_start = 1', r"search.quasi_random_start: "),
+        ('name = "x"\nalgorithm = "dqn"', "algorithm: unknown algorithm"),
+        ('name = "X Y"', "name: experiment name .* must be lower-case"),
+        ('name = "x"\n[hyperparameters]\nwarp = 9', "hyperparameters.warp: unknown ppo"),
+        ('name = "x"\n[hyperparameters]\ngamma = 2', r"hyperparameters.gamma: .* \(got 2\)"),
+        ('name = "x"\n[hyperparameters]\npreset = "best"', "hyperparameters.preset: unknown"),
+        # The docs/rl.md recipe for the paper's iteration size, with the default batch size.
+        (
+            'name = "x"\n[hyperparameters]\nn_envs = 30\nn_steps = 1000',
+            "hyperparameters: PPO batch_size=64 must .* divide .* 30000: set batch_size to a "
+            "divisor such as 50, 60, 75, or to 30000",
+        ),
         ("name = ", "Invalid value"),
     ],
 )
@@ -399,7 +409,9 @@ def test_run_refuses_what_it_cannot_do(tmp_path: Path, capsys: pytest.CaptureFix
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "bad"\n[search]\ntrials = -1')
     assert main(["run", str(bad)]) == 2
-    assert "trials = -1 must be a positive integer" in capsys.readouterr().err
+    assert "search.trials: Input should be greater than or equal to 1 (got -1)" in (
+        capsys.readouterr().err
+    )
     # A folder whose run is going on (its server answers) is not started a second time.
     with LocalServer(tmp_path / "live"):
         assert main(["run", "--out", str(tmp_path / "live"), "--workers", "1"]) == 2

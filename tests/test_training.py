@@ -4,6 +4,7 @@ steps with the default networks."""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import pytest
@@ -199,8 +200,8 @@ W = {"achievement": 1.0, "cost": 1.0, "survival": 1.0}
         ({"eval_episodes": 0}, "eval_episodes"),
         ({"eval_interval": -1}, "eval_interval"),
         ({"seed": -1}, "seed"),
-        ({"trainsteps": 10}, "unknown config keys"),
-        ({"hyperparameters": {"momentum": 0.9}}, "unknown sac hyperparameters"),
+        ({"trainsteps": 10}, "config.trainsteps: unknown key; known: task, "),
+        ({"hyperparameters": {"momentum": 0.9}}, "hyperparameters.momentum: unknown sac"),
         ({"hyperparameters": {"gamma": 1.5}}, "gamma"),
         ({"hyperparameters": {"learning_rate": 0}}, "learning_rate"),
         ({"hyperparameters": {"batch_size": 2.5}}, "batch_size"),
@@ -231,7 +232,7 @@ def test_missing_keys_are_invalid() -> None:
         ("reward", {**W, "cost": "1"}, "finite"),
         ("none", W, "no parameters"),
         ("hyperparameters", {"learning_rate": -1.0}, "learning_rate"),
-        ("hyperparameters", {"clip_range": 0.2}, "unknown sac"),
+        ("hyperparameters", {"clip_range": 0.2}, "clip_range: unknown sac"),
     ],
 )
 def test_invalid_parameters(search: str, parameters: dict[str, Any], match: str) -> None:
@@ -313,3 +314,43 @@ def test_trial_seeds_are_deterministic_distinct_and_apart_from_eval_seeds() -> N
     assert trial_seed(1, 0) != trial_seed(0, 0)
     assert max(seeds) + 256 < min(eval_seed(s) for s in range(100))
     assert eval_seed(0) == eval_seed(0) != eval_seed(1)
+
+
+# --- the paper's PPO and the learning curve's last point ----------------------------------------
+
+
+@pytest.mark.slow
+def test_the_paper_preset_trains_with_the_kl_penalty_and_full_batches() -> None:
+    # The preset's 30 x 1000-step iterations made tiny: 4 envs x 32 steps, two iterations.
+    config = tiny_config("Walker2d-v5", "ppo", preset="paper")
+    config["hyperparameters"] = {"n_envs": 4, "n_steps": 32}
+    result = train(config, standard_weights("Walker2d-v5"), seed=2)
+    hp = result.hyperparameters
+    assert (hp["kl_penalty"], hp["gae_lambda"], hp["batch_size"]) == (True, 1.0, None)
+    model = load_policy(result.artifact).model
+    assert model.batch_size == 4 * 32  # one full-batch gradient step per epoch
+    assert model.n_epochs == 25 and model.gae_lambda == 1.0
+    assert model.policy_kwargs["net_arch"] == [200, 100]
+    assert model.max_grad_norm == float("inf")  # TF-Agents: no gradient clipping
+    assert model.kl_target == 0.01 and model.target_kl is None  # the penalty, not SB3's stop
+    assert model._n_updates == 2 * 25
+    # After each of the two iterations beta was kept, or multiplied or divided by 1.5; at
+    # lr 1e-4 the policy moves far less than the KL target, so beta fell.
+    exponent = math.log(model.kl_beta, 1.5)
+    assert abs(exponent - round(exponent)) < 1e-9 and -2 <= exponent < 0
+    assert result.metrics["fitness"] == result.metrics["task_objective_mean"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algorithm", ["sac", "ppo"])
+def test_the_last_curve_point_is_the_trained_policy(algorithm: str) -> None:
+    """Measured after the last update: on the same episodes, it is the final evaluation."""
+    config = tiny_config("Walker2d-v5", algorithm, eval_episodes=2, curve_episodes=2)
+    result = train(config, standard_weights("Walker2d-v5"), seed=4)
+    steps, last = result.curve[-1]
+    assert steps == result.metrics["train_steps"]
+    assert _without_timings(last) == {
+        k: v for k, v in _without_timings(result.metrics).items() if k in last
+    }
+    if algorithm == "ppo":  # every point after an update: at the rollout boundaries
+        assert [n for n, _ in result.curve] == [128, 256]

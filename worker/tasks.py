@@ -25,6 +25,7 @@ Algorithm = Literal["sac", "ppo"]
 Box = Literal["default", "paper"]
 
 ALGORITHMS: tuple[str, ...] = ("sac", "ppo")
+PRESETS: tuple[str, ...] = ("default", "paper")
 BOXES: tuple[str, ...] = ("default", "paper")
 COMPONENT_NAMES: tuple[str, ...] = ("achievement", "cost", "impact", "survival")
 
@@ -215,21 +216,50 @@ PPO_DEFAULTS: dict[str, Any] = {
     "gamma": 0.995,
     "ent_coef": 0.0,
     # SB3's PPO always clips; the paper's adaptive-KL PPO has no clipping (0.0). 0.2 is SB3's and
-    # the PPO paper's default; target_kl stands in for the adaptive KL target.
+    # the PPO paper's default; target_kl stands in for the adaptive KL target (the `paper`
+    # preset below has the KL penalty itself).
     "clip_range": 0.2,
     "target_kl": 0.01,
-    "gae_lambda": 0.95,  # TF-Agents' default lambda
+    # SB3's default. Not the paper's: TF-Agents' PPOAgent has use_gae=False (advantage = return -
+    # value, i.e. lambda = 1; its lambda_value=0.95 is read only with use_gae=True).
+    "gae_lambda": 0.95,
     "n_epochs": 25,
     "n_envs": 8,
     "n_steps": 256,  # per env: 8 x 256 = 2048 steps per iteration
     "batch_size": 64,
     "normalize": True,  # VecNormalize: observations and rewards
     "vf_coef": 0.5,
-    "max_grad_norm": 0.5,
+    "max_grad_norm": 0.5,  # None: no gradient clipping
     "net_arch": [64, 64],
+    # The adaptive KL penalty (training.KLPenaltyPPO), off here: see PPO_PAPER.
+    "kl_penalty": False,
+    "kl_beta": 1.0,  # initial beta
+    "kl_tolerance": 0.3,  # beta changes when the mean KL leaves target_kl * (1 +- tolerance)
+    "kl_cutoff_factor": 2.0,
+    "kl_cutoff_coef": 100.0,
+}
+
+# The paper's PPO (Table 5, TF-Agents' PPOAgent and its MuJoCo example) as closely as SB3 allows;
+# docs/rl.md has the mapping. batch_size None: one full-batch gradient step per epoch.
+PPO_PAPER: dict[str, Any] = {
+    **PPO_DEFAULTS,
+    "kl_penalty": True,  # adaptive KL penalty, no ratio clipping (clip_range is not used)
+    "target_kl": 0.01,  # the adaptive KL target
+    "gae_lambda": 1.0,  # use_gae=False: advantage = discounted return - value
+    "n_envs": 30,  # 30 episodes' worth of steps per iteration (Ant, Walker)
+    "n_steps": 1000,  # = the episode length
+    "batch_size": None,
+    "n_epochs": 25,
+    "max_grad_norm": None,  # TF-Agents' gradient_clipping=None
+    "net_arch": [200, 100],  # TF-Agents' example: actor and value fc layers (200, 100)
 }
 
 DEFAULTS: dict[str, dict[str, Any]] = {"sac": SAC_DEFAULTS, "ppo": PPO_DEFAULTS}
+# SAC's defaults already are the paper's (docs/rl.md): its `paper` preset is the same.
+PRESET_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
+    "default": DEFAULTS,
+    "paper": {"sac": SAC_DEFAULTS, "ppo": PPO_PAPER},
+}
 
 # The HP baseline's search spaces. Names are SB3's keyword arguments. Each box contains the
 # hand-tuned value; ranges are the usual ones of rl-baselines3-zoo's tuner, narrowed where a value
@@ -265,14 +295,22 @@ def hyperparameter_space(algorithm: str) -> list[dict[str, Any]]:
     return [dict(p) for p in SPACES[check_algorithm(algorithm)]]
 
 
-def hand_tuned_hyperparameters(algorithm: str) -> dict[str, Any]:
+def check_preset(preset: str) -> str:
+    if preset not in PRESETS:
+        raise InvalidConfig(f"unknown preset {preset!r}; use one of {list(PRESETS)}")
+    return preset
+
+
+def hand_tuned_hyperparameters(algorithm: str, preset: str = "default") -> dict[str, Any]:
     """The hand-tuned values of the HP search space's parameters (the HP study's seed trial)."""
-    defaults = DEFAULTS[check_algorithm(algorithm)]
+    defaults = PRESET_DEFAULTS[check_preset(preset)][check_algorithm(algorithm)]
     return {p["name"]: defaults[p["name"]] for p in SPACES[algorithm]}
 
 
-def defaults(algorithm: str, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """The hand-tuned hyperparameters with `overrides` applied (a fresh dict)."""
-    out = dict(DEFAULTS[check_algorithm(algorithm)])
+def defaults(
+    algorithm: str, overrides: Mapping[str, Any] | None = None, preset: str = "default"
+) -> dict[str, Any]:
+    """The hand-tuned hyperparameters of `preset` with `overrides` applied (a fresh dict)."""
+    out = dict(PRESET_DEFAULTS[check_preset(preset)][check_algorithm(algorithm)])
     out.update(overrides or {})
     return out

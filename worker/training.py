@@ -24,8 +24,10 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecNormalize
 
 from .evaluation import Policy, evaluate, load_policy, pack_artifact, trial_metrics
+from .ppo_kl import KLPenaltyPPO
 from .rewards import make_env
-from .studies import StudyConfig, check_parameters, eval_seed, validate_config
+from .spec import StudyConfig, check_parameters, ppo_batch_size, validate_config
+from .studies import eval_seed
 from .tasks import Diverged, InvalidConfig, Task, defaults, get_task, standard_weights
 
 __all__ = [
@@ -108,7 +110,11 @@ class _CheckFinite(VecEnvWrapper):
 
 class _HooksCallback(BaseCallback):
     """Counters only on the per-step path; evaluations every `eval_interval` steps; the losses
-    SB3 logged are checked for NaN/inf before each rollout (i.e. after each training phase)."""
+    SB3 logged are checked for NaN/inf before each rollout (i.e. after each training phase).
+
+    A learning-curve point falls due during a rollout but is measured when the rollout's update
+    is done (at the next rollout's start, or the end of training): so the last point is the
+    trained policy, not the one before PPO's last update."""
 
     def __init__(
         self,
@@ -128,10 +134,7 @@ class _HooksCallback(BaseCallback):
         self.stopped = False
 
     def _on_step(self) -> bool:
-        n = self.num_timesteps
-        if n >= self._next_eval:
-            self._evaluate(n)
-        if self._step_hook(n):
+        if self._step_hook(self.num_timesteps):
             return True
         self.stopped = True
         return False
@@ -149,9 +152,13 @@ class _HooksCallback(BaseCallback):
 
     def _on_rollout_start(self) -> None:
         check_losses(self.model)
+        if self.num_timesteps >= self._next_eval:
+            self._evaluate(self.num_timesteps)
 
     def _on_training_end(self) -> None:
         check_losses(self.model)
+        if not self.stopped and self.num_timesteps >= self._next_eval:
+            self._evaluate(self.num_timesteps)
 
 
 def check_losses(model: BaseAlgorithm) -> None:
@@ -216,6 +223,16 @@ SB3_KEYS: dict[str, tuple[str, ...]] = {
 }
 
 
+# The adaptive KL penalty's settings (KLPenaltyPPO), from the hyperparameters of that name.
+_KL_KEYS = {
+    "kl_beta": "kl_beta",
+    "kl_tolerance": "kl_tolerance",
+    "kl_cutoff_factor": "kl_cutoff_factor",
+    "kl_cutoff_coef": "kl_cutoff_coef",
+    "target_kl": "kl_target",
+}
+
+
 def sb3_kwargs(cfg: StudyConfig, hp: Mapping[str, Any]) -> dict[str, Any]:
     """The SB3 constructor's keyword arguments for these hyperparameters (bench/worker.py builds
     its bare-SB3 baseline from the same)."""
@@ -225,31 +242,36 @@ def sb3_kwargs(cfg: StudyConfig, hp: Mapping[str, Any]) -> dict[str, Any]:
         # The buffer never holds more than the run's steps; a smaller one is the same run with
         # less memory (Humanoid's 1M x 348 observations would be 2.8 GB).
         kwargs["buffer_size"] = min(hp["buffer_size"], cfg.train_steps)
+        return kwargs
+    kwargs["batch_size"] = ppo_batch_size(hp)  # None: the whole rollout
+    if hp["max_grad_norm"] is None:  # clip_grad_norm_ with an infinite norm leaves them be
+        kwargs["max_grad_norm"] = math.inf
+    if hp["kl_penalty"]:
+        kwargs.update({sb3: hp[ours] for ours, sb3 in _KL_KEYS.items()})
+        kwargs.pop("target_kl")
     return kwargs
 
 
 def _build(cfg: StudyConfig, hp: dict[str, Any], venv: VecEnv, seed: int, device: str) -> Any:
-    cls = SAC if cfg.algorithm == "sac" else PPO
+    cls: type[BaseAlgorithm] = SAC
+    if cfg.algorithm == "ppo":
+        cls = KLPenaltyPPO if hp["kl_penalty"] else PPO
     return cls("MlpPolicy", venv, seed=seed, device=device, verbose=0, **sb3_kwargs(cfg, hp))
 
 
 def effective_hyperparameters(cfg: StudyConfig, parameters: Mapping[str, Any]) -> dict[str, Any]:
-    """Hand-tuned defaults, then the study's fixed overrides, then the trial's HP parameters."""
+    """The preset's hand-tuned values, then the study's fixed overrides, then the trial's HP
+    parameters."""
     overrides = dict(cfg.hyperparameters)
     if cfg.search == "hyperparameters":
         overrides.update(parameters)
-    hp = defaults(cfg.algorithm, overrides)
+    hp = defaults(cfg.algorithm, overrides, cfg.preset)
     if cfg.algorithm == "sac" and "learning_starts" not in overrides:
         # 10k random steps (rl-zoo, TF-Agents' examples) are 0.5% of the paper's 2M-step runs but
         # would be all of a short one; never spend more than a tenth of the run on them.
         hp["learning_starts"] = min(hp["learning_starts"], cfg.train_steps // 10)
     if cfg.algorithm == "ppo":
-        rollout = hp["n_steps"] * hp["n_envs"]
-        if hp["batch_size"] < 2 or rollout % hp["batch_size"]:
-            raise InvalidConfig(
-                f"PPO batch_size={hp['batch_size']} must be > 1 and divide "
-                f"n_steps * n_envs = {rollout}"
-            )
+        ppo_batch_size(hp)  # the study's check (spec.py), again with the trial's parameters
     return hp
 
 

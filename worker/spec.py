@@ -1,0 +1,347 @@
+"""The study configuration, one pydantic model: what a study's trials train, checked once.
+
+`StudyConfig` is the `config` object of a wire-format study, and `SACHyperparameters` /
+`PPOHyperparameters` its fixed hyperparameter overrides (and an HP trial's parameters). The CLI
+(`autorl study create`), `autorl run`'s experiment files, the SDK (`build_study_spec`) and the
+worker all check a config through them, so what one accepts the others accept too, including the
+cross-field rule that PPO's batch size divides its rollout.
+
+Torch-free (pydantic only), like tasks.py: the CLI imports it on client-only installs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Annotated, Any, ClassVar, Literal
+
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    StrictBool,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
+
+from .tasks import InvalidConfig, check_algorithm, check_preset, defaults, get_task
+
+__all__ = [
+    "HYPERPARAMETERS",
+    "PPOHyperparameters",
+    "SACHyperparameters",
+    "StudyConfig",
+    "check_hyperparameters",
+    "check_parameters",
+    "error_lines",
+    "explain",
+    "hyperparameter_overrides",
+    "ppo_batch_size",
+    "validate_config",
+]
+
+
+def _plain_number(value: Any) -> Any:
+    # JSON's true and "3" are not numbers here (pydantic's lax mode would take them).
+    if isinstance(value, (bool, str)):
+        raise PydanticCustomError("number_type", "must be a number")
+    return value
+
+
+def _ent_coef(value: Any) -> Any:
+    return value if value == "auto" else _plain_number(value)
+
+
+# Field types, also for the models built on this one (experiments/experiment.py).
+Int = Annotated[int, BeforeValidator(_plain_number)]
+Number = Annotated[float, BeforeValidator(_plain_number), Field(allow_inf_nan=False)]
+PositiveInt = Annotated[Int, Field(ge=1)]
+Positive = Annotated[Number, Field(gt=0)]
+NonNegative = Annotated[Number, Field(ge=0)]
+Fraction = Annotated[Number, Field(gt=0, le=1)]
+NetArch = Annotated[list[PositiveInt], Field(min_length=1)]
+
+# Every field defaults to None, "not set": overrides are dumped with exclude_unset, so only the
+# keys a user gave reach `tasks.defaults`. Only the fields in `_nullable` take None as a value.
+
+
+class _Overrides(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    _nullable: ClassVar[frozenset[str]] = frozenset()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_nulls(cls, data: Any) -> Any:
+        if isinstance(data, Mapping):
+            null = [k for k, v in data.items() if v is None and k not in cls._nullable]
+            if null:
+                raise PydanticCustomError(
+                    "rule", "{keys} must be a value, not null", {"keys": ", ".join(null)}
+                )
+        return data
+
+
+class SACHyperparameters(_Overrides):
+    learning_rate: Positive | None = None
+    gamma: Fraction | None = None
+    tau: Fraction | None = None
+    batch_size: PositiveInt | None = None
+    buffer_size: PositiveInt | None = None
+    learning_starts: Annotated[Int, Field(ge=0)] | None = None
+    train_freq: PositiveInt | None = None
+    gradient_steps: PositiveInt | None = None
+    ent_coef: Annotated[float | Literal["auto"], BeforeValidator(_ent_coef)] | None = None
+    net_arch: NetArch | None = None
+
+    @field_validator("ent_coef")
+    @classmethod
+    def _ent_coef_range(cls, value: Any) -> Any:
+        if value != "auto" and not 0 <= value < float("inf"):
+            raise ValueError("must be 'auto' or a finite number >= 0")
+        return value
+
+
+class PPOHyperparameters(_Overrides):
+    _nullable = frozenset({"target_kl", "batch_size", "max_grad_norm"})
+    learning_rate: Positive | None = None
+    gamma: Fraction | None = None
+    ent_coef: NonNegative | None = None
+    clip_range: Positive | None = None
+    target_kl: Positive | None = None  # None: no KL early stop
+    gae_lambda: Annotated[Number, Field(ge=0, le=1)] | None = None
+    n_epochs: PositiveInt | None = None
+    n_envs: Annotated[Int, Field(ge=1, le=256)] | None = None
+    n_steps: Annotated[Int, Field(ge=2)] | None = None
+    batch_size: PositiveInt | None = None  # None: the whole rollout (full-batch epochs)
+    normalize: StrictBool | None = None
+    vf_coef: NonNegative | None = None
+    max_grad_norm: Positive | None = None  # None: no gradient clipping
+    net_arch: NetArch | None = None
+    kl_penalty: StrictBool | None = None  # the adaptive KL penalty instead of clipping
+    kl_beta: Positive | None = None
+    kl_tolerance: Annotated[Number, Field(gt=0, lt=1)] | None = None
+    kl_cutoff_factor: NonNegative | None = None
+    kl_cutoff_coef: NonNegative | None = None
+
+
+HYPERPARAMETERS: dict[str, type[_Overrides]] = {
+    "sac": SACHyperparameters,
+    "ppo": PPOHyperparameters,
+}
+
+
+def ppo_batch_size(hp: Mapping[str, Any]) -> int:
+    """PPO's minibatch size for complete hyperparameters (batch_size None: the whole rollout).
+
+    SB3 needs it > 1 and a divisor of the rollout, n_steps * n_envs; else InvalidConfig saying
+    which values would do."""
+    rollout = hp["n_steps"] * hp["n_envs"]
+    batch = rollout if hp["batch_size"] is None else hp["batch_size"]
+    if batch >= 2 and rollout % batch == 0:
+        return int(batch)
+    near = sorted(_divisors(rollout), key=lambda d: abs(d - batch))[:3]
+    raise InvalidConfig(
+        f"PPO batch_size={batch} must be > 1 and divide the rollout n_steps * n_envs = "
+        f"{hp['n_steps']} * {hp['n_envs']} = {rollout}: set batch_size to a divisor such as "
+        f"{', '.join(map(str, sorted(near)))}, or to {rollout} (one full batch per epoch, as "
+        "the paper), or change n_steps or n_envs"
+    )
+
+
+def _divisors(n: int) -> list[int]:
+    small = [d for d in range(2, int(n**0.5) + 1) if n % d == 0]
+    return sorted({*small, *(n // d for d in small), n} - {1})
+
+
+class StudyConfig(BaseModel):
+    """A validated study config (the `config` object of the wire-format study)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    task: str
+    algorithm: str = "sac"
+    search: Literal["reward", "hyperparameters", "none"] = "reward"
+    objective: Literal["task", "standard"] = "task"
+    train_steps: PositiveInt
+    eval_episodes: PositiveInt = 10
+    eval_interval: Annotated[Int, Field(ge=0)] | None = None  # None or 0: no learning curve
+    curve_episodes: PositiveInt = 5  # default min(eval_episodes, 5)
+    seed: Annotated[Int, Field(ge=0)] = 0
+    # The hand-tuned hyperparameters that `hyperparameters` overrides (tasks.PRESET_DEFAULTS).
+    preset: str = "default"
+    hyperparameters: dict[str, Any] = Field(default_factory=dict)
+    # A tag `autorl run` puts on its studies ({"name", "arm"}) so reports find the arms;
+    # training ignores it.
+    experiment: dict[str, Any] | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _curve_episodes(cls, data: Any) -> Any:
+        episodes = data.get("eval_episodes", 10) if isinstance(data, Mapping) else None
+        if data.get("curve_episodes") is None and type(episodes) is int and episodes >= 1:
+            return {**data, "curve_episodes": min(episodes, 5)}
+        return data
+
+    @field_validator("task", mode="before")
+    @classmethod
+    def _task(cls, value: Any) -> str:
+        return get_task(value).env_id
+
+    @field_validator("algorithm", mode="before")
+    @classmethod
+    def _algorithm(cls, value: Any) -> str:
+        return check_algorithm(value)
+
+    @field_validator("preset", mode="before")
+    @classmethod
+    def _preset(cls, value: Any) -> str:
+        return check_preset(value)
+
+    @field_validator("hyperparameters", mode="before")
+    @classmethod
+    def _no_hyperparameters(cls, value: Any) -> Any:
+        return {} if value is None else value
+
+    @field_validator("hyperparameters")
+    @classmethod
+    def _hyperparameters(cls, value: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
+        algorithm, preset = info.data.get("algorithm"), info.data.get("preset")
+        if algorithm is None or preset is None:  # themselves invalid: reported on their own
+            return value
+        return hyperparameter_overrides(algorithm, value, preset, nested=True)
+
+    @model_validator(mode="after")
+    def _no_curve(self) -> StudyConfig:
+        if self.eval_interval == 0:
+            self.eval_interval = None
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        # The preset and the tag only when set: earlier configs compare equal on resume.
+        out = self.model_dump(exclude={"experiment"} if self.experiment is None else set())
+        if self.preset == "default":
+            out.pop("preset")
+        return out
+
+
+def hyperparameter_overrides(
+    algorithm: str, values: Any, preset: str | None = None, *, nested: bool = False
+) -> dict[str, Any]:
+    """Check fixed hyperparameter overrides; return them normalized (only the keys given).
+
+    With a `preset`, also the cross-field rules on the preset's values with these overrides:
+    they are fixed for every trial (the HP search does not search PPO's rollout or batch), so a
+    study the worker would refuse is refused when it is created. `nested`: raise pydantic
+    errors, for a model's field validator (reported as `<field>.<name>: ...`)."""
+    model = HYPERPARAMETERS[check_algorithm(algorithm)]
+    if not isinstance(values, Mapping):
+        raise InvalidConfig(f"hyperparameters must be an object, got {values!r}")
+    try:
+        out = model.model_validate(dict(values)).model_dump(exclude_unset=True)
+    except ValidationError as exc:
+        lines = error_lines(exc, model, unknown=f"unknown {algorithm} hyperparameter")
+        if nested:
+            raise PydanticCustomError("nested", "{detail}", {"detail": lines}) from None
+        raise InvalidConfig(_join(lines, "hyperparameters")) from None
+    if preset is not None and algorithm == "ppo":
+        try:
+            ppo_batch_size(defaults("ppo", out, preset))
+        except InvalidConfig as exc:
+            if nested:
+                raise PydanticCustomError("rule", "{reason}", {"reason": exc.reason}) from None
+            raise
+    return out
+
+
+def check_hyperparameters(algorithm: str, values: Mapping[str, Any]) -> dict[str, Any]:
+    """Type- and range-check hyperparameters for `algorithm` (an HP trial's parameters, which
+    may be any subset); return them normalized."""
+    return hyperparameter_overrides(algorithm, values)
+
+
+def _known(model: type[BaseModel] | None, loc: tuple[Any, ...]) -> list[str]:
+    return list(model.model_fields) if model is not None and len(loc) == 1 else []
+
+
+def error_lines(
+    exc: ValidationError, model: type[BaseModel] | None, *, unknown: str = "unknown key"
+) -> list[tuple[str, str]]:
+    """(location, message) for each error, nested ones flattened."""
+    out: list[tuple[str, str]] = []
+    for err in exc.errors(include_url=False):
+        loc = ".".join(str(p) for p in err["loc"])
+        if err["type"] == "nested":
+            out += [
+                (".".join(p for p in (loc, sub) if p), text) for sub, text in err["ctx"]["detail"]
+            ]
+            continue
+        if err["type"] == "extra_forbidden":
+            known = _known(model, err["loc"])
+            text = unknown + (f"; known: {', '.join(known)}" if known else "")
+        else:
+            text = err["msg"].removeprefix("Value error, ")
+            if err["type"] not in ("missing", "value_error", "rule"):
+                text += f" (got {err['input']!r})"
+        out.append((loc, text))
+    return out
+
+
+def _join(lines: list[tuple[str, str]], prefix: str) -> str:
+    return "; ".join(
+        f"{prefix}.{loc}: {text}" if loc else f"{prefix}: {text}" for loc, text in lines
+    )
+
+
+def explain(exc: ValidationError, *, prefix: str, model: type[BaseModel] | None = None) -> str:
+    """One line naming every problem by its location, e.g. `config.train_steps: ... (got 0)`."""
+    return _join(error_lines(exc, model), prefix)
+
+
+def validate_config(config: Mapping[str, Any]) -> StudyConfig:
+    """Check a study config; raise InvalidConfig naming each problem by its location."""
+    if isinstance(config, StudyConfig):
+        return config
+    if not isinstance(config, Mapping):
+        raise InvalidConfig(f"config must be an object, got {type(config).__name__}")
+    try:
+        return StudyConfig.model_validate(dict(config))
+    except ValidationError as exc:
+        raise InvalidConfig(explain(exc, prefix="config", model=StudyConfig)) from None
+
+
+def check_parameters(config: StudyConfig, parameters: Mapping[str, Any]) -> dict[str, Any]:
+    """Check a trial's parameters against its study's search; return them normalized.
+
+    search=reward: exactly the task's component multipliers, finite numbers (any sign or size:
+    the box is the server's business; a weight that overflows surfaces as Diverged).
+    search=hyperparameters: hyperparameters the algorithm knows (any subset).
+    search=none: nothing.
+    """
+    if not isinstance(parameters, Mapping):
+        raise InvalidConfig(f"parameters must be an object, got {parameters!r}")
+    if config.search == "none":
+        if parameters:
+            raise InvalidConfig(f"search=none takes no parameters, got {sorted(parameters)}")
+        return {}
+    if config.search == "hyperparameters":
+        return check_hyperparameters(config.algorithm, parameters)
+    names = get_task(config.task).component_names
+    if sorted(parameters) != sorted(names):
+        raise InvalidConfig(
+            f"reward parameters for {config.task} must be exactly {names}, got {sorted(parameters)}"
+        )
+    bad = {k: v for k, v in parameters.items() if not _finite_number(v)}
+    if bad:
+        raise InvalidConfig(f"reward multipliers must be finite numbers, got {bad}")
+    return {k: float(parameters[k]) for k in names}
+
+
+def _finite_number(value: Any) -> bool:
+    return (
+        isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and abs(float(value)) < float("inf")
+    )
