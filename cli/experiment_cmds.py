@@ -50,6 +50,18 @@ def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], No
     client_options(rep)
     rep.set_defaults(func=report_cmd)
 
+    cmp = sub.add_parser(
+        "compare",
+        help="aggregate runs of one experiment with different seeds (and Figure 3)",
+        description="Each arm's best and top-k fitness as mean ± 95%% interval over the runs, "
+        "AutoRL against HT and HP paired by seed, the re-trained comparison, and with runs "
+        "optimised for both objectives the paper's Figure 3.",
+    )
+    cmp.add_argument("runs", nargs="+", type=Path, help="run folders (or their report.json)")
+    cmp.add_argument("--out", type=Path, default=None, help="write compare.json here")
+    cmp.add_argument("--json", action="store_true", help="print JSON instead of tables")
+    cmp.set_defaults(func=compare_cmd)
+
     best = sub.add_parser("best", help="download a study's best policy and its metadata")
     best.add_argument("study", help="study id or name (an experiment name: every arm)")
     best.add_argument("--out", type=Path, required=True, help="folder to write into")
@@ -197,19 +209,14 @@ def _arm_for(study: Any) -> str:
 
 
 def _report_from(client: Any, ref: str, top: int) -> tuple[dict[str, Any], dict[str, Any]]:
-    from autorl.experiments.report import (
-        build_report,
-        fetch_experiment,
-        fetch_study,
-        find_experiment,
-    )
+    from autorl.experiments.report import build_report, fetch_study, find_experiment
+    from autorl.experiments.runner import experiment_report
 
     name, study = find_experiment(client, ref)
     if name is not None:
-        arms = fetch_experiment(client, name)
-    else:
-        arm = _arm_for(study)
-        arms = {arm: fetch_study(client, study, arm, curves="all" if arm == "ht" else "best")}
+        return experiment_report(client, name, top)
+    arm = _arm_for(study)
+    arms = {arm: fetch_study(client, study, arm, curves="all" if arm == "ht" else "best")}
     return build_report(arms, name=name, top=top), arms
 
 
@@ -232,9 +239,47 @@ def report_cmd(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report, indent=2))
     else:
+        from autorl.experiments.analysis import print_importance, print_retrain
+
         print_report(report, console)
+        print_importance(report.get("importance") or {}, console)
+        print_retrain(report.get("retrain"), console)
         if out is not None:
             console.print(f"report: {out / 'report.json'}; plots: {out / 'plots'}/")
+    return 0
+
+
+def _read_report(path: Path) -> dict[str, Any]:
+    file = path / "report.json" if path.is_dir() else path
+    if not file.exists():
+        raise ValueError(f"no report in {path} (write one with: autorl report {path})")
+    return dict(json.loads(file.read_text()))
+
+
+def compare_cmd(args: argparse.Namespace) -> int:
+    from autorl.experiments.analysis import compare, figure3, print_compare, print_figure3
+
+    try:
+        reports = [_read_report(p) for p in args.runs]
+        by_objective: dict[str, list[dict[str, Any]]] = {}
+        for report in reports:
+            by_objective.setdefault(str(report.get("objective")), []).append(report)
+        result: dict[str, Any] = {o: compare(rs) for o, rs in by_objective.items()}
+        if {"task", "standard"} <= set(by_objective):
+            result["figure3"] = figure3(reports)
+    except ValueError as exc:
+        print(f"autorl compare: {exc}", file=sys.stderr)
+        return 2
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "compare.json").write_text(json.dumps(result, indent=2))
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    for objective in by_objective:
+        print_compare(result[objective], console)
+    if "figure3" in result:
+        print_figure3(result["figure3"], console)
     return 0
 
 

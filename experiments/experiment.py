@@ -31,6 +31,7 @@ The file format (TOML; every key but `name` is optional, defaults are the quick 
     ht_seeds = 3               # trials of the HT arm
     box = "default"            # the reward box: "default" | "paper"
     quasi_random_start = false # the paper's protocol: no seed trial, n_mc quasi-random first
+    retrain_seeds = 3          # then each arm's best re-trained on 3 fresh seeds (0: none)
 
     [hyperparameters]          # fixed for every arm (SB3 names); see `arm_spec`
     preset = "default"         # the hand-tuned values they override: "default" | "paper"
@@ -116,6 +117,7 @@ class Experiment(BaseModel):
     ht_seeds: PositiveInt = 3
     box: Literal["default", "paper"] = "default"
     quasi_random_start: StrictBool = False
+    retrain_seeds: Annotated[Int, Field(ge=0)] = 3
     preset: str = "default"
     hyperparameters: dict[str, Any] = Field(default_factory=dict)
     description: str = ""
@@ -169,6 +171,7 @@ class Experiment(BaseModel):
 
     @property
     def total_trials(self) -> int:
+        """The search's trials (the re-training adds retrain_seeds per arm)."""
         return sum(self.arm_trials(arm) for arm in ARMS)
 
     def arm_spec(self, arm: str) -> tuple[dict[str, Any], list[dict[str, Any]]]:
@@ -262,12 +265,16 @@ QUICK = Experiment(
 _LAYOUT: dict[str | None, tuple[str, ...]] = {
     None: ("name", "description", "task", "algorithm", "objective", "seed"),
     "budget": ("train_steps", "eval_episodes", "eval_interval"),
-    "search": ("trials", "parallel", "ht_seeds", "box", "quasi_random_start"),
+    "search": ("trials", "parallel", "ht_seeds", "box", "quasi_random_start", "retrain_seeds"),
     "hyperparameters": ("preset",),  # and the hyperparameters themselves
 }
 _SECTION = {key: section for section, keys in _LAYOUT.items() if section for key in keys}
 # Settings added after runs were stored: left out of `definition` at these values.
-_LATER_DEFAULTS: dict[str, Any] = {"preset": "default", "quasi_random_start": False}
+_LATER_DEFAULTS: dict[str, Any] = {
+    "preset": "default",
+    "quasi_random_start": False,
+    "retrain_seeds": 3,
+}
 
 
 def _validated(values: dict[str, Any]) -> Experiment:

@@ -5,7 +5,9 @@
   paper's Figure 1, with its cross-evaluation in the right panel);
 - optimization_history.png: each trial's fitness by trial number, with the best so far;
 - reward_weights.png: each reward weight of the AutoRL trials against their fitness;
-- hyperparameters.png: the same for the HP arm's hyperparameters.
+- hyperparameters.png: the same for the HP arm's hyperparameters;
+- parameter_importance.png: each searched parameter's random-forest importance, per arm
+  (experiments/analysis.py).
 """
 
 from __future__ import annotations
@@ -141,6 +143,24 @@ def parameters_vs_fitness(data: ArmData, path: Path, *, title: str) -> Path | No
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("fitness")
     fig.suptitle(title)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def importance_plot(importance: Mapping[str, Mapping[str, float]], path: Path) -> Path | None:
+    """One horizontal bar chart per arm: which parameters the fitness depends on."""
+    if not importance:
+        return None
+    fig = Figure(figsize=(4.2 * len(importance), 3.2), layout="constrained")
+    axes = fig.subplots(1, len(importance), squeeze=False)[0]
+    for ax, (arm, values) in zip(axes, importance.items(), strict=True):
+        names = sorted(values, key=lambda n: values[n])
+        ax.barh(names, [values[n] for n in names], color=COLORS.get(arm, "grey"))
+        ax.set_xlim(0, 1)
+        ax.set_xlabel("importance (share of explained variance)")
+        ax.set_title(ARM_LABELS.get(arm, arm))
+        ax.grid(alpha=0.3, axis="x")
+    fig.suptitle("parameter importance (random forest over the trials)")
     fig.savefig(path, dpi=110)
     return path
 

@@ -28,6 +28,7 @@ from .experiment import ARMS, Experiment, ExperimentError
 from .processes import LocalServer, ProcessError, WorkerPool, running_server_url
 from .progress import LiveView, PlainView, Snapshot, Tracker
 from .report import ArmData, build_report, fetch_experiment, print_report
+from .retrain import ensure_retrain_studies, fetch_retrain
 
 log = logging.getLogger("autorl.experiments")
 
@@ -170,19 +171,42 @@ def save_report(report: dict[str, Any], arms: dict[str, ArmData], out_dir: Path)
     """report.json and plots/ (when matplotlib is installed: the `report` extra)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     try:
-        from .plots import write_plots
+        from .plots import importance_plot, write_plots
     except ImportError as exc:
         log.warning("no plots (%s): pip install 'autorl[report]'", exc)
         report["plots"] = []
     else:
-        report["plots"] = [str(p) for p in write_plots(arms, out_dir / PLOTS_DIR)]
+        plots = write_plots(arms, out_dir / PLOTS_DIR)
+        extra = importance_plot(
+            report.get("importance") or {}, out_dir / PLOTS_DIR / "parameter_importance.png"
+        )
+        report["plots"] = [str(p) for p in [*plots, *([extra] if extra else [])]]
     (out_dir / REPORT_FILE).write_text(json.dumps(report, indent=2))
+
+
+def experiment_report(
+    client: Client, name: str, top: int
+) -> tuple[dict[str, Any], dict[str, ArmData]]:
+    """The report of experiment `name` with what the search alone cannot say: the parameters'
+    importance and, where they exist, the re-trained configurations (experiments/analysis.py)."""
+    from .analysis import importance_report, retrain_summary
+
+    arms = fetch_experiment(client, name)
+    report = build_report(arms, name=name, top=top)
+    report["seed"] = next(iter(arms.values())).study.seed
+    try:
+        report["importance"] = importance_report(arms)
+    except ImportError as exc:  # scikit-learn: the `report` extra
+        log.warning("no parameter importance (%s): pip install 'autorl[report]'", exc)
+        report["importance"] = {}
+    retrain = fetch_retrain(client, name)
+    report["retrain"] = retrain_summary(retrain) if retrain else None
+    return report, arms
 
 
 def write_results(client: Client, name: str, run_dir: Path, top: int) -> dict[str, Any]:
     """report.json and plots/ in the run folder, from the server's data."""
-    arms = fetch_experiment(client, name)
-    report = build_report(arms, name=name, top=top)
+    report, arms = experiment_report(client, name, top)
     save_report(report, arms, run_dir)
     return report
 
@@ -199,9 +223,20 @@ def _title(experiment: Experiment, where: str) -> str:
     )
 
 
+def _retrain_title(experiment: Experiment, where: str) -> str:
+    return (
+        f"{experiment.name}: re-training each arm's best on {experiment.retrain_seeds} fresh "
+        f"seeds ({where})"
+    )
+
+
 def _finish(client: Client, experiment: Experiment, opts: RunOptions, console: Console) -> None:
+    from .analysis import print_importance, print_retrain
+
     report = write_results(client, experiment.name, opts.run_dir, opts.top)
     print_report(report, console)
+    print_importance(report["importance"], console)
+    print_retrain(report["retrain"], console)
     _say(console, f"report: {opts.run_dir / REPORT_FILE}; plots: {opts.run_dir / PLOTS_DIR}/")
 
 
@@ -230,18 +265,21 @@ def run_local(experiment: Experiment, opts: RunOptions, console: Console) -> int
                     f"resuming {experiment.name} in {opts.run_dir}: {done} trials done"
                     + (f", {orphans} given back" if orphans else ""),
                 )
-            if any(s.state == "running" for s in studies.values()):
-                pool = WorkerPool(url, opts.workers, opts.run_dir)
-                pool.start()
-                watch(
-                    client,
-                    studies,
-                    console,
-                    opts,
-                    title=_title(experiment, f"{opts.workers} local workers"),
-                    pool=pool,
-                    server=server,
-                )
+            where = f"{opts.workers} local workers"
+            for phase in ("search", "retrain"):
+                if phase == "search":
+                    title = _title(experiment, where)
+                else:  # the search is done: its best configurations are known
+                    studies = ensure_retrain_studies(client, experiment)
+                    if pool is None:  # no live worker yet: any leased trial is an orphan
+                        release_orphans(client, studies)
+                    title = _retrain_title(experiment, where)
+                if any(s.state == "running" for s in studies.values()):
+                    if pool is None:
+                        pool = WorkerPool(url, opts.workers, opts.run_dir)
+                        pool.start()
+                    watch(client, studies, console, opts, title=title, pool=pool, server=server)
+            if pool is not None:
                 pool.stop()  # before the report: the workers are done
             _finish(client, experiment, opts, console)
         return 0
@@ -277,14 +315,12 @@ def run_remote(experiment: Experiment, opts: RunOptions, console: Console) -> in
             if opts.workers > 0:
                 pool = WorkerPool(opts.server, opts.workers, opts.run_dir, token=opts.token)
                 pool.start()
-            watch(
-                client,
-                studies,
-                console,
-                opts,
-                title=_title(experiment, opts.server),
-                pool=pool,
-            )
+            watch(client, studies, console, opts, title=_title(experiment, opts.server), pool=pool)
+            # Workers started with --exit-when-idle may have left by now: start them again.
+            retrain = ensure_retrain_studies(client, experiment)
+            if retrain:
+                title = _retrain_title(experiment, opts.server)
+                watch(client, retrain, console, opts, title=title, pool=pool)
             if pool is not None:
                 pool.stop()
             _finish(client, experiment, opts, console)

@@ -54,6 +54,7 @@ eval_interval = 128
 trials = {trials}
 parallel = 2
 ht_seeds = {ht_seeds}
+retrain_seeds = {retrain_seeds}
 
 [hyperparameters]
 n_steps = 16
@@ -61,8 +62,11 @@ batch_size = 64
 """
 
 
-def write_tiny(path: Path, name: str, *, trials: int = 3, ht_seeds: int = 2) -> Path:
-    path.write_text(TINY.format(name=name, trials=trials, ht_seeds=ht_seeds))
+def write_tiny(
+    path: Path, name: str, *, trials: int = 3, ht_seeds: int = 2, retrain_seeds: int = 0
+) -> Path:
+    text = TINY.format(name=name, trials=trials, ht_seeds=ht_seeds, retrain_seeds=retrain_seeds)
+    path.write_text(text)
     return path
 
 
@@ -145,6 +149,32 @@ def check_report_against_db(report: dict[str, Any], db: Path, name: str, top: in
     assert imp["hp_over_ht"] == pytest.approx((best["hp"] - best["ht"]) / abs(best["ht"]) * 100)
 
 
+def check_retrain_against_db(report: dict[str, Any], db: Path, name: str, seeds: int) -> None:
+    """Each arm's best configuration re-trained on the same fresh seeds, reported paired."""
+    trials = trials_by_study(db)
+    params = {i: json.loads(p) for i, p in db_rows(db, "SELECT id, parameters FROM trials")}
+    study_seeds = dict(db_rows(db, "SELECT name, seed FROM studies"))
+    retrain = report["retrain"]
+    assert retrain["seeds"] == seeds
+    by_seed = {}
+    for arm in ARMS:
+        rows = trials[f"{name}-{arm}-retrain"]
+        assert [r["state"] for r in rows] == ["completed"] * seeds
+        best_id = report["arms"][arm]["best"]["trial_id"]
+        # The best configuration, on seeds that no search trial had: another study seed.
+        assert all(params[r["id"]] == params[best_id] for r in rows)
+        assert study_seeds[f"{name}-{arm}-retrain"] != study_seeds[f"{name}-{arm}"]
+        by_seed[arm] = [r["value"] for r in rows]
+        assert retrain["arms"][arm]["values"] == pytest.approx(by_seed[arm])
+        assert retrain["arms"][arm]["mean"] == pytest.approx(statistics.fmean(by_seed[arm]))
+    # All arms' retrain studies share one study seed: trial n trains with the same seed.
+    assert len({study_seeds[f"{name}-{arm}-retrain"] for arm in ARMS}) == 1
+    diffs = [a - h for a, h in zip(by_seed["autorl"], by_seed["ht"], strict=True)]
+    paired = retrain["paired"]["autorl_minus_ht"]
+    assert paired["mean"] == pytest.approx(statistics.fmean(diffs))
+    assert paired["n"] == seeds and paired["ci"] is not None
+
+
 def check_plots(folder: Path) -> None:
     for png in ("learning_curves", "optimization_history", "reward_weights", "hyperparameters"):
         data = (folder / f"{png}.png").read_bytes()
@@ -156,7 +186,7 @@ def check_plots(folder: Path) -> None:
 
 @pytest.mark.slow
 def test_run_is_interrupted_resumed_and_reported(tmp_path: Path) -> None:
-    exp = write_tiny(tmp_path / "tiny.toml", "tiny", trials=3, ht_seeds=2)
+    exp = write_tiny(tmp_path / "tiny.toml", "tiny", trials=3, ht_seeds=2, retrain_seeds=2)
     run_dir = tmp_path / "run"
     db = run_dir / "autorl.db"
     cmd = autorl("run", str(exp), "--workers", "2", "--out", str(run_dir), "--plain")
@@ -211,14 +241,19 @@ def test_run_is_interrupted_resumed_and_reported(tmp_path: Path) -> None:
     states = db_rows(db, "SELECT name, state FROM studies ORDER BY name")
     assert states == [
         ("tiny-autorl", "completed"),
+        ("tiny-autorl-retrain", "completed"),
         ("tiny-hp", "completed"),
+        ("tiny-hp-retrain", "completed"),
         ("tiny-ht", "completed"),
+        ("tiny-ht-retrain", "completed"),
     ]
 
     report = json.loads((run_dir / "report.json").read_text())
     check_report_against_db(report, db, "tiny", top=5)
+    check_retrain_against_db(report, db, "tiny", seeds=2)
     check_plots(run_dir / "plots")
     assert "AutoRL" in text and "cross-evaluation" in text
+    assert "headline" in text and "AutoRL - HT" in text
 
     # `autorl report RUN` reads the folder through a temporary server; same numbers.
     again = subprocess.run(
