@@ -203,12 +203,8 @@ class Experiment(BaseModel):
             preset=self.preset,
             quasi_random_start=self.quasi_random_start,
         )
-        if start:
-            if seeds:
-                seeds = [{"parameters": {**body["parameters"], **start}} for body in seeds]
-            else:  # no seed trial to start from: the values stay fixed
-                spec["config"]["hyperparameters"].update(start)
-                spec["parameters"] = [p for p in spec["parameters"] if p["name"] not in start]
+        if start and seeds:  # (without a seed trial, quasi_random_start, HP searches them)
+            seeds = [{"parameters": {**body["parameters"], **start}} for body in seeds]
         spec["config"]["experiment"] = {"name": self.name, "arm": arm}
         return spec, seeds
 

@@ -94,9 +94,10 @@ def test_the_paper_preset_and_protocol_in_study_definitions() -> None:
         assert seeds == [] and spec["parameters"]
     exp = Experiment(name="x", quasi_random_start=True, hyperparameters={"n_epochs": 5})
     hp_spec, hp_seeds = exp.arm_spec("hp")
-    # No seed trial to start from: the fixed value stays fixed, and is not searched.
-    assert hp_seeds == [] and hp_spec["config"]["hyperparameters"] == {"n_epochs": 5}
-    assert "n_epochs" not in [p["name"] for p in hp_spec["parameters"]]
+    # No seed trial to start from: HP searches n_epochs from the first trial on; HT keeps it.
+    assert hp_seeds == [] and hp_spec["config"]["hyperparameters"] == {}
+    assert "n_epochs" in [p["name"] for p in hp_spec["parameters"]]
+    assert exp.arm_spec("ht")[0]["config"]["hyperparameters"] == {"n_epochs": 5}
 
 
 def test_the_model_imports_without_torch() -> None:
