@@ -51,12 +51,17 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from autorl.worker.spec import Int, PositiveInt, error_lines, hyperparameter_overrides
+from autorl.worker.spec import (
+    AlgorithmName,
+    FixedHyperparameters,
+    Int,
+    PositiveInt,
+    PresetName,
+    TaskName,
+    error_lines,
+)
 from autorl.worker.studies import build_study_spec
 from autorl.worker.tasks import (
-    check_algorithm,
-    check_preset,
-    get_task,
     hyperparameter_space,
 )
 from pydantic import (
@@ -65,7 +70,6 @@ from pydantic import (
     Field,
     StrictBool,
     ValidationError,
-    ValidationInfo,
     field_validator,
     model_validator,
 )
@@ -105,8 +109,8 @@ class Experiment(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     name: str
-    task: str = "Walker2d-v5"
-    algorithm: str = "ppo"
+    task: TaskName = "Walker2d-v5"
+    algorithm: AlgorithmName = "ppo"
     objective: Literal["task", "standard"] = "task"
     seed: Annotated[Int, Field(ge=0)] = 0
     train_steps: PositiveInt = 30_000
@@ -118,8 +122,8 @@ class Experiment(BaseModel):
     box: Literal["default", "paper"] = "default"
     quasi_random_start: StrictBool = False
     retrain_seeds: Annotated[Int, Field(ge=0)] = 3
-    preset: str = "default"
-    hyperparameters: dict[str, Any] = Field(default_factory=dict)
+    preset: PresetName = "default"
+    hyperparameters: FixedHyperparameters = Field(default_factory=dict)
     description: str = ""
 
     @field_validator("name")
@@ -131,29 +135,6 @@ class Experiment(BaseModel):
                 "or '-' (it names the run folder and the studies)"
             )
         return value
-
-    @field_validator("task", mode="before")
-    @classmethod
-    def _task(cls, value: Any) -> str:
-        return get_task(value).env_id
-
-    @field_validator("algorithm", mode="before")
-    @classmethod
-    def _algorithm(cls, value: Any) -> str:
-        return check_algorithm(value)
-
-    @field_validator("preset", mode="before")
-    @classmethod
-    def _preset(cls, value: Any) -> str:
-        return check_preset(value)
-
-    @field_validator("hyperparameters")
-    @classmethod
-    def _hyperparameters(cls, value: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
-        algorithm, preset = info.data.get("algorithm"), info.data.get("preset")
-        if algorithm is None or preset is None:
-            return value
-        return hyperparameter_overrides(algorithm, value, preset, nested=True)
 
     @model_validator(mode="after")
     def _arms(self) -> Experiment:

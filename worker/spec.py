@@ -15,6 +15,7 @@ from collections.abc import Mapping
 from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import (
+    AfterValidator,
     BaseModel,
     BeforeValidator,
     ConfigDict,
@@ -156,13 +157,32 @@ def _divisors(n: int) -> list[int]:
     return sorted({*small, *(n // d for d in small), n} - {1})
 
 
+def _fixed(value: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
+    # After `algorithm` and `preset` (declared first); when either is itself invalid, that
+    # error is reported on its own.
+    algorithm, preset = info.data.get("algorithm"), info.data.get("preset")
+    if algorithm is None or preset is None:
+        return value
+    return hyperparameter_overrides(algorithm, value, preset, nested=True)
+
+
+# The fields a model built on this one shares (experiments/experiment.py); a model with
+# `hyperparameters: FixedHyperparameters` declares `algorithm` and `preset` before it.
+TaskName = Annotated[str, BeforeValidator(lambda v: get_task(v).env_id)]
+AlgorithmName = Annotated[str, BeforeValidator(check_algorithm)]
+PresetName = Annotated[str, BeforeValidator(check_preset)]
+FixedHyperparameters = Annotated[
+    dict[str, Any], BeforeValidator(lambda v: {} if v is None else v), AfterValidator(_fixed)
+]
+
+
 class StudyConfig(BaseModel):
     """A validated study config (the `config` object of the wire-format study)."""
 
     model_config = ConfigDict(extra="forbid")
 
-    task: str
-    algorithm: str = "sac"
+    task: TaskName
+    algorithm: AlgorithmName = "sac"
     search: Literal["reward", "hyperparameters", "none"] = "reward"
     objective: Literal["task", "standard"] = "task"
     train_steps: PositiveInt
@@ -171,8 +191,8 @@ class StudyConfig(BaseModel):
     curve_episodes: PositiveInt = 5  # default min(eval_episodes, 5)
     seed: Annotated[Int, Field(ge=0)] = 0
     # The hand-tuned hyperparameters that `hyperparameters` overrides (tasks.PRESET_DEFAULTS).
-    preset: str = "default"
-    hyperparameters: dict[str, Any] = Field(default_factory=dict)
+    preset: PresetName = "default"
+    hyperparameters: FixedHyperparameters = Field(default_factory=dict)
     # A tag `autorl run` puts on its studies ({"name", "arm"}) so reports find the arms;
     # training ignores it.
     experiment: dict[str, Any] | None = None
@@ -184,34 +204,6 @@ class StudyConfig(BaseModel):
         if data.get("curve_episodes") is None and type(episodes) is int and episodes >= 1:
             return {**data, "curve_episodes": min(episodes, 5)}
         return data
-
-    @field_validator("task", mode="before")
-    @classmethod
-    def _task(cls, value: Any) -> str:
-        return get_task(value).env_id
-
-    @field_validator("algorithm", mode="before")
-    @classmethod
-    def _algorithm(cls, value: Any) -> str:
-        return check_algorithm(value)
-
-    @field_validator("preset", mode="before")
-    @classmethod
-    def _preset(cls, value: Any) -> str:
-        return check_preset(value)
-
-    @field_validator("hyperparameters", mode="before")
-    @classmethod
-    def _no_hyperparameters(cls, value: Any) -> Any:
-        return {} if value is None else value
-
-    @field_validator("hyperparameters")
-    @classmethod
-    def _hyperparameters(cls, value: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
-        algorithm, preset = info.data.get("algorithm"), info.data.get("preset")
-        if algorithm is None or preset is None:  # themselves invalid: reported on their own
-            return value
-        return hyperparameter_overrides(algorithm, value, preset, nested=True)
 
     @model_validator(mode="after")
     def _no_curve(self) -> StudyConfig:
