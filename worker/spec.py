@@ -200,7 +200,9 @@ class StudyConfig(BaseModel):
     @model_validator(mode="before")
     @classmethod
     def _curve_episodes(cls, data: Any) -> Any:
-        episodes = data.get("eval_episodes", 10) if isinstance(data, Mapping) else None
+        if not isinstance(data, Mapping):
+            return data
+        episodes = data.get("eval_episodes", 10)
         if data.get("curve_episodes") is None and type(episodes) is int and episodes >= 1:
             return {**data, "curve_episodes": min(episodes, 5)}
         return data
