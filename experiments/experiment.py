@@ -31,9 +31,15 @@ The file format (TOML; every key but `name` is optional, defaults are the quick 
     ht_seeds = 3               # trials of the HT arm
     box = "default"            # the reward box: "default" | "paper"
     early_stopping = "none"    # "none" | "median" | "asha": stop HP/AutoRL trials that lag
+    quasi_random_start = false # the paper's protocol: no seed trial, n_mc quasi-random first
+    retrain_seeds = 3          # then each arm's best re-trained on 3 fresh seeds (0: none)
 
-    [hyperparameters]          # fixed for every arm (SB3 names); see `fixed_hyperparameters`
+    [hyperparameters]          # fixed for every arm (SB3 names); see `arm_spec`
+    preset = "default"         # the hand-tuned values they override: "default" | "paper"
     n_envs = 8
+
+The file maps onto the `Experiment` model: an unknown key or a bad value is refused with its
+location in the file (`search.trials: Input should be greater than or equal to 1 (got 0)`).
 """
 
 from __future__ import annotations
@@ -43,12 +49,31 @@ import json
 import re
 import tomllib
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
-from autorl.worker.studies import CONFIG_KEYS, build_study_spec
-from autorl.worker.tasks import BOXES, InvalidConfig, get_task, hyperparameter_space
+from autorl.worker.spec import (
+    AlgorithmName,
+    FixedHyperparameters,
+    Int,
+    PositiveInt,
+    PresetName,
+    TaskName,
+    error_lines,
+)
+from autorl.worker.studies import build_study_spec
+from autorl.worker.tasks import (
+    hyperparameter_space,
+)
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 __all__ = [
     "ARMS",
@@ -76,43 +101,50 @@ class ExperimentError(ValueError):
     """An experiment file or definition that cannot be run, or that clashes with a stored one."""
 
 
-@dataclass(frozen=True)
-class Experiment:
+class Experiment(BaseModel):
+    """One experiment: the same per-trial budget for the three arms (see the module docstring).
+
+    Every way of making one (a file, flags, a stored run's experiment.json) validates here;
+    `ExperimentError` names the bad value by its TOML location (`load_experiment`)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
     name: str
-    task: str = "Walker2d-v5"
-    algorithm: str = "ppo"
-    objective: str = "task"
-    seed: int = 0
-    train_steps: int = 30_000
-    eval_episodes: int = 5
-    eval_interval: int | None = 5_000
-    trials: int = 8
-    parallel: int = 2
-    ht_seeds: int = 3
-    box: str = "default"
+    task: TaskName = "Walker2d-v5"
+    algorithm: AlgorithmName = "ppo"
+    objective: Literal["task", "standard"] = "task"
+    seed: Annotated[Int, Field(ge=0)] = 0
+    train_steps: PositiveInt = 30_000
+    eval_episodes: PositiveInt = 5
+    eval_interval: Annotated[Int, Field(ge=0)] | None = 5_000
+    trials: PositiveInt = 8
+    parallel: PositiveInt = 2
+    ht_seeds: PositiveInt = 3
+    box: Literal["default", "paper"] = "default"
+    quasi_random_start: StrictBool = False
+    retrain_seeds: Annotated[Int, Field(ge=0)] = 3
     # A rule (worker.studies.early_stopping_spec) for the searching arms, HP and AutoRL; HT's
     # seeds always train to the end (they are the baseline's spread, not a search).
-    early_stopping: str = "none"
-    hyperparameters: dict[str, Any] = field(default_factory=dict)
+    early_stopping: Literal["none", "median", "asha"] = "none"
+    preset: PresetName = "default"
+    hyperparameters: FixedHyperparameters = Field(default_factory=dict)
     description: str = ""
 
-    def __post_init__(self) -> None:
-        if not _NAME.match(self.name):
-            raise ExperimentError(
-                f"experiment name {self.name!r} must be lower-case letters, digits, '.', '_' "
+    @field_validator("name")
+    @classmethod
+    def _name(cls, value: str) -> str:
+        if not _NAME.match(value):
+            raise ValueError(
+                f"experiment name {value!r} must be lower-case letters, digits, '.', '_' "
                 "or '-' (it names the run folder and the studies)"
             )
-        for key in ("train_steps", "eval_episodes", "trials", "parallel", "ht_seeds"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ExperimentError(f"{key} = {value!r} must be a positive integer")
-        if self.box not in BOXES:
-            raise ExperimentError(f"box = {self.box!r} must be one of {list(BOXES)}")
-        try:  # the worker's own checks, on every arm, before anything reaches a server
-            for arm in ARMS:
-                self.arm_spec(arm)
-        except InvalidConfig as exc:
-            raise ExperimentError(str(exc)) from exc
+        return value
+
+    @model_validator(mode="after")
+    def _arms(self) -> Experiment:
+        for arm in ARMS:  # the worker's own checks, on every arm, before anything reaches a server
+            self.arm_spec(arm)
+        return self
 
     # --- the arms -----------------------------------------------------------------------------
 
@@ -124,6 +156,7 @@ class Experiment:
 
     @property
     def total_trials(self) -> int:
+        """The search's trials (the re-training adds retrain_seeds per arm)."""
         return sum(self.arm_trials(arm) for arm in ARMS)
 
     def arm_spec(self, arm: str) -> tuple[dict[str, Any], list[dict[str, Any]]]:
@@ -153,28 +186,29 @@ class Experiment:
             box=self.box,
             hyperparameters=fixed,
             early_stopping="none" if arm == "ht" else self.early_stopping,
+            preset=self.preset,
+            quasi_random_start=self.quasi_random_start,
         )
-        if start:
+        if start and seeds:  # (without a seed trial, quasi_random_start, HP searches them)
             seeds = [{"parameters": {**body["parameters"], **start}} for body in seeds]
-        if "experiment" in CONFIG_KEYS:
-            # The worker checks config keys strictly; it passes this one through from the
-            # version that lists it. Until then reports find the arms by their study names.
-            spec["config"]["experiment"] = {"name": self.name, "arm": arm}
+        spec["config"]["experiment"] = {"name": self.name, "arm": arm}
         return spec, seeds
 
     # --- (de)serialization --------------------------------------------------------------------
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        return self.model_dump()
 
     def definition(self) -> dict[str, Any]:
         """What makes two runs the same experiment: everything but the name, the description
-        and the parallelism (which may change between a run and its resume)."""
+        and the parallelism (which may change between a run and its resume). Settings added
+        later count only when changed from their default, so earlier runs keep their digest."""
         out = self.to_dict()
         for key in ("name", "description", "parallel"):
             out.pop(key)
-        if out["early_stopping"] == "none":  # runs from before the option stay the same
-            out.pop("early_stopping")
+        for key, default in _LATER_DEFAULTS.items():
+            if out[key] == default:
+                out.pop(key)
         return out
 
     def digest(self) -> str:
@@ -183,16 +217,12 @@ class Experiment:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Experiment:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ExperimentError(f"unknown experiment keys {unknown}")
-        return cls(**data)
+        return _validated(dict(data))
 
     def with_overrides(self, **overrides: Any) -> Experiment:
         """A copy with the given fields changed (None values are ignored)."""
         given = {k: v for k, v in overrides.items() if v is not None}
-        return replace(self, **given) if given else self
+        return _validated({**self.to_dict(), **given}) if given else self
 
     def check_same(self, other: Experiment) -> None:
         """Raise ExperimentError when `other` (a stored run) is a different experiment."""
@@ -217,44 +247,70 @@ QUICK = Experiment(
 _LAYOUT: dict[str | None, tuple[str, ...]] = {
     None: ("name", "description", "task", "algorithm", "objective", "seed"),
     "budget": ("train_steps", "eval_episodes", "eval_interval"),
-    "search": ("trials", "parallel", "ht_seeds", "box", "early_stopping"),
+    "search": (
+        "trials",
+        "parallel",
+        "ht_seeds",
+        "box",
+        "early_stopping",
+        "quasi_random_start",
+        "retrain_seeds",
+    ),
+    "hyperparameters": ("preset",),  # and the hyperparameters themselves
 }
+_SECTION = {key: section for section, keys in _LAYOUT.items() if section for key in keys}
+# Settings added after runs were stored: left out of `definition` at these values.
+_LATER_DEFAULTS: dict[str, Any] = {
+    "early_stopping": "none",
+    "preset": "default",
+    "quasi_random_start": False,
+    "retrain_seeds": 3,
+}
+
+
+def _validated(values: dict[str, Any]) -> Experiment:
+    """An Experiment, or ExperimentError naming each bad value by its place in the TOML file."""
+    try:
+        return Experiment.model_validate(values)
+    except ValidationError as exc:
+        lines = error_lines(exc, Experiment)
+        raise ExperimentError("; ".join(_placed(loc, text) for loc, text in lines)) from None
+
+
+def _placed(loc: str, text: str) -> str:
+    # A flat field's place in the file: "trials" is in [search], so "search.trials".
+    if not loc:
+        return text
+    key = loc.split(".")[0]
+    return f"{_SECTION[key]}.{loc}: {text}" if key in _SECTION else f"{loc}: {text}"
 
 
 def experiment_from_toml(data: Mapping[str, Any], *, default_name: str) -> Experiment:
     """Build an experiment from parsed TOML (see the module docstring for the layout)."""
     values: dict[str, Any] = {}
     for key, value in data.items():
-        if key == "hyperparameters":
+        if key in _LAYOUT and key is not None:
             if not isinstance(value, dict):
-                raise ExperimentError("[hyperparameters] must be a table")
-            values["hyperparameters"] = dict(value)
-        elif key in _LAYOUT and key is not None:
-            if not isinstance(value, dict):
-                raise ExperimentError(f"[{key}] must be a table")
+                raise ExperimentError(f"{key}: must be a table [{key}]")
             for sub, subvalue in value.items():
-                if sub not in _LAYOUT[key]:
+                if key == "hyperparameters" and sub not in _LAYOUT[key]:
+                    values.setdefault("hyperparameters", {})[sub] = subvalue
+                elif sub in _LAYOUT[key]:
+                    values[sub] = subvalue
+                else:
                     raise ExperimentError(
-                        f"unknown key {sub!r} in [{key}]; known: {list(_LAYOUT[key])}"
+                        f"{key}.{sub}: unknown key; [{key}] has {', '.join(_LAYOUT[key])}"
                     )
-                values[sub] = subvalue
         elif key in _LAYOUT[None]:
             values[key] = value
         else:
-            sections = ", ".join(f"[{s}]" for s in _LAYOUT if s) + ", [hyperparameters]"
+            sections = ", ".join(f"[{s}]" for s in _LAYOUT if s)
             raise ExperimentError(
-                f"unknown key {key!r}; top-level keys are {list(_LAYOUT[None])}, "
+                f"{key}: unknown key; top-level keys are {', '.join(_LAYOUT[None])}, "
                 f"tables are {sections}"
             )
     values.setdefault("name", default_name)
-    try:
-        get_task(values.get("task", QUICK.task))
-    except InvalidConfig as exc:
-        raise ExperimentError(str(exc)) from exc
-    try:
-        return Experiment(**values)
-    except TypeError as exc:  # a value of the wrong type reaching a comparison
-        raise ExperimentError(f"invalid experiment: {exc}") from exc
+    return _validated(values)
 
 
 def load_experiment(path: str | Path) -> Experiment:

@@ -54,6 +54,7 @@ eval_interval = 128
 trials = {trials}
 parallel = 2
 ht_seeds = {ht_seeds}
+retrain_seeds = {retrain_seeds}
 
 [hyperparameters]
 n_steps = 16
@@ -61,8 +62,11 @@ batch_size = 64
 """
 
 
-def write_tiny(path: Path, name: str, *, trials: int = 3, ht_seeds: int = 2) -> Path:
-    path.write_text(TINY.format(name=name, trials=trials, ht_seeds=ht_seeds))
+def write_tiny(
+    path: Path, name: str, *, trials: int = 3, ht_seeds: int = 2, retrain_seeds: int = 0
+) -> Path:
+    text = TINY.format(name=name, trials=trials, ht_seeds=ht_seeds, retrain_seeds=retrain_seeds)
+    path.write_text(text)
     return path
 
 
@@ -145,6 +149,32 @@ def check_report_against_db(report: dict[str, Any], db: Path, name: str, top: in
     assert imp["hp_over_ht"] == pytest.approx((best["hp"] - best["ht"]) / abs(best["ht"]) * 100)
 
 
+def check_retrain_against_db(report: dict[str, Any], db: Path, name: str, seeds: int) -> None:
+    """Each arm's best configuration re-trained on the same fresh seeds, reported paired."""
+    trials = trials_by_study(db)
+    params = {i: json.loads(p) for i, p in db_rows(db, "SELECT id, parameters FROM trials")}
+    study_seeds = dict(db_rows(db, "SELECT name, seed FROM studies"))
+    retrain = report["retrain"]
+    assert retrain["seeds"] == seeds
+    by_seed = {}
+    for arm in ARMS:
+        rows = trials[f"{name}-{arm}-retrain"]
+        assert [r["state"] for r in rows] == ["completed"] * seeds
+        best_id = report["arms"][arm]["best"]["trial_id"]
+        # The best configuration, on seeds that no search trial had: another study seed.
+        assert all(params[r["id"]] == params[best_id] for r in rows)
+        assert study_seeds[f"{name}-{arm}-retrain"] != study_seeds[f"{name}-{arm}"]
+        by_seed[arm] = [r["value"] for r in rows]
+        assert retrain["arms"][arm]["values"] == pytest.approx(by_seed[arm])
+        assert retrain["arms"][arm]["mean"] == pytest.approx(statistics.fmean(by_seed[arm]))
+    # All arms' retrain studies share one study seed: trial n trains with the same seed.
+    assert len({study_seeds[f"{name}-{arm}-retrain"] for arm in ARMS}) == 1
+    diffs = [a - h for a, h in zip(by_seed["autorl"], by_seed["ht"], strict=True)]
+    paired = retrain["paired"]["autorl_minus_ht"]
+    assert paired["mean"] == pytest.approx(statistics.fmean(diffs))
+    assert paired["n"] == seeds and paired["ci"] is not None
+
+
 def check_plots(folder: Path) -> None:
     for png in ("learning_curves", "optimization_history", "reward_weights", "hyperparameters"):
         data = (folder / f"{png}.png").read_bytes()
@@ -156,7 +186,7 @@ def check_plots(folder: Path) -> None:
 
 @pytest.mark.slow
 def test_run_is_interrupted_resumed_and_reported(tmp_path: Path) -> None:
-    exp = write_tiny(tmp_path / "tiny.toml", "tiny", trials=3, ht_seeds=2)
+    exp = write_tiny(tmp_path / "tiny.toml", "tiny", trials=3, ht_seeds=2, retrain_seeds=2)
     run_dir = tmp_path / "run"
     db = run_dir / "autorl.db"
     cmd = autorl("run", str(exp), "--workers", "2", "--out", str(run_dir), "--plain")
@@ -211,14 +241,19 @@ def test_run_is_interrupted_resumed_and_reported(tmp_path: Path) -> None:
     states = db_rows(db, "SELECT name, state FROM studies ORDER BY name")
     assert states == [
         ("tiny-autorl", "completed"),
+        ("tiny-autorl-retrain", "completed"),
         ("tiny-hp", "completed"),
+        ("tiny-hp-retrain", "completed"),
         ("tiny-ht", "completed"),
+        ("tiny-ht-retrain", "completed"),
     ]
 
     report = json.loads((run_dir / "report.json").read_text())
     check_report_against_db(report, db, "tiny", top=5)
+    check_retrain_against_db(report, db, "tiny", seeds=2)
     check_plots(run_dir / "plots")
     assert "AutoRL" in text and "cross-evaluation" in text
+    assert "headline" in text and "AutoRL - HT" in text
 
     # `autorl report RUN` reads the folder through a temporary server; same numbers.
     again = subprocess.run(
@@ -343,13 +378,23 @@ def test_searched_fixed_hyperparameters_start_the_hp_search() -> None:
 @pytest.mark.parametrize(
     ("text", "match"),
     [
-        ('name = "x"\ncolour = 1', "unknown key 'colour'"),
-        ('name = "x"\n[budget]\nsteps = 1', "unknown key 'steps' in \\[budget\\]"),
-        ('name = "x"\ntask = "Pong-v5"', "unknown task"),
-        ('name = "x"\n[search]\ntrials = 0', "trials = 0 must be a positive integer"),
-        ('name = "x"\nalgorithm = "dqn"', "unknown algorithm"),
-        ('name = "X Y"', "must be lower-case"),
-        ('name = "x"\n[hyperparameters]\nwarp = 9', "unknown ppo hyperparameters"),
+        ('name = "x"\ncolour = 1', "colour: unknown key"),
+        ('name = "x"\n[budget]\nsteps = 1', "budget.steps: unknown key"),
+        ('name = "x"\ntask = "Pong-v5"', "task: unknown task"),
+        ('name = "x"\n[search]\ntrials = 0', r"search.trials: .* 1 \(got 0\)"),
+        ('name = "x"\n[budget]\ntrain_steps = "9"', r"budget.train_steps: must be a number"),
+        ('name = "x"\n[search]\nquasi_random_start = 1', r"search.quasi_random_start: "),
+        ('name = "x"\nalgorithm = "dqn"', "algorithm: unknown algorithm"),
+        ('name = "X Y"', "name: experiment name .* must be lower-case"),
+        ('name = "x"\n[hyperparameters]\nwarp = 9', "hyperparameters.warp: unknown ppo"),
+        ('name = "x"\n[hyperparameters]\ngamma = 2', r"hyperparameters.gamma: .* \(got 2\)"),
+        ('name = "x"\n[hyperparameters]\npreset = "best"', "hyperparameters.preset: unknown"),
+        # The docs/rl.md recipe for the paper's iteration size, with the default batch size.
+        (
+            'name = "x"\n[hyperparameters]\nn_envs = 30\nn_steps = 1000',
+            "hyperparameters: PPO batch_size=64 must .* divide .* 30000: set batch_size to a "
+            "divisor such as 50, 60, 75, or to 30000",
+        ),
         ("name = ", "Invalid value"),
     ],
 )
@@ -399,7 +444,9 @@ def test_run_refuses_what_it_cannot_do(tmp_path: Path, capsys: pytest.CaptureFix
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "bad"\n[search]\ntrials = -1')
     assert main(["run", str(bad)]) == 2
-    assert "trials = -1 must be a positive integer" in capsys.readouterr().err
+    assert "search.trials: Input should be greater than or equal to 1 (got -1)" in (
+        capsys.readouterr().err
+    )
     # A folder whose run is going on (its server answers) is not started a second time.
     with LocalServer(tmp_path / "live"):
         assert main(["run", "--out", str(tmp_path / "live"), "--workers", "1"]) == 2
