@@ -12,6 +12,7 @@ from ._errors import (
     ServerError,
     ServerUnavailable,
     Unauthorized,
+    UnexpectedResponse,
 )
 
 __all__ = [
@@ -25,5 +26,6 @@ __all__ = [
     "ServerError",
     "ServerUnavailable",
     "Unauthorized",
+    "UnexpectedResponse",
     "models",
 ]

@@ -9,10 +9,10 @@ from collections.abc import Mapping
 from typing import Any, TypeVar
 
 import httpx
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 
 from . import models as m
-from ._errors import APIError, NotFound, ServerUnavailable, error_for
+from ._errors import APIError, NotFound, ServerUnavailable, UnexpectedResponse, error_for
 
 log = logging.getLogger("autorl.client")
 T = TypeVar("T", bound=BaseModel)
@@ -139,7 +139,7 @@ class Client:
         if executors is not None:
             body["executors"] = executors
         resp = self._request("POST", f"{API}/work", json=body, idempotent=False)
-        return None if resp.status_code == 204 else m.Work.model_validate_json(resp.content)
+        return None if resp.status_code == 204 else _parse(m.Work, resp)
 
     def get_trial(self, trial_id: int) -> m.Trial:
         return self._call("GET", f"/trials/{trial_id}", m.Trial)
@@ -205,7 +205,7 @@ class Client:
         self, method: str, path: str, model: type[T], *, idempotent: bool = True, **kw: Any
     ) -> T:
         resp = self._request(method, API + path, idempotent=idempotent, **kw)
-        return model.model_validate_json(resp.content)
+        return _parse(model, resp)
 
     def _request(
         self,
@@ -252,6 +252,23 @@ class Client:
 
 def _body(spec: BaseModel | Mapping[str, Any]) -> Any:
     return spec.model_dump(mode="json") if isinstance(spec, BaseModel) else dict(spec)
+
+
+def _parse(model: type[T], resp: httpx.Response) -> T:
+    """The body as `model`; UnexpectedResponse (never a pydantic error) if it does not fit."""
+    try:
+        return model.model_validate_json(resp.content)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(map(str, first["loc"])) or "body"
+        reason = f"{where}: {first['msg']} (got {first.get('input')!r:.80})"
+        try:
+            payload = resp.json()
+        except ValueError:
+            payload = None
+        request = f"{resp.request.method} {resp.request.url.path}"
+        message = f"{request}: the answer does not fit {model.__name__}: {reason}"
+        raise UnexpectedResponse(message, reason, payload) from None
 
 
 def _api_error(resp: httpx.Response) -> APIError:

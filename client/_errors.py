@@ -2,6 +2,7 @@
 
 AutorlClientError
 ├── ServerUnavailable      the server could not be reached (after retries)
+├── UnexpectedResponse     the server said yes, in a body that does not fit the wire models
 └── APIError               the server answered with an error status
     ├── Invalid            400/413/422: the request is wrong; fix it
     │   └── PayloadTooLarge 413
@@ -20,6 +21,18 @@ class AutorlClientError(Exception):
 
 class ServerUnavailable(AutorlClientError):
     pass
+
+
+class UnexpectedResponse(AutorlClientError):
+    """A success status whose body does not parse into the wire models (bad data stored by an
+    older server, a newer or broken server). The call itself was accepted: do not repeat it
+    blindly. `payload` is the decoded JSON (None if the body is not JSON), for callers that can
+    use part of it; `reason` says which field did not fit."""
+
+    def __init__(self, message: str, reason: str, payload: object) -> None:
+        super().__init__(message)
+        self.reason = reason
+        self.payload = payload
 
 
 class APIError(AutorlClientError):

@@ -20,7 +20,7 @@ import pytest
 from autorl.client import Client, Conflict, Invalid, ServerUnavailable
 from autorl.client.models import Lease, Trial
 from autorl.worker.loop import Interrupted, _Follower
-from autorl.worker.outbox import Outbox, Result
+from autorl.worker.outbox import Outbox, OutboxInUse, Point, Result, adopt_orphans
 from autorl.worker.studies import build_study_spec
 from autorl.worker.training import train
 from helpers import ROOT, free_port, server_process, stop_process
@@ -279,7 +279,7 @@ def test_the_outbox_keeps_results_until_the_server_takes_them(tmp_path: Path) ->
     back.artifact_needs_completion = True
     assert box.deliver(back) == 2  # type: ignore[arg-type]
     assert back.calls == [("complete", 1), ("upload", 1), ("complete", 2)]
-    assert not list(box.dir.iterdir())
+    assert [p.name for p in box.dir.iterdir()] == [".lock"]
 
     box.put(Result(3, "w", metrics={"nope": 1.0}), None)
     rejecting = FakeClient()
@@ -295,9 +295,10 @@ def _trial() -> Trial:
     )
 
 
-def test_the_follower_keeps_the_learning_curve_while_the_server_is_away() -> None:
+def test_the_follower_keeps_the_learning_curve_while_the_server_is_away(tmp_path: Path) -> None:
     client = FakeClient(down=3)
-    follower = _Follower(client, _trial(), "w", threading.Event())  # type: ignore[arg-type]
+    box = Outbox(tmp_path / "box")
+    follower = _Follower(client, _trial(), "w", threading.Event(), box)  # type: ignore[arg-type]
     follower.start()
     follower.on_evaluation(100, {"fitness": 1.0})
     wait_for(lambda: ("measurement 100", 7) in client.calls, timeout=10, what="the retry")
@@ -310,11 +311,57 @@ def test_the_follower_keeps_the_learning_curve_while_the_server_is_away() -> Non
         "measurement 200",
     ]
     assert follower.on_step(300) and not follower.lost.is_set()
+    assert not box.pending_points()  # posted, so no longer kept
 
 
-def test_the_follower_relays_stop_lost_and_shutdown() -> None:
+def test_curve_points_the_server_missed_go_before_the_result(tmp_path: Path) -> None:
+    box = Outbox(tmp_path / "box")
+    follower = _Follower(FakeClient(down=99), _trial(), "w", threading.Event(), box)  # type: ignore[arg-type]
+    follower.start()
+    for step in (100, 200, 300):
+        follower.on_evaluation(step, {"fitness": step / 100})
+    follower.done.set()  # training ended while the server is away
+    follower.join(timeout=10)
+    assert not follower.is_alive() and len(box.pending_points()) == 3
+    box.put(Result(7, "w", metrics={"fitness": 3.0}), None)
+    box.put_point(Point(8, "w", 5, {"fitness": 0.0}))  # of a trial without a result yet
+    back = FakeClient()
+    assert box.deliver(back) == 1  # type: ignore[arg-type]
+    assert back.calls == [
+        ("measurement 100", 7),
+        ("measurement 200", 7),
+        ("measurement 300", 7),
+        ("complete", 7),
+    ]
+    assert [p.name for p in box.pending_points()] == ["curve-8-w-000000000000005.json"]
+    box.drop_points(8)
+    assert not box.pending_points()
+
+
+def test_an_outbox_belongs_to_one_process_and_orphans_are_adopted(tmp_path: Path) -> None:
+    root = tmp_path / "outbox"
+    mine = Outbox(root / "mine")
+    alive = Outbox(root / "alive")
+    alive.put(Result(1, "alive", metrics={"fitness": 1.0}), None)
+    with pytest.raises(OutboxInUse, match="in use by pid"):
+        Outbox(root / "alive")
+    dead = Outbox(root / "dead")
+    dead.put(Result(2, "dead", metrics={"fitness": 2.0}), b"policy")
+    dead.put_point(Point(2, "dead", 10, {"fitness": 1.0}))
+    dead.put_point(Point(3, "dead", 10, {"fitness": 1.0}))  # its trial never finished
+    dead.close()  # what a killed process leaves: files, and a lock nobody holds
+    client = FakeClient()
+    adopt_orphans(root, mine.dir, lambda box: box.deliver(client))  # type: ignore[arg-type]
+    assert client.calls == [("measurement 10", 2), ("upload", 2), ("complete", 2)]
+    assert not (root / "dead").exists() and alive.pending()  # the live one is left alone
+    mine.close()
+    alive.close()
+
+
+def test_the_follower_relays_stop_lost_and_shutdown(tmp_path: Path) -> None:
     shutdown = threading.Event()
-    stopping = _Follower(FakeClient(stop=True), _trial(), "w", shutdown)  # type: ignore[arg-type]
+    box = Outbox(tmp_path / "box")
+    stopping = _Follower(FakeClient(stop=True), _trial(), "w", shutdown, box)  # type: ignore[arg-type]
     stopping.start()
     wait_for(stopping.should_stop.is_set, timeout=5, what="should_stop")
     assert stopping.on_step(10) is False
@@ -323,7 +370,7 @@ def test_the_follower_relays_stop_lost_and_shutdown() -> None:
         stopping.on_step(11)
     stopping.done.set()
 
-    lost = _Follower(FakeClient(taken=True), _trial(), "w", threading.Event())  # type: ignore[arg-type]
+    lost = _Follower(FakeClient(taken=True), _trial(), "w", threading.Event(), box)  # type: ignore[arg-type]
     lost.start()
     wait_for(lost.lost.is_set, timeout=5, what="the lost lease")
     with pytest.raises(Interrupted, match="lease lost"):

@@ -17,6 +17,7 @@ from pathlib import Path
 from autorl.client import Client
 
 from .loop import Worker, WorkerOptions, default_worker_id
+from .outbox import OutboxInUse
 
 # The worker's own loops wait and try again (polling backoff, heartbeats every few seconds, the
 # outbox on every poll), so each call retries only briefly and a shutdown is never kept waiting.
@@ -49,7 +50,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--exit-when-idle", action="store_true", help="exit when no running study is left for it"
     )
-    p.add_argument("--outbox", type=Path, default=None, help="where unsent results wait")
+    p.add_argument(
+        "--outbox",
+        type=Path,
+        default=None,
+        help="where unsent results and curve points wait (default: a folder of its own, "
+        "$XDG_STATE_HOME/autorl/outbox/<worker-id>; one process at a time)",
+    )
     p.add_argument(
         "--torch-threads",
         type=int,
@@ -88,7 +95,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         poll_max_s=args.poll_max,
     )
     with Client(args.server, token=args.token, retries=CLIENT_RETRIES) as client:
-        worker = Worker(client, options)
+        try:
+            worker = Worker(client, options)
+        except OutboxInUse as exc:
+            logging.getLogger("autorl.worker").error("%s", exc)
+            return 2
         worker.install_signal_handlers()
         try:
             return worker.run()

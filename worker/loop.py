@@ -3,7 +3,12 @@
 The training thread never does I/O: a companion thread heartbeats the lease, posts the learning
 curve, and raises flags that the training hooks read (the server said stop, the lease was lost,
 the process was asked to shut down). A finished result goes to local disk first (the outbox) and
-is posted from there, so a server that is down or restarting never loses it.
+is posted from there, so a server that is down or restarting never loses it; so is each
+learning-curve point until the server has it.
+
+What the server says is untrusted input: a trial or study this worker cannot read (it does not
+fit the wire models, or its config or parameters do not parse) is completed as infeasible with
+the reason, in one log line, and the worker goes on with other work.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from typing import Any
 
 from autorl.client import (
     APIError,
+    AutorlClientError,
     Client,
     Conflict,
     Invalid,
@@ -33,11 +39,19 @@ from autorl.client import (
     ServerError,
     ServerUnavailable,
     Unauthorized,
+    UnexpectedResponse,
 )
 from autorl.client.models import Lease, Study, Trial, Work
 
-from .outbox import Outbox, Result, default_outbox_dir
-from .studies import EXECUTOR, trial_seed
+from .outbox import (
+    Outbox,
+    Point,
+    Result,
+    adopt_orphans,
+    default_outbox_dir,
+    default_outbox_root,
+)
+from .studies import EXECUTOR, check_parameters, trial_seed, validate_config
 from .tasks import Diverged, InvalidConfig
 
 log = logging.getLogger("autorl.worker")
@@ -64,7 +78,7 @@ class WorkerOptions:
     device: str = "auto"
     max_trials: int | None = None
     exit_when_idle: bool = False
-    outbox: Path | None = None
+    outbox: Path | None = None  # None: its own folder under default_outbox_root()
     torch_threads: int | None = 1
     poll_min_s: float = 1.0
     poll_max_s: float = 30.0
@@ -74,8 +88,9 @@ class WorkerOptions:
 class _Follower(threading.Thread):
     """Heartbeats one trial's lease and posts its measurements, off the training thread.
 
-    A measurement that cannot be posted (the server is down) is kept and posted again with the
-    next attempt; when training ends, the pending ones are posted before the trial completes.
+    Each measurement goes to the outbox on disk first and leaves it once the server has it. One
+    that cannot be posted (the server is down) is tried again with the next attempt; what is
+    still unsent when training ends is posted from the outbox, before the trial's result.
     """
 
     def __init__(
@@ -84,6 +99,7 @@ class _Follower(threading.Thread):
         trial: Trial,
         worker_id: str,
         shutdown: threading.Event,
+        outbox: Outbox,
         *,
         total_steps: int | None = None,
         progress_every_s: float = 30.0,
@@ -91,6 +107,7 @@ class _Follower(threading.Thread):
         super().__init__(name=f"follow-trial-{trial.id}", daemon=True)
         self.client, self.trial, self.worker_id = client, trial, worker_id
         self.shutdown = shutdown
+        self.outbox = outbox
         self.measurements: queue.Queue[tuple[int, dict[str, float]]] = queue.Queue()
         self.done = threading.Event()
         self.should_stop = threading.Event()  # the server asked the trial to stop
@@ -99,8 +116,9 @@ class _Follower(threading.Thread):
         self.total_steps = total_steps
         self.progress_every_s = progress_every_s
         self.interval = _heartbeat_interval(trial.lease_expires_at)
-        self._pending: list[tuple[int, dict[str, float]]] = []
+        self._pending: list[tuple[Point, Path | None]] = []  # and where it is kept on disk
         self._failing = False
+        self._unreadable = False
 
     def run(self) -> None:
         last_log, last_steps = time.monotonic(), 0
@@ -108,14 +126,14 @@ class _Follower(threading.Thread):
         while not self.lost.is_set():
             finishing = self.done.is_set()
             with contextlib.suppress(queue.Empty):
-                self._pending.append(self.measurements.get(timeout=0 if finishing else 0.5))
+                self._keep(*self.measurements.get(timeout=0 if finishing else 0.5))
             ok = True
             if self._pending or time.monotonic() >= next_beat:
                 ok = self._post_pending() if self._pending else self._heartbeat()
                 # A failed post is tried again soon (well within the lease), not an interval on.
                 next_beat = time.monotonic() + (self.interval if ok else min(self.interval, 2.0))
             if finishing and self.measurements.empty() and (not self._pending or not ok):
-                break  # all posted, or the server is away: the trial completes without them
+                break  # all posted, or the server is away: the outbox posts the rest
             now = time.monotonic()
             if not finishing and now - last_log >= self.progress_every_s:
                 rate = (self.steps - last_steps) / (now - last_log)
@@ -131,15 +149,30 @@ class _Follower(threading.Thread):
             f"{rate:.0f} steps/s, about {_fmt_duration(left)} left"
         )
 
+    def _keep(self, step: int, metrics: dict[str, float]) -> None:
+        point = Point(self.trial.id, self.worker_id, step, metrics)
+        try:
+            path: Path | None = self.outbox.put_point(point)
+        except OSError as exc:  # a full disk must not stop the run: the point stays in memory
+            log.warning("trial %d: cannot keep step %d on disk (%s)", self.trial.id, step, exc)
+            path = None
+        self._pending.append((point, path))
+
     def _post_pending(self) -> bool:
         while self._pending and not self.lost.is_set():
-            step, metrics = self._pending[0]
+            point, path = self._pending[0]
             if not self._post(
-                self.client.add_measurement, self.trial.id, self.worker_id, step, metrics
+                self.client.add_measurement,
+                self.trial.id,
+                self.worker_id,
+                point.step,
+                point.metrics,
             ):
                 return False
             self._pending.pop(0)
-            log.info("trial %d: step %d %s", self.trial.id, step, _fmt(metrics))
+            if path is not None:
+                path.unlink(missing_ok=True)
+            log.info("trial %d: step %d %s", self.trial.id, point.step, _fmt(point.metrics))
         return True
 
     def _heartbeat(self) -> bool:
@@ -150,6 +183,11 @@ class _Follower(threading.Thread):
         must go on heartbeating whatever one call met."""
         try:
             lease = call(*args)
+        except UnexpectedResponse as exc:  # taken, but the lease in the answer is unreadable
+            if not self._unreadable:
+                log.warning("trial %d: %s; training goes on", self.trial.id, exc)
+            self._unreadable = True
+            return True
         except (Conflict, NotFound) as exc:
             log.warning("trial %d: %s; abandoning it", self.trial.id, exc)
             self.lost.set()
@@ -185,6 +223,23 @@ class _Follower(threading.Thread):
         self.measurements.put((num_timesteps, metrics))
 
 
+def _object(value: object) -> dict[str, Any]:
+    return value if isinstance(value, dict) else {}
+
+
+def _unreadable(trial: Trial, study: Study) -> str | None:
+    """Why this worker cannot run the trial as the server describes it, or None. The same
+    checks train() makes first, here so that any failure (not only InvalidConfig: a value of a
+    type or size nobody expected raises what it raises) is the trial's, not the worker's."""
+    try:
+        check_parameters(validate_config(study.config), trial.parameters)
+    except InvalidConfig as exc:
+        return f"invalid config: {exc}"
+    except Exception as exc:  # untrusted input: whatever it breaks is reported, not raised
+        return f"invalid config: cannot read it ({type(exc).__name__}: {exc})"
+    return None
+
+
 def _heartbeat_interval(expires: datetime | None) -> float:
     """A quarter of what is left of the lease (three more tries before it runs out), at most
     30 s, so a worker clock somewhat behind the server's still beats in time."""
@@ -213,7 +268,8 @@ class Worker:
     def __init__(self, client: Client, options: WorkerOptions) -> None:
         self.client = client
         self.opts = options
-        self.outbox = Outbox(options.outbox or default_outbox_dir())
+        # Raises OutboxInUse if another process has it: two workers never share one.
+        self.outbox = Outbox(options.outbox or default_outbox_dir(options.worker_id))
         self.shutdown = threading.Event()
         self.trials_done = 0
 
@@ -243,6 +299,7 @@ class Worker:
             return 2
         finally:
             self._drain_outbox()
+            self.outbox.close()
         return 0
 
     def _loop(self) -> None:
@@ -252,8 +309,13 @@ class Worker:
                 log.info("%d trials done: exiting", self.trials_done)
                 break
             try:
-                self.outbox.deliver(self.client)
+                self._deliver_everything()
                 work = self.client.work(self.opts.worker_id, [EXECUTOR])
+            except UnexpectedResponse as exc:
+                work = None
+                if self._refuse_unreadable(exc):
+                    idle = 0
+                    continue
             except TRANSIENT as exc:
                 log.warning("server unavailable (%s); trying again", exc)
                 work = None
@@ -272,6 +334,43 @@ class Worker:
             idle = 0
             self.run_trial(work)
 
+    def _deliver_everything(self) -> None:
+        """This worker's outbox, then (with the default folders) what dead workers left."""
+        self.outbox.deliver(self.client)
+        if self.opts.outbox is None:
+            adopt_orphans(default_outbox_root(), self.outbox.dir, self._deliver_orphan)
+
+    def _deliver_orphan(self, box: Outbox) -> None:
+        if box.pending():
+            log.info(
+                "delivering %d results a stopped worker left in %s", len(box.pending()), box.dir
+            )
+        box.deliver(self.client)
+
+    def _refuse_unreadable(self, exc: UnexpectedResponse) -> bool:
+        """The server leased a trial whose trial or study this worker cannot read: complete it
+        as infeasible, with the reason, so that it neither waits for its lease to expire nor
+        comes back to the next worker. False if the answer does not even name the trial."""
+        payload = exc.payload if isinstance(exc.payload, dict) else {}
+        trial, study = (_object(payload.get(key)) for key in ("trial", "study"))
+        trial_id = trial.get("id")
+        if not isinstance(trial_id, int) or isinstance(trial_id, bool):
+            log.error("the server handed out work that names no trial; skipped: %s", exc)
+            return False
+        log.error(
+            "trial %d (study %r): the worker cannot read it (%s); completing it as infeasible",
+            trial_id,
+            study.get("name", study.get("id", "?")),
+            exc.reason,
+        )
+        reason = f"the worker cannot read this trial or its study: {exc.reason}"
+        self.outbox.put(Result(trial_id, self.opts.worker_id, infeasible_reason=reason), None)
+        try:
+            self.outbox.deliver(self.client)
+        except AutorlClientError as exc:  # the next poll delivers it (or finds the worker refused)
+            log.warning("result of trial %d kept on disk (%s)", trial_id, exc)
+        return True
+
     def run_trial(self, work: Work) -> None:
         trial, study = work.trial, work.study
         total = study.config.get("train_steps")
@@ -288,6 +387,7 @@ class Worker:
             trial,
             self.opts.worker_id,
             self.shutdown,
+            self.outbox,
             total_steps=total if isinstance(total, int) else None,
             progress_every_s=self.opts.progress_every_s,
         )
@@ -305,14 +405,16 @@ class Worker:
             follower.join(timeout=10)
         if follower.lost.is_set():
             log.warning("trial %d abandoned: its lease was lost", trial.id)
+            self.outbox.drop_points(trial.id)
             return
         if interrupted is not None:
             log.info("trial %d interrupted (%s): giving it back", trial.id, interrupted)
+            self.outbox.drop_points(trial.id)  # its next attempt draws its own curve
             self._release(trial)
             return
         try:
             self.outbox.deliver(self.client)
-        except TRANSIENT as exc:
+        except (ServerUnavailable, APIError) as exc:
             log.warning(
                 "result of trial %d kept on disk until the server is back (%s)", trial.id, exc
             )
@@ -324,6 +426,10 @@ class Worker:
         from .training import train  # torch is imported only when there is work
 
         wid = self.opts.worker_id
+        unreadable = _unreadable(trial, study)
+        if unreadable is not None:
+            log.error("trial %d is infeasible: %s", trial.id, unreadable)
+            return Result(trial.id, wid, infeasible_reason=unreadable), None
         try:
             out = train(
                 study.config,
@@ -369,24 +475,42 @@ class Worker:
         offset = 0
         try:
             while True:
-                page = self.client.list_studies(offset=offset, limit=1000)
-                if any(s.state == "running" and s.executor == EXECUTOR for s in page.studies):
+                studies, total = self._study_page(offset)
+                if any(
+                    s.get("state") == "running" and s.get("executor") == EXECUTOR for s in studies
+                ):
                     return False
-                offset += len(page.studies)
-                if not page.studies or offset >= page.total:
+                offset += len(studies)
+                if not studies or offset >= total:
                     return True
-        except (ServerUnavailable, APIError):
+        except AutorlClientError:
             return False
+
+    def _study_page(self, offset: int) -> tuple[list[dict[str, Any]], int]:
+        """A page of studies as plain dicts, read leniently: one odd study (it does not fit the
+        wire models) must not make the worker think there is nothing to do, nor kill it."""
+        try:
+            page = self.client.list_studies(offset=offset, limit=1000)
+            return [s.model_dump() for s in page.studies], page.total
+        except UnexpectedResponse as exc:
+            payload = exc.payload if isinstance(exc.payload, dict) else {}
+            studies = payload.get("studies")
+            total = payload.get("total")
+            if not isinstance(studies, list) or not isinstance(total, int):
+                raise
+            return [s for s in studies if isinstance(s, dict)], total
 
     def _release(self, trial: Trial) -> None:
         try:
             self.client.release(trial.id, self.opts.worker_id)
+        except UnexpectedResponse:
+            pass  # given back; only the answer was unreadable
         except (ServerUnavailable, APIError) as exc:
             log.warning("could not give trial %d back (%s); its lease will expire", trial.id, exc)
 
     def _drain_outbox(self) -> None:
         if self.outbox.pending():
-            with contextlib.suppress(ServerUnavailable, APIError):
+            with contextlib.suppress(AutorlClientError):
                 self.outbox.deliver(self.client)
             if self.outbox.pending():
                 log.warning(

@@ -1,21 +1,32 @@
-"""Finished results kept on local disk until the server has them, so a result is never lost
+"""What a worker produced, kept on local disk until the server has it, so that nothing is lost
 to a server that is down or restarting.
 
 One result is `trial-<id>-<worker>.json` (written last, atomically: its presence means the result
-is whole) and, where there is a policy, `trial-<id>-<worker>.artifact`. A result the server
-rejects as malformed is renamed `*.rejected` (kept for a human, never posted again).
+is whole) and, where there is a policy, `trial-<id>-<worker>.artifact`. A learning-curve point is
+`curve-<id>-<worker>-<step>.json`; the points of a trial are posted before its result (the
+server takes them only while the trial is open). A file the server rejects as malformed is
+renamed `*.rejected` (kept for a human, never posted again).
+
+An outbox belongs to one process at a time: it holds an exclusive lock on `.lock` in the folder
+while it is open, so two workers never deliver (or discard) each other's files. By default each
+worker has its own folder, `$XDG_STATE_HOME/autorl/outbox/<worker-id>`; what a worker that died
+left in its folder is delivered by the next worker on the machine (`adopt_orphans`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import logging
 import os
 import re
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import IO, Any
 
-from autorl.client import Client, Conflict, Invalid, NotFound
+from autorl.client import Client, Conflict, Invalid, NotFound, UnexpectedResponse
 
 log = logging.getLogger(__name__)
 
@@ -28,35 +39,89 @@ class Result:
     infeasible_reason: str | None = None
 
 
+@dataclass
+class Point:
+    """One learning-curve point (a measurement) of a trial."""
+
+    trial_id: int
+    worker_id: str
+    step: int
+    metrics: dict[str, float]
+
+
+class OutboxInUse(RuntimeError):
+    """Another process has this outbox open."""
+
+
 class Outbox:
+    """A folder of results and curve points, locked by this process while it is open.
+
+    Raises OutboxInUse if another process holds it."""
+
     def __init__(self, directory: Path) -> None:
         self.dir = directory
-        self.dir.mkdir(parents=True, exist_ok=True)
+        self._lock = _lock(directory)
+        self._drop_stale_points()
+
+    def close(self) -> None:
+        self._lock.close()  # closing the file releases the lock
+
+    # --- writing --------------------------------------------------------------------------
 
     def put(self, result: Result, artifact: bytes | None) -> None:
-        stem = _stem(result)
+        stem = _stem(result.trial_id, result.worker_id)
         if artifact is not None:
             _atomic_write(self.dir / f"{stem}.artifact", artifact)
         _atomic_write(self.dir / f"{stem}.json", json.dumps(asdict(result)).encode())
 
+    def put_point(self, point: Point) -> Path:
+        path = self.dir / f"curve-{point.trial_id}-{_safe(point.worker_id)}-{point.step:015d}.json"
+        _atomic_write(path, json.dumps(asdict(point)).encode())
+        return path
+
+    def drop_points(self, trial_id: int) -> None:
+        """Forget a trial's unsent curve points (the trial was given back or lost: its next
+        attempt draws its own curve)."""
+        for path in self._points(trial_id):
+            path.unlink(missing_ok=True)
+
+    # --- reading --------------------------------------------------------------------------
+
     def pending(self) -> list[Path]:
         return sorted(self.dir.glob("trial-*.json"))
 
+    def pending_points(self) -> list[Path]:
+        return sorted(self.dir.glob("curve-*.json"))
+
+    def _points(self, trial_id: int) -> list[Path]:
+        return sorted(self.dir.glob(f"curve-{trial_id}-*.json"))
+
+    def _drop_stale_points(self) -> None:
+        # On opening, nothing of this process is training yet: points without a result are of a
+        # trial whose run ended without one (the worker was killed), which runs again anyway.
+        with_result = {_trial_of(p) for p in self.pending()}
+        for path in self.pending_points():
+            if _trial_of(path) not in with_result:
+                path.unlink(missing_ok=True)
+
+    # --- delivering -----------------------------------------------------------------------
+
     def deliver(self, client: Client) -> int:
-        """Post every pending result. ServerUnavailable and ServerError propagate (the server is
-        away: try again later; the result stays), as does Unauthorized. Returns how many were
-        delivered, or dropped because the server no longer wants them (another worker has the
-        trial, or it was deleted)."""
+        """Post every pending result, each after its trial's curve points. ServerUnavailable and
+        ServerError propagate (the server is away: try again later; the files stay), as does
+        Unauthorized. Returns how many results were delivered, or dropped because the server no
+        longer wants them (another worker has the trial, or it was deleted)."""
         done = 0
         for path in self.pending():
             try:
                 result = Result(**json.loads(path.read_text()))
-            except FileNotFoundError:  # another worker on this machine delivered it
+            except FileNotFoundError:  # delivered meanwhile (by the follower thread's retry)
                 continue
             except (ValueError, TypeError) as exc:  # not ours, or damaged: keep it aside
                 log.error("%s is not a result (%s); renamed .rejected", path, exc)
                 path.rename(path.with_suffix(".rejected"))
                 continue
+            self._deliver_points(client, result.trial_id)
             artifact = path.with_suffix(".artifact")
             try:
                 self._post(client, result, artifact)
@@ -77,6 +142,28 @@ class Outbox:
             done += 1
         return done
 
+    def _deliver_points(self, client: Client, trial_id: int) -> None:
+        for path in self._points(trial_id):
+            try:
+                point = Point(**json.loads(path.read_text()))
+            except FileNotFoundError:
+                continue
+            except (ValueError, TypeError) as exc:
+                log.error("%s is not a curve point (%s); renamed .rejected", path, exc)
+                path.rename(path.with_suffix(".rejected"))
+                continue
+            try:
+                client.add_measurement(point.trial_id, point.worker_id, point.step, point.metrics)
+            except UnexpectedResponse:
+                pass  # taken; only the answer (the lease) was unreadable
+            except (Conflict, NotFound) as exc:
+                log.warning("the server refused step %d of trial %d: %s", point.step, trial_id, exc)
+            except Invalid as exc:
+                log.error("the server rejects step %d of trial %d: %s", point.step, trial_id, exc)
+                path.rename(path.with_suffix(".rejected"))
+                continue
+            path.unlink(missing_ok=True)
+
     @staticmethod
     def _post(client: Client, result: Result, artifact: Path) -> None:
         uploaded = not artifact.exists()
@@ -90,20 +177,84 @@ class Outbox:
                 uploaded = True
             except Conflict:
                 pass
-        client.complete(
-            result.trial_id,
-            result.worker_id,
-            result.metrics,
-            infeasible_reason=result.infeasible_reason,
-        )
+            except UnexpectedResponse:
+                uploaded = True  # stored; only the answer was unreadable
+        try:
+            client.complete(
+                result.trial_id,
+                result.worker_id,
+                result.metrics,
+                infeasible_reason=result.infeasible_reason,
+            )
+        except UnexpectedResponse as exc:  # the server took it; its answer is unreadable
+            log.warning("trial %d completed, but: %s", result.trial_id, exc)
         if not uploaded:
-            client.upload_artifact(result.trial_id, result.worker_id, artifact.read_bytes())
+            with contextlib.suppress(UnexpectedResponse):  # stored; the answer was unreadable
+                client.upload_artifact(result.trial_id, result.worker_id, artifact.read_bytes())
         log.info("delivered the result of trial %d", result.trial_id)
 
 
-def _stem(result: Result) -> str:
+def adopt_orphans(root: Path, own: Path, deliver: Callable[[Outbox], object]) -> None:
+    """Call `deliver` on each outbox under `root` (other than `own`) that no running process
+    holds: what a worker that died left behind. Each is locked by this process meanwhile, and
+    removed if it is empty afterwards. What `deliver` raises propagates (the rest wait)."""
+    try:
+        folders = sorted(p for p in root.iterdir() if p.is_dir() and p.resolve() != own.resolve())
+    except FileNotFoundError:
+        return
+    for folder in folders:
+        try:
+            box = Outbox(folder)
+        except (OutboxInUse, OSError):
+            continue  # its worker is alive (or the folder just went)
+        try:
+            deliver(box)
+        finally:
+            if not box.pending() and not box.pending_points():
+                # Unlink the lock before closing it: a process that opens the folder now makes
+                # a new lock file, and the removal below then leaves the folder to it.
+                (folder / ".lock").unlink(missing_ok=True)
+                with contextlib.suppress(OSError):  # not empty: someone else's now, or kept
+                    folder.rmdir()
+            box.close()
+
+
+def _lock(directory: Path) -> IO[Any]:
+    for attempt in range(3):
+        directory.mkdir(parents=True, exist_ok=True)
+        try:
+            f = open(directory / ".lock", "a+")  # noqa: SIM115 - held open for the outbox's life
+            break
+        except FileNotFoundError:  # an adopting worker removed the empty folder just now
+            if attempt == 2:
+                raise
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        holder = f.read().strip() or "another process"
+        f.close()
+        raise OutboxInUse(
+            f"outbox {directory} is in use by {holder}; give each worker its own "
+            "(a distinct --worker-id or --outbox)"
+        ) from None
+    f.truncate(0)
+    f.write(f"pid {os.getpid()}\n")
+    f.flush()
+    return f
+
+
+def _safe(worker_id: str) -> str:
     # Worker ids may hold '/' or ':' (the API allows them); file names may not.
-    return f"trial-{result.trial_id}-" + re.sub(r"[^\w.@+-]", "_", result.worker_id)
+    return re.sub(r"[^\w.@+-]", "_", worker_id)
+
+
+def _stem(trial_id: int, worker_id: str) -> str:
+    return f"trial-{trial_id}-{_safe(worker_id)}"
+
+
+def _trial_of(path: Path) -> str:
+    return path.name.split("-", 2)[1]
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
@@ -112,6 +263,12 @@ def _atomic_write(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def default_outbox_dir() -> Path:
+def default_outbox_root() -> Path:
     base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
     return Path(base) / "autorl" / "outbox"
+
+
+def default_outbox_dir(worker_id: str) -> Path:
+    name = _safe(worker_id)
+    # Not '.', '..' or hidden: the folder must be a child of the root, like every other one.
+    return default_outbox_root() / (f"_{name}" if name.startswith(".") else name)
