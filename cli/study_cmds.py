@@ -4,14 +4,20 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections.abc import Callable
-from typing import Any
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
 
-from autorl.client import Client
+from autorl.client import Client, UnexpectedResponse
+from autorl.client.models import Study, StudyPage, StudyStatus, Trial, TrialPage
+from pydantic import BaseModel, ValidationError
 from rich.console import Console
 from rich.table import Table
 
 console = Console()
+M = TypeVar("M", bound=BaseModel)
+# An item of a server's answer that does not fit the wire models: shown as far as it goes.
+Raw = dict[str, Any]
 
 
 def client_from(args: argparse.Namespace) -> Client:
@@ -56,7 +62,10 @@ def add_create_options(p: argparse.ArgumentParser) -> None:
 
 def status(args: argparse.Namespace) -> int:
     with client_from(args) as c:
-        st = c.status()
+        try:
+            st = c.status()
+        except UnexpectedResponse as exc:
+            return _odd_status(exc, args.json)
     if args.json:
         print(st.model_dump_json(indent=2))
         return 0
@@ -67,8 +76,16 @@ def status(args: argparse.Namespace) -> int:
         f"suggest p50 {lat.get('p50')} ms p99 {lat.get('p99')} ms; "
         f"GP fits {st.gp_fits} (failures {st.gp_fit_failures})"
     )
+    _print_status_studies(st.studies)
+    return 0
+
+
+def _print_status_studies(studies: Sequence[StudyStatus | Raw]) -> None:
     table = Table("id", "name", "state", "done/max", "active", "queued", "best")
-    for s in st.studies:
+    for s in studies:
+        if not isinstance(s, StudyStatus):
+            table.add_row(*_raw_cells(s, "id", "name", "state"), "?", "?", "?", "(unreadable)")
+            continue
         done = sum(s.counts.get(k, 0) for k in ("completed", "infeasible", "failed"))
         table.add_row(
             str(s.id),
@@ -80,17 +97,32 @@ def status(args: argparse.Namespace) -> int:
             _fmt(s.best_value),
         )
     console.print(table)
+
+
+def _odd_status(exc: UnexpectedResponse, as_json: bool) -> int:
+    """The status answer does not fit the wire models: print what it says."""
+    if as_json and exc.payload is not None:
+        print(json.dumps(exc.payload, indent=2))
+        return 0
+    _warn(f"the server's status does not fit the wire format ({exc.reason})")
+    payload = exc.payload if isinstance(exc.payload, dict) else {}
+    console.print(" ".join(_raw_cells(payload, "version", "database")))
+    _print_status_studies(_parsed(payload.get("studies"), StudyStatus, "study"))
     return 0
 
 
 def list_studies(args: argparse.Namespace) -> int:
     with client_from(args) as c:
-        page = c.list_studies(limit=1000)
+        studies = _all_studies(c)
     if args.json:
-        print(page.model_dump_json(indent=2))
+        # The shape of a page of the API (all of them in one), unreadable studies included.
+        print(json.dumps({"studies": [_dump(s) for s in studies], "total": len(studies)}, indent=2))
         return 0
     table = Table("id", "name", "algorithm", "state", "trials", "best")
-    for s in page.studies:
+    for s in studies:
+        if not isinstance(s, Study):
+            table.add_row(*_raw_cells(s, "id", "name", "algorithm", "state"), "?", "(unreadable)")
+            continue
         best = s.best_trial.value if s.best_trial else None
         table.add_row(
             str(s.id),
@@ -106,19 +138,23 @@ def list_studies(args: argparse.Namespace) -> int:
 
 def show_study(args: argparse.Namespace) -> int:
     with client_from(args) as c:
-        study = c.lookup_study(args.study)
-        trials = c.all_trials(study.id)
+        study = _lookup(c, args.study)
+        trials = _all_trials(c, int(_field(study, "id")))
     if args.json:
-        out = study.model_dump(mode="json")
-        out["trials"] = [t.model_dump(mode="json") for t in trials]
+        out = _dump(study)
+        out["trials"] = [_dump(t) for t in trials]
         print(json.dumps(out, indent=2))
         return 0
+    head = _raw_cells(_dump(study), "name", "id", "state", "algorithm", "goal", "metric")
     console.print(
-        f"[bold]{study.name}[/] (id {study.id}, {study.state}, {study.algorithm}, "
-        f"{study.goal} {study.metric}) config={json.dumps(study.config)}"
+        f"[bold]{head[0]}[/] (id {head[1]}, {head[2]}, {head[3]}, {head[4]} {head[5]}) "
+        f"config={json.dumps(_field(study, 'config'))}"
     )
     table = Table("#", "state", "value", "worker", "attempt", "parameters")
     for t in trials:
+        if not isinstance(t, Trial):
+            table.add_row(*_raw_cells(t, "number", "state"), "(unreadable)", "?", "?", "?")
+            continue
         params = ", ".join(f"{k}={_fmt(v)}" for k, v in t.parameters.items())
         table.add_row(
             str(t.number), t.state, _fmt(t.value), t.worker_id or "", str(t.attempt), params
@@ -158,6 +194,97 @@ def create_study(args: argparse.Namespace) -> int:
         study = c.get_study(study.id)
     print(study.model_dump_json(indent=2) if args.json else study.id)
     return 0
+
+
+# --- answers read leniently: one odd study or trial must not hide the others ------------------
+# (a study stored by an older server may no longer fit the wire models; the SDK then raises
+# UnexpectedResponse with the decoded answer, from which these keep every item that parses)
+
+
+def _all_studies(c: Client, *, warn: bool = True) -> list[Study | Raw]:
+    def fetch(offset: int) -> StudyPage:
+        return c.list_studies(offset=offset, limit=1000)
+
+    return _pages(fetch, "studies", Study, what="study", warn=warn)
+
+
+def _all_trials(c: Client, study_id: int) -> list[Trial | Raw]:
+    def fetch(offset: int) -> TrialPage:
+        return c.list_trials(study_id, offset=offset)
+
+    return _pages(fetch, "trials", Trial, what="trial")
+
+
+def _lookup(c: Client, ref: str) -> Study | Raw:
+    """A study by id or name, as far as it can be read; NotFound if there is none."""
+    if not ref.isdigit():
+        named = [s for s in _all_studies(c, warn=False) if _field(s, "name") == ref]
+        if not named:
+            return c.lookup_study(ref)  # raises NotFound, with the SDK's message
+        ref = str(_field(named[0], "id"))
+    try:
+        return c.get_study(int(ref))
+    except UnexpectedResponse as exc:
+        if not isinstance(exc.payload, dict) or not isinstance(exc.payload.get("id"), int):
+            raise
+        _warn(f"study {ref} ({exc.payload.get('name')!r}): {exc.reason}")
+        return exc.payload
+
+
+def _pages(
+    fetch: Callable[[int], StudyPage | TrialPage],
+    key: str,
+    model: type[M],
+    *,
+    what: str,
+    warn: bool = True,
+) -> list[M | Raw]:
+    out: list[M | Raw] = []
+    while True:
+        try:
+            page = fetch(len(out))
+            items: list[M | Raw] = list(getattr(page, key))
+            total = page.total
+        except UnexpectedResponse as exc:
+            payload = exc.payload if isinstance(exc.payload, dict) else {}
+            if not isinstance(payload.get(key), list) or not isinstance(payload.get("total"), int):
+                raise
+            items, total = _parsed(payload[key], model, what, warn=warn), payload["total"]
+        out += items
+        if not items or len(out) >= total:
+            return out
+
+
+def _parsed(raw: object, model: type[M], what: str, *, warn: bool = True) -> list[M | Raw]:
+    """Each item of a list that parses as `model`, and the raw dict of each that does not (said
+    on stderr unless `warn` is False)."""
+    out: list[M | Raw] = []
+    for item in raw if isinstance(raw, list) else []:
+        try:
+            out.append(model.model_validate(item))
+        except ValidationError as exc:
+            d = item if isinstance(item, dict) else {}
+            if warn:
+                name = f" ({d['name']!r})" if "name" in d else ""
+                _warn(f"{what} {d.get('id', '?')}{name}: {UnexpectedResponse.describe(exc)}")
+            out.append(d)
+    return out
+
+
+def _field(item: BaseModel | Raw, name: str) -> Any:
+    return getattr(item, name, None) if isinstance(item, BaseModel) else item.get(name)
+
+
+def _dump(item: BaseModel | Raw) -> dict[str, Any]:
+    return item.model_dump(mode="json") if isinstance(item, BaseModel) else dict(item)
+
+
+def _raw_cells(item: Raw, *keys: str) -> list[str]:
+    return [_fmt(item.get(k)) for k in keys]
+
+
+def _warn(message: str) -> None:
+    print(f"autorl: warning: {message}", file=sys.stderr)
 
 
 def _fmt(v: Any) -> str:

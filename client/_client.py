@@ -259,9 +259,7 @@ def _parse(model: type[T], resp: httpx.Response) -> T:
     try:
         return model.model_validate_json(resp.content)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(map(str, first["loc"])) or "body"
-        reason = f"{where}: {first['msg']} (got {first.get('input')!r:.80})"
+        reason = UnexpectedResponse.describe(exc)
         try:
             payload = resp.json()
         except ValueError:

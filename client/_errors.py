@@ -14,6 +14,8 @@ AutorlClientError
 
 from __future__ import annotations
 
+from pydantic import ValidationError
+
 
 class AutorlClientError(Exception):
     pass
@@ -33,6 +35,20 @@ class UnexpectedResponse(AutorlClientError):
         super().__init__(message)
         self.reason = reason
         self.payload = payload
+
+    @staticmethod
+    def describe(exc: ValidationError) -> str:
+        """The first problem of a pydantic error, in one line: where, what, and what came."""
+        errors = exc.errors()
+        first = errors[0]
+        loc, msg = first["loc"], first["msg"]
+        # A value that fits no member of a union gets one error per member, each at its
+        # location plus the member's name: say it once, at the value's own location.
+        members = [e for e in errors if e["loc"][:-1] == loc[:-1] and e["input"] == first["input"]]
+        if len(members) > 1 and len(loc) > 1:
+            loc, msg = loc[:-1], "fits none of the types it may have"
+        where = ".".join(map(str, loc)) or "body"
+        return f"{where}: {msg} (got {first.get('input')!r:.80})"
 
 
 class APIError(AutorlClientError):

@@ -1,0 +1,114 @@
+"""What a server says is untrusted input: a worker and the CLI next to studies they cannot read
+(stored straight into the database, as an older server or a hand edit leaves them, since the API
+refuses such input) skip them with a clear line and go on with the rest."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from autorl.client import Client
+from helpers import ROOT, server_process
+from test_worker import create, start_worker
+
+pytestmark = pytest.mark.slow
+
+GOOD_CONFIG = {"task": "Hopper-v5", "algorithm": "ppo", "search": "none", "train_steps": 256}
+
+
+def _sql(db: Path, statement: str, *args: object) -> None:
+    with sqlite3.connect(db) as conn:
+        assert conn.execute(statement, args).rowcount == 1
+
+
+def _unreadable_studies(c: Client, db: Path) -> dict[str, int]:
+    """Three studies no client can fully read, and whose trials no worker can run."""
+    nan = c.create_study(
+        {
+            "name": "nan-values",
+            "algorithm": "random",
+            "max_trials": 1,
+            "executor": "autorl-worker",
+            "parameters": [{"name": "x", "type": "categorical", "values": [1, 2]}],
+            "config": GOOD_CONFIG,
+        }
+    )
+    c.add_trial(nan.id, {"x": 1})
+    # A NaN the server serves back as null: the study no longer fits the wire format.
+    spec = [{"name": "x", "type": "categorical", "values": [1, float("nan")], "scale": "linear"}]
+    _sql(db, "UPDATE studies SET parameters = ? WHERE id = ?", json.dumps(spec), nan.id)
+
+    huge = c.create_study(
+        {
+            "name": "huge-int",
+            "algorithm": "random",
+            "max_trials": 1,
+            "executor": "autorl-worker",
+            "config": GOOD_CONFIG,
+        }
+    )
+    # A 400-digit hyperparameter: readable JSON, but the worker's config check overflows on it.
+    config = json.dumps({**GOOD_CONFIG, "hyperparameters": {"n_steps": 10**400}})
+    _sql(db, "UPDATE studies SET config = ? WHERE id = ?", config, huge.id)
+
+    odd = c.create_study(
+        {
+            "name": "nan-metric",
+            "algorithm": "random",
+            "max_trials": 5,
+            "parameters": [{"name": "x", "type": "float", "min": 0, "max": 1}],
+        }
+    )
+    (t,) = c.suggest(odd.id, "by-hand")
+    c.complete(t.id, "by-hand", {"fitness": 1.0})
+    _sql(db, "UPDATE trials SET metrics = ? WHERE id = ?", '{"fitness": NaN}', t.id)
+    return {"nan-values": nan.id, "huge-int": huge.id, "nan-metric": odd.id}
+
+
+def autorl(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "autorl.cli.main", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_a_worker_skips_what_it_cannot_read_and_serves_the_rest(tmp_path: Path) -> None:
+    db = tmp_path / "autorl.db"
+    with server_process(f"sqlite:///{db}") as url, Client(url) as c:
+        odd = _unreadable_studies(c, db)
+        good = create(url, search="none", trials=1, parallel=1, eval_interval=128, name="good")
+        w = start_worker(url, tmp_path, "sceptic", "--exit-when-idle")
+        assert w.wait(timeout=300) == 0
+        log = (tmp_path / "sceptic.log").read_text()
+        assert "Traceback" not in log
+
+        (t_good,) = c.all_trials(good)
+        assert t_good.state == "completed" and t_good.worker_id == "sceptic"
+        assert c.get_trial(t_good.id).measurements
+        for name, needle in (("nan-values", "cannot read"), ("huge-int", "OverflowError")):
+            (trial,) = c.all_trials(odd[name])
+            assert trial.state == "infeasible" and needle in (trial.infeasible_reason or "")
+            assert f"trial {trial.id}" in log
+
+        # The CLI shows every study, the odd ones as far as they go, and says which are odd.
+        listed = autorl("study", "list", "--server", url)
+        assert listed.returncode == 0, listed.stderr
+        for name in ("good", "nan-values", "huge-int", "nan-metric"):
+            assert name in listed.stdout
+        assert "nan-values" in listed.stderr and "nan-metric" in listed.stderr
+        as_json = json.loads(autorl("study", "list", "--server", url, "--json").stdout)
+        assert len(as_json["studies"]) == 4
+        for ref in ("nan-values", str(odd["nan-values"]), "nan-metric", "good"):
+            shown = autorl("study", "show", ref, "--server", url)
+            assert shown.returncode == 0 and "Traceback" not in shown.stderr, shown.stderr
+        shown = autorl("study", "show", "nan-metric", "--server", url)
+        assert "(unreadable)" in shown.stdout and "fitness" in shown.stderr
+        status = autorl("status", "--server", url)
+        assert status.returncode == 0 and "nan-values" in status.stdout, status.stderr
