@@ -49,8 +49,18 @@ def create(url: str, **kw: Any) -> int:
         return study.id
 
 
-def start_worker(url: str, tmp: Path, name: str, *extra: str) -> subprocess.Popen:
-    log = open(tmp / f"{name}.log", "w")  # noqa: SIM115 - closed with the process
+def start_worker(
+    url: str,
+    tmp: Path,
+    name: str,
+    *extra: str,
+    log_name: str | None = None,
+    outbox: bool = True,
+    env: dict[str, str] | None = None,
+) -> subprocess.Popen:
+    """`autorl-worker` as `name`, logging to tmp/<log_name or name>.log; with `outbox` False it
+    uses its default outbox (under $XDG_STATE_HOME: give `env`)."""
+    log = open(tmp / f"{log_name or name}.log", "w")  # noqa: SIM115 - closed with the process
     return subprocess.Popen(
         [
             sys.executable,
@@ -60,8 +70,7 @@ def start_worker(url: str, tmp: Path, name: str, *extra: str) -> subprocess.Pope
             url,
             "--worker-id",
             name,
-            "--outbox",
-            str(tmp / f"outbox-{name}"),
+            *(("--outbox", str(tmp / f"outbox-{name}")) if outbox else ()),
             "--poll-max",
             "1",
             "--device",
@@ -72,7 +81,7 @@ def start_worker(url: str, tmp: Path, name: str, *extra: str) -> subprocess.Pope
         stdout=log,
         stderr=subprocess.STDOUT,
         start_new_session=True,
-        env={**os.environ, "MUJOCO_GL": "egl"},
+        env={**os.environ, "MUJOCO_GL": "egl", **(env or {})},
     )
 
 
