@@ -58,8 +58,9 @@ def start_worker(
     outbox: bool = True,
     env: dict[str, str] | None = None,
 ) -> subprocess.Popen:
-    """`autorl-worker` as `name`, logging to tmp/<log_name or name>.log; with `outbox` False it
-    uses its default outbox (under $XDG_STATE_HOME: give `env`)."""
+    """`autorl-worker` as `name`, logging to tmp/<log_name or name>.log, its outbox in
+    tmp/outbox-<name>/<name>; with `outbox` False, under the default root ($XDG_STATE_HOME: give
+    `env`)."""
     log = open(tmp / f"{log_name or name}.log", "w")  # noqa: SIM115 - closed with the process
     return subprocess.Popen(
         [
@@ -182,7 +183,7 @@ def test_result_survives_a_server_restart(tmp_path: Path) -> None:
         with Client(url) as c:
             wait_for(lambda: c.get_study(study).counts.get("active"), what="an active trial")
     # The server is down while the worker trains and finishes: the result waits on disk.
-    outbox = tmp_path / "outbox-patient"
+    outbox = tmp_path / "outbox-patient" / "patient"
     wait_for(lambda: list(outbox.glob("trial-*.json")), timeout=180, what="the result on disk")
     time.sleep(1)
     with server_process(db, port=port) as url, Client(url) as c:

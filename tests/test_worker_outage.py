@@ -69,7 +69,7 @@ def test_the_learning_curve_survives_a_killed_server(tmp_path: Path) -> None:
             for t in trials:
                 steps = [m.step for m in c.get_trial(t.id).measurements]
                 assert steps == list(range(64, 641, 64)), f"trial {t.id}: {steps}"
-        assert not list((tmp_path / "outbox-steady").glob("*.json"))
+        assert not list((tmp_path / "outbox-steady").rglob("*.json"))
     finally:
         stop_process(server)
 
@@ -115,3 +115,44 @@ def test_two_workers_on_one_machine_keep_their_own_outboxes(
         # Nothing left behind (twin-b's folder, empty and unlocked once it exits, may already
         # have been tidied away by twin-a).
         assert (root / "twin-a").is_dir() and not list(root.glob("*/*.json"))
+
+
+def test_what_a_killed_worker_left_is_delivered_by_the_next(tmp_path: Path) -> None:
+    db, port = tmp_path / "autorl.db", free_port()
+    url = f"http://127.0.0.1:{port}"
+    server = _server(db, port)
+    try:
+        study = create(
+            url,
+            search="none",
+            trials=1,
+            parallel=1,
+            train_steps=640,
+            eval_interval=64,
+            eval_episodes=2,
+            hyperparameters=TINY,
+            name="orphan",
+        )
+        root = tmp_path / "outboxes"
+        w = start_worker(url, tmp_path, "mortal", "--outbox", str(root), outbox=False)
+        with Client(url, retries=0) as c:
+            wait_for(lambda: c.get_study(study).counts.get("active"), what="an active trial")
+        os.killpg(server.pid, signal.SIGKILL)
+        server.wait()
+        wait_for(lambda: list(root.glob("mortal/trial-*.json")), what="the result on disk")
+        os.killpg(w.pid, signal.SIGKILL)  # it dies with its result and curve undelivered
+        w.wait()
+        server = _server(db, port)
+        heir = start_worker(
+            url, tmp_path, "heir", "--exit-when-idle", "--outbox", str(root), outbox=False
+        )
+        assert heir.wait(timeout=120) == 0
+        assert "a stopped worker left in" in (tmp_path / "heir.log").read_text()
+        with Client(url) as c:
+            (trial,) = c.all_trials(study)
+            assert trial.state == "completed" and trial.worker_id == "mortal"
+            assert trial.attempt == 1 and trial.has_artifact
+            assert [m.step for m in c.get_trial(trial.id).measurements] == list(range(64, 641, 64))
+        assert [p.name for p in root.iterdir()] == ["heir"]
+    finally:
+        stop_process(server)

@@ -54,8 +54,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--outbox",
         type=Path,
         default=None,
-        help="where unsent results and curve points wait (default: a folder of its own, "
-        "$XDG_STATE_HOME/autorl/outbox/<worker-id>; one process at a time)",
+        metavar="DIR",
+        help="where unsent results and curve points wait: DIR/<worker-id>, locked while this "
+        "worker runs; what stopped workers left in DIR is delivered too "
+        "(default DIR: $XDG_STATE_HOME/autorl/outbox)",
     )
     p.add_argument(
         "--torch-threads",
@@ -90,7 +92,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         device=args.device,
         max_trials=args.max_trials,
         exit_when_idle=args.exit_when_idle,
-        outbox=args.outbox,
+        outbox_root=args.outbox,
         torch_threads=args.torch_threads or None,
         poll_max_s=args.poll_max,
     )

@@ -1,10 +1,10 @@
 """The worker process: lease -> train -> evaluate -> complete, forever (or until told to stop).
 
-The training thread never does I/O: a companion thread heartbeats the lease, posts the learning
-curve, and raises flags that the training hooks read (the server said stop, the lease was lost,
-the process was asked to shut down). A finished result goes to local disk first (the outbox) and
-is posted from there, so a server that is down or restarting never loses it; so is each
-learning-curve point until the server has it.
+The training thread never touches the network: a companion thread heartbeats the lease, posts
+the learning curve, and raises flags that the training hooks read (the server said stop, the
+lease was lost, the process was asked to shut down). Each learning-curve point and the finished
+result go to local disk first (the outbox) and are posted from there, so a server that is down,
+restarting or killed never loses them.
 
 What the server says is untrusted input: a trial or study this worker cannot read (it does not
 fit the wire models, or its config or parameters do not parse) is completed as infeasible with
@@ -48,8 +48,8 @@ from .outbox import (
     Point,
     Result,
     adopt_orphans,
-    default_outbox_dir,
     default_outbox_root,
+    outbox_dir,
 )
 from .studies import EXECUTOR, check_parameters, trial_seed, validate_config
 from .tasks import Diverged, InvalidConfig
@@ -78,7 +78,9 @@ class WorkerOptions:
     device: str = "auto"
     max_trials: int | None = None
     exit_when_idle: bool = False
-    outbox: Path | None = None  # None: its own folder under default_outbox_root()
+    # Where outboxes live: this worker's is <outbox_root>/<worker-id>, and it delivers what
+    # stopped workers left in the others. None: default_outbox_root().
+    outbox_root: Path | None = None
     torch_threads: int | None = 1
     poll_min_s: float = 1.0
     poll_max_s: float = 30.0
@@ -88,9 +90,9 @@ class WorkerOptions:
 class _Follower(threading.Thread):
     """Heartbeats one trial's lease and posts its measurements, off the training thread.
 
-    Each measurement goes to the outbox on disk first and leaves it once the server has it. One
-    that cannot be posted (the server is down) is tried again with the next attempt; what is
-    still unsent when training ends is posted from the outbox, before the trial's result.
+    Each measurement is written to the outbox on disk as it is made and leaves it once the server
+    has it. One that cannot be posted (the server is down) is tried again with the next attempt;
+    what is still unsent when training ends is posted from the outbox, before the trial's result.
     """
 
     def __init__(
@@ -108,7 +110,8 @@ class _Follower(threading.Thread):
         self.client, self.trial, self.worker_id = client, trial, worker_id
         self.shutdown = shutdown
         self.outbox = outbox
-        self.measurements: queue.Queue[tuple[int, dict[str, float]]] = queue.Queue()
+        # Each point, and where it is kept on disk (None: it could not be written).
+        self.measurements: queue.Queue[tuple[Point, Path | None]] = queue.Queue()
         self.done = threading.Event()
         self.should_stop = threading.Event()  # the server asked the trial to stop
         self.lost = threading.Event()  # the lease passed to another worker (or the trial went)
@@ -116,7 +119,7 @@ class _Follower(threading.Thread):
         self.total_steps = total_steps
         self.progress_every_s = progress_every_s
         self.interval = _heartbeat_interval(trial.lease_expires_at)
-        self._pending: list[tuple[Point, Path | None]] = []  # and where it is kept on disk
+        self._pending: list[tuple[Point, Path | None]] = []
         self._failing = False
         self._unreadable = False
 
@@ -126,7 +129,7 @@ class _Follower(threading.Thread):
         while not self.lost.is_set():
             finishing = self.done.is_set()
             with contextlib.suppress(queue.Empty):
-                self._keep(*self.measurements.get(timeout=0 if finishing else 0.5))
+                self._pending.append(self.measurements.get(timeout=0 if finishing else 0.5))
             ok = True
             if self._pending or time.monotonic() >= next_beat:
                 ok = self._post_pending() if self._pending else self._heartbeat()
@@ -148,15 +151,6 @@ class _Follower(threading.Thread):
             f"step {self.steps}/{self.total_steps} ({self.steps / self.total_steps:.0%}), "
             f"{rate:.0f} steps/s, about {_fmt_duration(left)} left"
         )
-
-    def _keep(self, step: int, metrics: dict[str, float]) -> None:
-        point = Point(self.trial.id, self.worker_id, step, metrics)
-        try:
-            path: Path | None = self.outbox.put_point(point)
-        except OSError as exc:  # a full disk must not stop the run: the point stays in memory
-            log.warning("trial %d: cannot keep step %d on disk (%s)", self.trial.id, step, exc)
-            path = None
-        self._pending.append((point, path))
 
     def _post_pending(self) -> bool:
         while self._pending and not self.lost.is_set():
@@ -211,7 +205,7 @@ class _Follower(threading.Thread):
         self.interval = _heartbeat_interval(lease.lease_expires_at)
         return True
 
-    # --- the training hooks (called on the training thread: flags only, no I/O) ---------------
+    # --- the training hooks (called on the training thread: flags and local disk, no network) --
 
     def on_step(self, num_timesteps: int) -> bool:
         self.steps = num_timesteps
@@ -220,7 +214,18 @@ class _Follower(threading.Thread):
         return not self.should_stop.is_set()
 
     def on_evaluation(self, num_timesteps: int, metrics: dict[str, float]) -> None:
-        self.measurements.put((num_timesteps, metrics))
+        # The one write the training thread makes: a small file on local disk, once per
+        # evaluation (which takes far longer), so that the point is kept before training goes
+        # on, whatever then happens to the process. The network is the follower's.
+        point = Point(self.trial.id, self.worker_id, num_timesteps, metrics)
+        try:
+            path: Path | None = self.outbox.put_point(point)
+        except OSError as exc:  # a full disk must not stop the run: the point stays in memory
+            log.warning(
+                "trial %d: cannot keep step %d on disk (%s)", self.trial.id, point.step, exc
+            )
+            path = None
+        self.measurements.put((point, path))
 
 
 def _object(value: object) -> dict[str, Any]:
@@ -268,8 +273,9 @@ class Worker:
     def __init__(self, client: Client, options: WorkerOptions) -> None:
         self.client = client
         self.opts = options
+        self.outbox_root = options.outbox_root or default_outbox_root()
         # Raises OutboxInUse if another process has it: two workers never share one.
-        self.outbox = Outbox(options.outbox or default_outbox_dir(options.worker_id))
+        self.outbox = Outbox(outbox_dir(self.outbox_root, options.worker_id))
         self.shutdown = threading.Event()
         self.trials_done = 0
 
@@ -335,10 +341,9 @@ class Worker:
             self.run_trial(work)
 
     def _deliver_everything(self) -> None:
-        """This worker's outbox, then (with the default folders) what dead workers left."""
+        """This worker's outbox, then what workers that stopped left beside it."""
         self.outbox.deliver(self.client)
-        if self.opts.outbox is None:
-            adopt_orphans(default_outbox_root(), self.outbox.dir, self._deliver_orphan)
+        adopt_orphans(self.outbox_root, self.outbox.dir, self._deliver_orphan)
 
     def _deliver_orphan(self, box: Outbox) -> None:
         if box.pending():

@@ -8,9 +8,10 @@ server takes them only while the trial is open). A file the server rejects as ma
 renamed `*.rejected` (kept for a human, never posted again).
 
 An outbox belongs to one process at a time: it holds an exclusive lock on `.lock` in the folder
-while it is open, so two workers never deliver (or discard) each other's files. By default each
-worker has its own folder, `$XDG_STATE_HOME/autorl/outbox/<worker-id>`; what a worker that died
-left in its folder is delivered by the next worker on the machine (`adopt_orphans`).
+while it is open, so two workers never deliver (or discard) each other's files. Each worker has
+its own folder, `<root>/<worker-id>` (the root is `$XDG_STATE_HOME/autorl/outbox` by default);
+what a worker that died left in its folder is delivered by the next worker that uses the same
+root (`adopt_orphans`).
 """
 
 from __future__ import annotations
@@ -268,7 +269,8 @@ def default_outbox_root() -> Path:
     return Path(base) / "autorl" / "outbox"
 
 
-def default_outbox_dir(worker_id: str) -> Path:
+def outbox_dir(root: Path, worker_id: str) -> Path:
+    """The outbox folder of a worker under `root`."""
     name = _safe(worker_id)
     # Not '.', '..' or hidden: the folder must be a child of the root, like every other one.
-    return default_outbox_root() / (f"_{name}" if name.startswith(".") else name)
+    return root / (f"_{name}" if name.startswith(".") else name)
