@@ -5,14 +5,14 @@ refuses such input) skip them with a clear line and go on with the rest."""
 from __future__ import annotations
 
 import json
-import sqlite3
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+import sqlalchemy as sa
 from autorl.client import Client
-from helpers import ROOT, server_process
+from helpers import ROOT
 from test_worker import create, start_worker
 
 pytestmark = pytest.mark.slow
@@ -20,12 +20,22 @@ pytestmark = pytest.mark.slow
 GOOD_CONFIG = {"task": "Hopper-v5", "algorithm": "ppo", "search": "none", "train_steps": 256}
 
 
-def _sql(db: Path, statement: str, *args: object) -> None:
-    with sqlite3.connect(db) as conn:
-        assert conn.execute(statement, args).rowcount == 1
+def _store_json(db_url: str, table: str, column: str, row_id: int, text: str) -> None:
+    """Put JSON text into a row as it is, past every check of the API."""
+    engine = sa.create_engine(db_url)
+    value = "CAST(:v AS JSON)" if engine.dialect.name == "postgresql" else ":v"
+    try:
+        with engine.begin() as conn:
+            done = conn.execute(
+                sa.text(f"UPDATE {table} SET {column} = {value} WHERE id = :id"),
+                {"v": text, "id": row_id},
+            )
+            assert done.rowcount == 1
+    finally:
+        engine.dispose()
 
 
-def _unreadable_studies(c: Client, db: Path) -> dict[str, int]:
+def _unreadable_studies(c: Client, db_url: str) -> dict[str, int]:
     """Three studies no client can fully read, and whose trials no worker can run."""
     nan = c.create_study(
         {
@@ -38,9 +48,10 @@ def _unreadable_studies(c: Client, db: Path) -> dict[str, int]:
         }
     )
     c.add_trial(nan.id, {"x": 1})
-    # A NaN the server serves back as null: the study no longer fits the wire format.
-    spec = [{"name": "x", "type": "categorical", "values": [1, float("nan")], "scale": "linear"}]
-    _sql(db, "UPDATE studies SET parameters = ? WHERE id = ?", json.dumps(spec), nan.id)
+    # 1e400 reads back as infinity, which the server serves as null: the study no longer fits
+    # the wire format (as a NaN stored before the API refused them).
+    spec = '[{"name": "x", "type": "categorical", "values": [1, 1e400], "scale": "linear"}]'
+    _store_json(db_url, "studies", "parameters", nan.id, spec)
 
     huge = c.create_study(
         {
@@ -53,7 +64,7 @@ def _unreadable_studies(c: Client, db: Path) -> dict[str, int]:
     )
     # A 400-digit hyperparameter: readable JSON, but the worker's config check overflows on it.
     config = json.dumps({**GOOD_CONFIG, "hyperparameters": {"n_steps": 10**400}})
-    _sql(db, "UPDATE studies SET config = ? WHERE id = ?", config, huge.id)
+    _store_json(db_url, "studies", "config", huge.id, config)
 
     odd = c.create_study(
         {
@@ -65,7 +76,7 @@ def _unreadable_studies(c: Client, db: Path) -> dict[str, int]:
     )
     (t,) = c.suggest(odd.id, "by-hand")
     c.complete(t.id, "by-hand", {"fitness": 1.0})
-    _sql(db, "UPDATE trials SET metrics = ? WHERE id = ?", '{"fitness": NaN}', t.id)
+    _store_json(db_url, "trials", "metrics", t.id, '{"fitness": 1e400}')
     return {"nan-values": nan.id, "huge-int": huge.id, "nan-metric": odd.id}
 
 
@@ -79,10 +90,12 @@ def autorl(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
-def test_a_worker_skips_what_it_cannot_read_and_serves_the_rest(tmp_path: Path) -> None:
-    db = tmp_path / "autorl.db"
-    with server_process(f"sqlite:///{db}") as url, Client(url) as c:
-        odd = _unreadable_studies(c, db)
+def test_a_worker_skips_what_it_cannot_read_and_serves_the_rest(
+    db_url: str, server: str, tmp_path: Path
+) -> None:
+    url = server
+    with Client(url) as c:
+        odd = _unreadable_studies(c, db_url)
         good = create(url, search="none", trials=1, parallel=1, eval_interval=128, name="good")
         w = start_worker(url, tmp_path, "sceptic", "--exit-when-idle")
         assert w.wait(timeout=300) == 0
