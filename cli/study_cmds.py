@@ -165,8 +165,17 @@ def show_study(args: argparse.Namespace) -> int:
 
 def stop_study(args: argparse.Namespace) -> int:
     with client_from(args) as c:
-        study = c.stop_study(c.lookup_study(args.study).id)
-    print(study.model_dump_json(indent=2) if args.json else f"study {study.id} is {study.state}")
+        study_id = int(_field(_lookup(c, args.study), "id"))
+        try:
+            study: Study | Raw = c.stop_study(study_id)
+        except UnexpectedResponse as exc:  # stopped; only the answer is odd
+            if not isinstance(exc.payload, dict):
+                raise
+            study = exc.payload
+    out = _dump(study)
+    print(
+        json.dumps(out, indent=2) if args.json else f"study {out.get('id')} is {out.get('state')}"
+    )
     return 0
 
 

@@ -125,3 +125,5 @@ def test_a_worker_skips_what_it_cannot_read_and_serves_the_rest(
         assert "(unreadable)" in shown.stdout and "fitness" in shown.stderr
         status = autorl("status", "--server", url)
         assert status.returncode == 0 and "nan-values" in status.stdout, status.stderr
+        stopped = autorl("study", "stop", "nan-metric", "--server", url)
+        assert stopped.returncode == 0 and "is stopped" in stopped.stdout, stopped.stderr
