@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 import sqlalchemy as sa
-from autorl.client import Client
+from autorl.client import Client, UnexpectedResponse
 from helpers import ROOT
 from test_worker import create, start_worker
 
@@ -96,6 +96,10 @@ def test_a_worker_skips_what_it_cannot_read_and_serves_the_rest(
     url = server
     with Client(url) as c:
         odd = _unreadable_studies(c, db_url)
+        with pytest.raises(UnexpectedResponse) as caught:  # not a pydantic error
+            c.get_study(odd["nan-values"])
+        assert caught.value.payload["name"] == "nan-values"  # type: ignore[index]
+        assert caught.value.reason.startswith("parameters.0.values.1: fits none of the types")
         good = create(url, search="none", trials=1, parallel=1, eval_interval=128, name="good")
         w = start_worker(url, tmp_path, "sceptic", "--exit-when-idle")
         assert w.wait(timeout=300) == 0
