@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from autorl.client import Client, Conflict, Invalid, ServerUnavailable
+from autorl.client import Client, Conflict, Invalid, ServerUnavailable, UnexpectedResponse
 from autorl.client.models import Lease, Trial
 from autorl.worker.loop import Interrupted, _Follower
 from autorl.worker.outbox import Outbox, OutboxInUse, Point, Result, adopt_orphans
@@ -246,6 +246,8 @@ class FakeClient:
     def __init__(self, *, down: int = 0, stop: bool = False, taken: bool = False) -> None:
         self.down, self.stop, self.taken = down, stop, taken
         self.invalid = False
+        # 200s whose answer does not fit, one per completion: "html", or the JSON object.
+        self.odd_answer: list[object] = []
         self.artifact_needs_completion = False  # the lease expired and went back to the queue
         self.calls: list[tuple[str, int]] = []
         self.completed: set[int] = set()
@@ -274,8 +276,13 @@ class FakeClient:
     def complete(self, trial_id: int, worker_id: str, metrics: Any, **kw: Any) -> None:
         if self.invalid:
             raise Invalid(422, "metrics lack the study's objective")
+        odd = self.odd_answer.pop(0) if self.odd_answer else None
+        if odd == "html":  # a proxy's page: the server never saw the call
+            raise UnexpectedResponse("POST .../complete: not JSON", "body", None)
         self._call("complete", trial_id)
         self.completed.add(trial_id)
+        if odd is not None:
+            raise UnexpectedResponse("POST .../complete: does not fit", "metrics", odd)
 
 
 def test_the_outbox_keeps_results_until_the_server_takes_them(tmp_path: Path) -> None:
@@ -296,6 +303,15 @@ def test_the_outbox_keeps_results_until_the_server_takes_them(tmp_path: Path) ->
     rejecting.invalid = True
     assert box.deliver(rejecting) == 1  # type: ignore[arg-type]
     assert not box.pending() and (box.dir / "trial-3-w.rejected").exists()
+
+    # A 200 whose answer does not fit: taken if it is a JSON object, else tried again.
+    box.put(Result(4, "w", metrics={"fitness": 1.0}), None)
+    odd = FakeClient()
+    odd.odd_answer = ["html", {"id": 4, "metrics": {"fitness": None}}]
+    with pytest.raises(ServerUnavailable):
+        box.deliver(odd)  # type: ignore[arg-type]
+    assert box.pending() and not odd.completed
+    assert box.deliver(odd) == 1 and odd.completed == {4} and not box.pending()  # type: ignore[arg-type]
 
 
 def _trial() -> Trial:

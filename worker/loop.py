@@ -177,11 +177,13 @@ class _Follower(threading.Thread):
         must go on heartbeating whatever one call met."""
         try:
             lease = call(*args)
-        except UnexpectedResponse as exc:  # taken, but the lease in the answer is unreadable
+        except UnexpectedResponse as exc:
             if not self._unreadable:
                 log.warning("trial %d: %s; training goes on", self.trial.id, exc)
             self._unreadable = True
-            return True
+            # A JSON object: the server took it (only the lease in it is unreadable); anything
+            # else is no sign it did, so the call is tried again, as in an outage.
+            return isinstance(exc.payload, dict)
         except (Conflict, NotFound) as exc:
             log.warning("trial %d: %s; abandoning it", self.trial.id, exc)
             self.lost.set()

@@ -27,7 +27,14 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from autorl.client import Client, Conflict, Invalid, NotFound, UnexpectedResponse
+from autorl.client import (
+    Client,
+    Conflict,
+    Invalid,
+    NotFound,
+    ServerUnavailable,
+    UnexpectedResponse,
+)
 
 log = logging.getLogger(__name__)
 
@@ -154,9 +161,13 @@ class Outbox:
                 path.rename(path.with_suffix(".rejected"))
                 continue
             try:
-                client.add_measurement(point.trial_id, point.worker_id, point.step, point.metrics)
-            except UnexpectedResponse:
-                pass  # taken; only the answer (the lease) was unreadable
+                _send(
+                    client.add_measurement,
+                    point.trial_id,
+                    point.worker_id,
+                    point.step,
+                    point.metrics,
+                )
             except (Conflict, NotFound) as exc:
                 log.warning("the server refused step %d of trial %d: %s", point.step, trial_id, exc)
             except Invalid as exc:
@@ -174,25 +185,35 @@ class Outbox:
             # away may already be back in the queue, where the completion is still welcome: then
             # the policy goes up after the completion.
             try:
-                client.upload_artifact(result.trial_id, result.worker_id, artifact.read_bytes())
+                _send(
+                    client.upload_artifact, result.trial_id, result.worker_id, artifact.read_bytes()
+                )
                 uploaded = True
             except Conflict:
                 pass
-            except UnexpectedResponse:
-                uploaded = True  # stored; only the answer was unreadable
-        try:
-            client.complete(
-                result.trial_id,
-                result.worker_id,
-                result.metrics,
-                infeasible_reason=result.infeasible_reason,
-            )
-        except UnexpectedResponse as exc:  # the server took it; its answer is unreadable
-            log.warning("trial %d completed, but: %s", result.trial_id, exc)
+        _send(
+            client.complete,
+            result.trial_id,
+            result.worker_id,
+            result.metrics,
+            infeasible_reason=result.infeasible_reason,
+        )
         if not uploaded:
-            with contextlib.suppress(UnexpectedResponse):  # stored; the answer was unreadable
-                client.upload_artifact(result.trial_id, result.worker_id, artifact.read_bytes())
+            _send(client.upload_artifact, result.trial_id, result.worker_id, artifact.read_bytes())
         log.info("delivered the result of trial %d", result.trial_id)
+
+
+def _send(call: Callable[..., object], *args: Any, **kw: Any) -> None:
+    """One call that hands something over. A success whose answer does not fit the wire models
+    still took it if the answer is a JSON object (a server newer than this worker, or odd data
+    in the trial); anything else (say, a proxy's HTML page) is no sign the server saw the call,
+    so the file stays, as if the server were away."""
+    try:
+        call(*args, **kw)
+    except UnexpectedResponse as exc:
+        if not isinstance(exc.payload, dict):
+            raise ServerUnavailable(f"{exc}; taken as the server being away") from exc
+        log.warning("%s (the server took it)", exc)
 
 
 def adopt_orphans(root: Path, own: Path, deliver: Callable[[Outbox], object]) -> None:
