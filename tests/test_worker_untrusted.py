@@ -62,8 +62,8 @@ def _unreadable_studies(c: Client, db_url: str) -> dict[str, int]:
             "config": GOOD_CONFIG,
         }
     )
-    # A 400-digit hyperparameter: readable JSON, but the worker's config check overflows on it.
-    config = json.dumps({**GOOD_CONFIG, "hyperparameters": {"n_steps": 10**400}})
+    # A 400-digit learning rate: readable JSON, but a float check overflows on it.
+    config = json.dumps({**GOOD_CONFIG, "hyperparameters": {"learning_rate": 10**400}})
     _store_json(db_url, "studies", "config", huge.id, config)
 
     odd = c.create_study(
@@ -109,7 +109,7 @@ def test_a_worker_skips_what_it_cannot_read_and_serves_the_rest(
         (t_good,) = c.all_trials(good)
         assert t_good.state == "completed" and t_good.worker_id == "sceptic"
         assert c.get_trial(t_good.id).measurements
-        for name, needle in (("nan-values", "cannot read"), ("huge-int", "OverflowError")):
+        for name, needle in (("nan-values", "cannot read"), ("huge-int", "invalid config")):
             (trial,) = c.all_trials(odd[name])
             assert trial.state == "infeasible" and needle in (trial.infeasible_reason or "")
             assert f"trial {trial.id}" in log
