@@ -2,6 +2,7 @@
 
 AutorlClientError
 ├── ServerUnavailable      the server could not be reached (after retries)
+├── UnexpectedResponse     the server said yes, in a body that does not fit the wire models
 └── APIError               the server answered with an error status
     ├── Invalid            400/413/422: the request is wrong; fix it
     │   └── PayloadTooLarge 413
@@ -13,6 +14,8 @@ AutorlClientError
 
 from __future__ import annotations
 
+from pydantic import ValidationError
+
 
 class AutorlClientError(Exception):
     pass
@@ -20,6 +23,32 @@ class AutorlClientError(Exception):
 
 class ServerUnavailable(AutorlClientError):
     pass
+
+
+class UnexpectedResponse(AutorlClientError):
+    """A success status whose body does not parse into the wire models (bad data stored by an
+    older server, a newer or broken server). The call itself was accepted: do not repeat it
+    blindly. `payload` is the decoded JSON (None if the body is not JSON), for callers that can
+    use part of it; `reason` says which field did not fit."""
+
+    def __init__(self, message: str, reason: str, payload: object) -> None:
+        super().__init__(message)
+        self.reason = reason
+        self.payload = payload
+
+    @staticmethod
+    def describe(exc: ValidationError) -> str:
+        """The first problem of a pydantic error, in one line: where, what, and what came."""
+        errors = exc.errors()
+        first = errors[0]
+        loc, msg = first["loc"], first["msg"]
+        # A value that fits no member of a union gets one error per member, each at its
+        # location plus the member's name: say it once, at the value's own location.
+        members = [e for e in errors if e["loc"][:-1] == loc[:-1] and e["input"] == first["input"]]
+        if len(members) > 1 and len(loc) > 1:
+            loc, msg = loc[:-1], "fits none of the types it may have"
+        where = ".".join(map(str, loc)) or "body"
+        return f"{where}: {msg} (got {first.get('input')!r:.80})"
 
 
 class APIError(AutorlClientError):

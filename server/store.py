@@ -18,6 +18,7 @@ does not fit the study: parameters outside the space, a missing objective), Unav
 from __future__ import annotations
 
 import hashlib
+import logging
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -25,6 +26,7 @@ from datetime import datetime, timedelta
 from typing import Any, Protocol
 
 from autorl.client import models as wire
+from pydantic import ValidationError
 from sqlalchemy import delete, func, select
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
@@ -54,6 +56,8 @@ from .models import (
     Worker,
     utcnow,
 )
+
+log = logging.getLogger(__name__)
 
 ACTIVE, QUEUED = TrialState.ACTIVE.value, TrialState.QUEUED.value
 DONE_STATES = {s.value for s in (TrialState.COMPLETED, TrialState.INFEASIBLE, TrialState.FAILED)}
@@ -120,9 +124,20 @@ _LEASE_TRIES = 5
 
 
 def search_space(specs: Sequence[dict[str, Any] | wire.ParameterSpec]) -> SearchSpace:
+    """Raises InvalidArgumentError for a stored definition that today's rules refuse."""
     params: list[Parameter] = []
     for raw in specs:
-        p = raw if isinstance(raw, wire.ParameterSpec) else wire.ParameterSpec.model_validate(raw)
+        try:
+            p = (
+                raw
+                if isinstance(raw, wire.ParameterSpec)
+                else wire.ParameterSpec.model_validate(raw)
+            )
+        except ValidationError as exc:
+            raise InvalidArgumentError(
+                f"the stored search space is unreadable ({exc.error_count()} errors, first: "
+                f"{exc.errors()[0]['msg']}); delete the study or fix its row"
+            ) from exc
         if p.type == "categorical":
             params.append(CategoricalParam(p.name, tuple(p.values or ())))
         elif p.type == "int":
@@ -308,7 +323,11 @@ class Store:
             for study_id in candidates:
                 with self.db.transaction(write=True) as s:
                     study = self._study(s, study_id, lock=True)
-                    trials, missing = self._lease_locked(s, study, worker_id, 1, source)
+                    try:
+                        trials, missing = self._lease_locked(s, study, worker_id, 1, source)
+                    except InvalidArgumentError:  # an unreadable stored study: serve the others
+                        log.warning("study %d cannot be leased from", study_id, exc_info=True)
+                        continue
                     if trials:
                         self._touch_worker(s, worker_id, trials[0].id)
                         return wire.Work(
@@ -855,7 +874,7 @@ class Store:
             goal=study.goal,  # type: ignore[arg-type]
             metric=study.metric,
             algorithm=study.algorithm,
-            parameters=[wire.ParameterSpec.model_validate(p) for p in study.parameters],
+            parameters=[_stored_parameter(p) for p in study.parameters],
             max_trials=study.max_trials,
             parallel_trials=study.parallel_trials,
             seed=study.seed,
@@ -1119,6 +1138,16 @@ class Store:
             completed_last_hour=counts[1],
             last_error=error,
         )
+
+
+def _stored_parameter(raw: dict[str, Any]) -> wire.ParameterSpec:
+    """A stored parameter as the wire has it. One that today's rules refuse (a row from an
+    older server, or written by hand) is served as it is, not as a 500: the clients treat what
+    they cannot read as untrusted input and skip the study with a message."""
+    try:
+        return wire.ParameterSpec.model_validate(raw)
+    except ValidationError:
+        return wire.ParameterSpec.model_construct(**raw)
 
 
 def _early_stopping_column(spec: wire.EarlyStopping) -> dict[str, Any] | None:

@@ -10,6 +10,7 @@ from autorl.server.db import Database, ensure_schema
 from autorl.server.errors import ConflictError, InvalidArgumentError, NotFoundError
 from autorl.server.store import Snapshot, Store
 from autorl.server.suggestions import Suggester
+from sqlalchemy import text
 
 
 class Clock:
@@ -320,3 +321,21 @@ def test_status_summary(store: Store) -> None:
         (s.id, 4.0, {"completed": 1})
     ]
     assert [w.id for w in st["workers"]] == ["w1"]
+
+
+def test_an_unreadable_stored_study_does_not_stop_the_others(store: Store) -> None:
+    """A row today's rules refuse (written by an older server, or by hand) is served as it is
+    and skipped by the lease path, with a 422 for a client that asks for it by id."""
+    bad = store.create_study(spec("bad", executor="autorl-worker"))
+    good = store.create_study(spec("good", executor="autorl-worker"))
+    # What an older server stored for `"values": [1, NaN]`: read back, the value is not finite.
+    bad_space = '[{"name": "x", "type": "categorical", "values": [1, 1e400]}]'
+    with store.db.transaction(write=True) as s:
+        s.execute(
+            text("UPDATE studies SET parameters = :p WHERE id = :i"), {"p": bad_space, "i": bad.id}
+        )
+    assert store.get_study(bad.id).name == "bad"
+    with pytest.raises(InvalidArgumentError, match="stored search space is unreadable"):
+        store.lease(bad.id, "w1", 1, SUGGEST)
+    work = store.lease_any("w1", ["autorl-worker"], SUGGEST)
+    assert work is not None and work.study.id == good.id

@@ -17,10 +17,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from autorl.client import Client, Conflict, Invalid, ServerUnavailable
+from autorl.client import Client, Conflict, Invalid, ServerUnavailable, UnexpectedResponse
 from autorl.client.models import Lease, Trial
 from autorl.worker.loop import Interrupted, _Follower
-from autorl.worker.outbox import Outbox, Result
+from autorl.worker.outbox import Outbox, OutboxInUse, Point, Result, adopt_orphans
 from autorl.worker.studies import build_study_spec
 from autorl.worker.training import train
 from helpers import ROOT, free_port, server_process, stop_process
@@ -49,8 +49,19 @@ def create(url: str, **kw: Any) -> int:
         return study.id
 
 
-def start_worker(url: str, tmp: Path, name: str, *extra: str) -> subprocess.Popen:
-    log = open(tmp / f"{name}.log", "w")  # noqa: SIM115 - closed with the process
+def start_worker(
+    url: str,
+    tmp: Path,
+    name: str,
+    *extra: str,
+    log_name: str | None = None,
+    outbox: bool = True,
+    env: dict[str, str] | None = None,
+) -> subprocess.Popen:
+    """`autorl-worker` as `name`, logging to tmp/<log_name or name>.log, its outbox in
+    tmp/outbox-<name>/<name>; with `outbox` False, under the default root ($XDG_STATE_HOME: give
+    `env`)."""
+    log = open(tmp / f"{log_name or name}.log", "w")  # noqa: SIM115 - closed with the process
     return subprocess.Popen(
         [
             sys.executable,
@@ -60,8 +71,7 @@ def start_worker(url: str, tmp: Path, name: str, *extra: str) -> subprocess.Pope
             url,
             "--worker-id",
             name,
-            "--outbox",
-            str(tmp / f"outbox-{name}"),
+            *(("--outbox", str(tmp / f"outbox-{name}")) if outbox else ()),
             "--poll-max",
             "1",
             "--device",
@@ -72,7 +82,7 @@ def start_worker(url: str, tmp: Path, name: str, *extra: str) -> subprocess.Pope
         stdout=log,
         stderr=subprocess.STDOUT,
         start_new_session=True,
-        env={**os.environ, "MUJOCO_GL": "egl"},
+        env={**os.environ, "MUJOCO_GL": "egl", **(env or {})},
     )
 
 
@@ -173,7 +183,7 @@ def test_result_survives_a_server_restart(tmp_path: Path) -> None:
         with Client(url) as c:
             wait_for(lambda: c.get_study(study).counts.get("active"), what="an active trial")
     # The server is down while the worker trains and finishes: the result waits on disk.
-    outbox = tmp_path / "outbox-patient"
+    outbox = tmp_path / "outbox-patient" / "patient"
     wait_for(lambda: list(outbox.glob("trial-*.json")), timeout=180, what="the result on disk")
     time.sleep(1)
     with server_process(db, port=port) as url, Client(url) as c:
@@ -237,6 +247,8 @@ class FakeClient:
     def __init__(self, *, down: int = 0, stop: bool = False, taken: bool = False) -> None:
         self.down, self.stop, self.taken = down, stop, taken
         self.invalid = False
+        # 200s whose answer does not fit, one per completion: "html", or the JSON object.
+        self.odd_answer: list[object] = []
         self.artifact_needs_completion = False  # the lease expired and went back to the queue
         self.calls: list[tuple[str, int]] = []
         self.completed: set[int] = set()
@@ -265,8 +277,13 @@ class FakeClient:
     def complete(self, trial_id: int, worker_id: str, metrics: Any, **kw: Any) -> None:
         if self.invalid:
             raise Invalid(422, "metrics lack the study's objective")
+        odd = self.odd_answer.pop(0) if self.odd_answer else None
+        if odd == "html":  # a proxy's page: the server never saw the call
+            raise UnexpectedResponse("POST .../complete: not JSON", "body", None)
         self._call("complete", trial_id)
         self.completed.add(trial_id)
+        if odd is not None:
+            raise UnexpectedResponse("POST .../complete: does not fit", "metrics", odd)
 
 
 def test_the_outbox_keeps_results_until_the_server_takes_them(tmp_path: Path) -> None:
@@ -280,13 +297,22 @@ def test_the_outbox_keeps_results_until_the_server_takes_them(tmp_path: Path) ->
     back.artifact_needs_completion = True
     assert box.deliver(back) == 2  # type: ignore[arg-type]
     assert back.calls == [("complete", 1), ("upload", 1), ("complete", 2)]
-    assert not list(box.dir.iterdir())
+    assert [p.name for p in box.dir.iterdir()] == [".lock"]
 
     box.put(Result(3, "w", metrics={"nope": 1.0}), None)
     rejecting = FakeClient()
     rejecting.invalid = True
     assert box.deliver(rejecting) == 1  # type: ignore[arg-type]
     assert not box.pending() and (box.dir / "trial-3-w.rejected").exists()
+
+    # A 200 whose answer does not fit: taken if it is a JSON object, else tried again.
+    box.put(Result(4, "w", metrics={"fitness": 1.0}), None)
+    odd = FakeClient()
+    odd.odd_answer = ["html", {"id": 4, "metrics": {"fitness": None}}]
+    with pytest.raises(ServerUnavailable):
+        box.deliver(odd)  # type: ignore[arg-type]
+    assert box.pending() and not odd.completed
+    assert box.deliver(odd) == 1 and odd.completed == {4} and not box.pending()  # type: ignore[arg-type]
 
 
 def _trial() -> Trial:
@@ -296,9 +322,10 @@ def _trial() -> Trial:
     )
 
 
-def test_the_follower_keeps_the_learning_curve_while_the_server_is_away() -> None:
+def test_the_follower_keeps_the_learning_curve_while_the_server_is_away(tmp_path: Path) -> None:
     client = FakeClient(down=3)
-    follower = _Follower(client, _trial(), "w", threading.Event())  # type: ignore[arg-type]
+    box = Outbox(tmp_path / "box")
+    follower = _Follower(client, _trial(), "w", threading.Event(), box)  # type: ignore[arg-type]
     follower.start()
     follower.on_evaluation(100, {"fitness": 1.0})
     wait_for(lambda: ("measurement 100", 7) in client.calls, timeout=10, what="the retry")
@@ -311,11 +338,57 @@ def test_the_follower_keeps_the_learning_curve_while_the_server_is_away() -> Non
         "measurement 200",
     ]
     assert follower.on_step(300) and not follower.lost.is_set()
+    assert not box.pending_points()  # posted, so no longer kept
 
 
-def test_the_follower_relays_stop_lost_and_shutdown() -> None:
+def test_curve_points_the_server_missed_go_before_the_result(tmp_path: Path) -> None:
+    box = Outbox(tmp_path / "box")
+    follower = _Follower(FakeClient(down=99), _trial(), "w", threading.Event(), box)  # type: ignore[arg-type]
+    follower.start()
+    for step in (100, 200, 300):
+        follower.on_evaluation(step, {"fitness": step / 100})
+    follower.done.set()  # training ended while the server is away
+    follower.join(timeout=10)
+    assert not follower.is_alive() and len(box.pending_points()) == 3
+    box.put(Result(7, "w", metrics={"fitness": 3.0}), None)
+    box.put_point(Point(8, "w", 5, {"fitness": 0.0}))  # of a trial without a result yet
+    back = FakeClient()
+    assert box.deliver(back) == 1  # type: ignore[arg-type]
+    assert back.calls == [
+        ("measurement 100", 7),
+        ("measurement 200", 7),
+        ("measurement 300", 7),
+        ("complete", 7),
+    ]
+    assert [p.name for p in box.pending_points()] == ["curve-8-w-000000000000005.json"]
+    box.drop_points(8)
+    assert not box.pending_points()
+
+
+def test_an_outbox_belongs_to_one_process_and_orphans_are_adopted(tmp_path: Path) -> None:
+    root = tmp_path / "outbox"
+    mine = Outbox(root / "mine")
+    alive = Outbox(root / "alive")
+    alive.put(Result(1, "alive", metrics={"fitness": 1.0}), None)
+    with pytest.raises(OutboxInUse, match="in use by pid"):
+        Outbox(root / "alive")
+    dead = Outbox(root / "dead")
+    dead.put(Result(2, "dead", metrics={"fitness": 2.0}), b"policy")
+    dead.put_point(Point(2, "dead", 10, {"fitness": 1.0}))
+    dead.put_point(Point(3, "dead", 10, {"fitness": 1.0}))  # its trial never finished
+    dead.close()  # what a killed process leaves: files, and a lock nobody holds
+    client = FakeClient()
+    adopt_orphans(root, mine.dir, lambda box: box.deliver(client))  # type: ignore[arg-type]
+    assert client.calls == [("measurement 10", 2), ("upload", 2), ("complete", 2)]
+    assert not (root / "dead").exists() and alive.pending()  # the live one is left alone
+    mine.close()
+    alive.close()
+
+
+def test_the_follower_relays_stop_lost_and_shutdown(tmp_path: Path) -> None:
     shutdown = threading.Event()
-    stopping = _Follower(FakeClient(stop=True), _trial(), "w", shutdown)  # type: ignore[arg-type]
+    box = Outbox(tmp_path / "box")
+    stopping = _Follower(FakeClient(stop=True), _trial(), "w", shutdown, box)  # type: ignore[arg-type]
     stopping.start()
     wait_for(stopping.should_stop.is_set, timeout=5, what="should_stop")
     assert stopping.on_step(10) is False
@@ -324,7 +397,7 @@ def test_the_follower_relays_stop_lost_and_shutdown() -> None:
         stopping.on_step(11)
     stopping.done.set()
 
-    lost = _Follower(FakeClient(taken=True), _trial(), "w", threading.Event())  # type: ignore[arg-type]
+    lost = _Follower(FakeClient(taken=True), _trial(), "w", threading.Event(), box)  # type: ignore[arg-type]
     lost.start()
     wait_for(lost.lost.is_set, timeout=5, what="the lost lease")
     with pytest.raises(Interrupted, match="lease lost"):
