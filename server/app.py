@@ -22,6 +22,7 @@ from .api.limits import BodyLimitMiddleware
 from .api.routes import activity, status, studies, trials, work
 from .config import Settings
 from .db import Database, ensure_schema
+from .metrics import Metrics, MetricsMiddleware
 from .store import Store
 from .suggestions import Suggester
 from .ui import install as install_ui
@@ -63,6 +64,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.suggester = suggester
     app.state.started = time.monotonic()
+    app.state.metrics = metrics = Metrics()
+    metrics.attach(app.state.store, suggester, worker_seen_seconds=settings.worker_seen_seconds)
 
     def limit_for(method: str, path: str) -> int:
         if method == "PUT" and path.endswith("/artifact"):
@@ -71,6 +74,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app.add_middleware(BodyLimitMiddleware, limit_for=limit_for)
     errors.install(app)
+    app.add_middleware(MetricsMiddleware, metrics=metrics)  # outermost: sees every answer
     # Every API call can meet these, whatever the route (see api/errors.py).
     api = APIRouter(
         prefix=API_PREFIX,
@@ -80,6 +84,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in (status, studies, trials, work, activity):
         api.include_router(module.router)
     app.include_router(status.health_router)
+    app.include_router(status.metrics_router)
     app.include_router(api)
     install_ui(app)
     return app

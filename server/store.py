@@ -102,6 +102,14 @@ class SuggestionSource(Protocol):
         ...
 
 
+@dataclass(frozen=True)
+class MetricsFigures:
+    trials_by_state: dict[str, int]
+    expired_leases: int
+    workers_seen: int
+    running: int
+
+
 @dataclass
 class _History:
     """The finished trials of one study, read incrementally: finished trials never change, so a
@@ -477,6 +485,25 @@ class Store:
             return art.content, art.sha256
 
     # --- status -------------------------------------------------------------------------------
+
+    def metrics_figures(self, *, worker_seen_seconds: float = 600.0) -> MetricsFigures:
+        """Aggregates for /metrics: a few grouped queries, read at scrape time."""
+        since = self.clock() - timedelta(seconds=worker_seen_seconds)
+        with self.db.transaction(write=False) as s:
+            by_state = dict(
+                s.execute(select(Trial.state, func.count(Trial.id)).group_by(Trial.state)).all()
+            )
+            expired = s.scalar(select(func.coalesce(func.sum(Trial.expirations), 0)))
+            workers = s.scalar(select(func.count(Worker.id)).where(Worker.last_seen >= since))
+            running = s.scalar(
+                select(func.count(Study.id)).where(Study.state == StudyState.RUNNING.value)
+            )
+        return MetricsFigures(
+            trials_by_state={st.value: int(by_state.get(st.value, 0)) for st in TrialState},
+            expired_leases=int(expired or 0),
+            workers_seen=int(workers or 0),
+            running=int(running or 0),
+        )
 
     def status(self, *, worker_seen_seconds: float) -> dict[str, Any]:
         now = self.clock()

@@ -94,6 +94,8 @@ class Suggester:
         self.designer_errors = 0
         self.misses = 0  # leases that found no ready suggestion and waited for one
         self._refresher = _Refresher(self) if background else None
+        # Told (algorithm, seconds) of every batch made: /metrics' histogram.
+        self.on_suggest: Callable[[str, float], None] | None = None
 
     # --- the store's side ----------------------------------------------------------------------
 
@@ -185,9 +187,12 @@ class Suggester:
                 "random", study.space, goal="maximize", parallel_trials=1, seed=study.seed
             )
             out = _run(fallback, snap, count)
+        elapsed = time.perf_counter() - start
         with self._lock:
-            self._latencies_ms.append((time.perf_counter() - start) * 1000)
+            self._latencies_ms.append(elapsed * 1000)
             self.calls += 1
+        if self.on_suggest is not None:
+            self.on_suggest(study.algorithm, elapsed)
         return out
 
     def _designer(self, study: StudyDefinition) -> Designer:
