@@ -145,7 +145,6 @@ class MetricsMiddleware:
             self.metrics.requests.labels(method, label, str(status)).inc()
 
 
-
 def _template(scope: Scope) -> str:
     """The path template the request matched (`/api/v1/trials/{trial_id}`), from the app's
     OpenAPI paths; "unmatched" for anything else, so a scan of random URLs adds no labels."""

@@ -20,31 +20,26 @@ from __future__ import annotations
 import hashlib
 import logging
 import threading
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any, Protocol
 
 from autorl.client import models as wire
-from pydantic import ValidationError
 from sqlalchemy import delete, func, select
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from . import transitions
+from . import convert, transitions
+from . import queries as q
 from .db import Database
 from .designers.base import Observation
 from .designers.space import (
-    CategoricalParam,
-    FloatParam,
-    IntParam,
-    Parameter,
     SearchSpace,
     SpaceError,
 )
-from .designers.stopping import Curve, StoppingRule, should_stop
 from .errors import ConflictError, InvalidArgumentError, NotFoundError
 from .models import (
     Artifact,
@@ -110,49 +105,9 @@ class MetricsFigures:
     running: int
 
 
-@dataclass
-class _History:
-    """The finished trials of one study, read incrementally: finished trials never change, so a
-    snapshot reads only those finished since the last one (plus a margin for transactions that
-    committed late), and a count tells when anything was missed."""
-
-    finished: dict[int, Observation] = field(default_factory=dict)
-    ordered: list[Observation] = field(default_factory=list)
-    watermark: datetime | None = None
-    lock: threading.Lock = field(default_factory=threading.Lock)
-
-
-# A completion's timestamp is taken before its transaction commits; a snapshot re-reads this
-# much before the newest timestamp it has seen, so a late commit (or another server's clock a
-# little behind) is not missed. Anything older is caught by the count check and a full reload.
-_HISTORY_MARGIN = timedelta(seconds=10)
 # Tries of the lease path: make ready suggestions outside the lock, then lease them, when
 # other requests or servers took them first.
 _LEASE_TRIES = 5
-
-
-def search_space(specs: Sequence[dict[str, Any] | wire.ParameterSpec]) -> SearchSpace:
-    """Raises InvalidArgumentError for a stored definition that today's rules refuse."""
-    params: list[Parameter] = []
-    for raw in specs:
-        try:
-            p = (
-                raw
-                if isinstance(raw, wire.ParameterSpec)
-                else wire.ParameterSpec.model_validate(raw)
-            )
-        except ValidationError as exc:
-            raise InvalidArgumentError(
-                f"the stored search space is unreadable ({exc.error_count()} errors, first: "
-                f"{exc.errors()[0]['msg']}); delete the study or fix its row"
-            ) from exc
-        if p.type == "categorical":
-            params.append(CategoricalParam(p.name, tuple(p.values or ())))
-        elif p.type == "int":
-            params.append(IntParam(p.name, int(p.min or 0), int(p.max or 0), p.scale))
-        else:
-            params.append(FloatParam(p.name, float(p.min or 0), float(p.max or 0), p.scale))
-    return SearchSpace(tuple(params))
 
 
 class Store:
@@ -168,7 +123,7 @@ class Store:
         self.lease_duration = timedelta(seconds=lease_seconds)
         self.max_attempts = max_attempts
         self.clock = clock
-        self._histories: dict[tuple[int, datetime | None], _History] = {}
+        self._histories: dict[tuple[int, datetime | None], q.History] = {}
         self._histories_lock = threading.Lock()
 
     # --- studies ------------------------------------------------------------------------------
@@ -189,7 +144,7 @@ class Store:
                 seed=spec.seed,
                 config=spec.config,
                 executor=spec.executor,
-                early_stopping=_early_stopping_column(spec.early_stopping),
+                early_stopping=convert.early_stopping_column(spec.early_stopping),
                 state=StudyState.RUNNING.value,
             )
             s.add(study)
@@ -201,15 +156,32 @@ class Store:
 
     def get_study(self, study_id: int) -> wire.Study:
         with self.db.transaction(write=False) as s:
-            return self._study_out(s, self._study(s, study_id))
+            return self._study_out(s, q.study(s, study_id))
 
-    def list_studies(self, *, offset: int = 0, limit: int = 100) -> wire.StudyPage:
+    def list_studies(
+        self,
+        *,
+        offset: int = 0,
+        limit: int = 100,
+        state: str | None = None,
+        executor: str | None = None,
+    ) -> wire.StudyPage:
+        """A page of studies (only those in `state` / for `executor` when given), with their
+        counts and best trials from two grouped queries, not two per study."""
+        where = []
+        if state is not None:
+            where.append(Study.state == state)
+        if executor is not None:
+            where.append(Study.executor == executor)
         with self.db.transaction(write=False) as s:
-            total = s.scalar(select(func.count(Study.id))) or 0
-            rows = s.scalars(select(Study).order_by(Study.id).offset(offset).limit(limit)).all()
-            counts = self._counts(s, None)
+            total = s.scalar(select(func.count(Study.id)).where(*where)) or 0
+            rows = s.scalars(
+                select(Study).where(*where).order_by(Study.id).offset(offset).limit(limit)
+            ).all()
+            counts = q.counts(s, [r.id for r in rows])
+            best = q.best_trials(s, rows)
             return wire.StudyPage(
-                studies=[self._study_out(s, r, counts) for r in rows],
+                studies=[self._study_out(s, r, counts, best=best) for r in rows],
                 total=total,
                 offset=offset,
                 limit=limit,
@@ -218,7 +190,7 @@ class Store:
     def stop_study(self, study_id: int) -> wire.Study:
         """No more suggestions; queued trials are stopped, active ones told `should_stop`."""
         with self.db.transaction(write=True) as s:
-            study = self._study(s, study_id, lock=True)
+            study = q.study(s, study_id, lock=True)
             if study.state == StudyState.RUNNING.value:
                 study.state = StudyState.STOPPED.value
                 transitions.stop_queued(s, study.id, self.clock())
@@ -231,7 +203,7 @@ class Store:
         NotFoundError on their next call and stop.
         """
         with self.db.transaction(write=True) as s:
-            study = self._study(s, study_id, lock=True)
+            study = q.study(s, study_id, lock=True)
             active = s.scalar(
                 select(func.count(Trial.id)).where(
                     Trial.study_id == study.id, Trial.state == ACTIVE
@@ -258,10 +230,10 @@ class Store:
         the study is stopped or holds `max_trials` trials already.
         """
         with self.db.transaction(write=True) as s:
-            study = self._study(s, study_id, lock=True)
+            study = q.study(s, study_id, lock=True)
             self._check_open(s, study)
             try:
-                params = search_space(study.parameters).check(parameters)
+                params = convert.search_space(study.parameters).check(parameters)
             except SpaceError as exc:
                 raise InvalidArgumentError(str(exc)) from exc
             trial = self._new_trial(s, study, params, state=QUEUED, is_seed=True)
@@ -269,13 +241,13 @@ class Store:
 
     def get_trial(self, trial_id: int) -> wire.Trial:
         with self.db.transaction(write=False) as s:
-            return self._trial_out(s, self._trial(s, trial_id), measurements=True)
+            return self._trial_out(s, q.trial(s, trial_id), measurements=True)
 
     def list_trials(
         self, study_id: int, *, state: str | None = None, offset: int = 0, limit: int = 100
     ) -> wire.TrialPage:
         with self.db.transaction(write=False) as s:
-            self._study(s, study_id)
+            q.study(s, study_id)
             where = [Trial.study_id == study_id]
             if state is not None:
                 where.append(Trial.state == state)
@@ -283,7 +255,7 @@ class Store:
             rows = s.scalars(
                 select(Trial).where(*where).order_by(Trial.number).offset(offset).limit(limit)
             ).all()
-            with_artifact = self._artifact_ids(s, [t.id for t in rows])
+            with_artifact = q.artifact_ids(s, [t.id for t in rows])
             return wire.TrialPage(
                 trials=[self._trial_out(s, t, has_artifact=t.id in with_artifact) for t in rows],
                 total=total,
@@ -305,10 +277,10 @@ class Store:
         leased: list[wire.Trial] = []
         for _ in range(_LEASE_TRIES):
             with self.db.transaction(write=True) as s:
-                study = self._study(s, study_id, lock=True)
+                study = q.study(s, study_id, lock=True)
                 trials, short = self._lease_locked(s, study, worker_id, count - len(leased), source)
                 self._touch_worker(s, worker_id, trials[-1].id if trials else None)
-                with_artifact = self._artifact_ids(s, [t.id for t in trials])
+                with_artifact = q.artifact_ids(s, [t.id for t in trials])
                 leased += [
                     self._trial_out(s, t, has_artifact=t.id in with_artifact) for t in trials
                 ]
@@ -330,7 +302,7 @@ class Store:
             short: list[int] = []
             for study_id in candidates:
                 with self.db.transaction(write=True) as s:
-                    study = self._study(s, study_id, lock=True)
+                    study = q.study(s, study_id, lock=True)
                     try:
                         trials, missing = self._lease_locked(s, study, worker_id, 1, source)
                     except InvalidArgumentError:  # an unreadable stored study: serve the others
@@ -357,10 +329,10 @@ class Store:
         """The study's history for its designer. Reads the trials finished since the last
         snapshot of this study in this process, not the whole history."""
         with self.db.transaction(write=False) as s:
-            study = self._study(s, study_id)
+            study = q.study(s, study_id)
             history = self._history(study)
             with history.lock:
-                completed = self._read_finished(s, study, history)
+                completed = q.read_finished(s, study, history)
                 pending = list(
                     s.scalars(
                         select(Trial.parameters)
@@ -375,7 +347,7 @@ class Store:
         with self.db.transaction(write=True) as s:
             trial, study = self._held_trial(s, trial_id, worker_id)
             self._touch_worker(s, worker_id, trial.id)
-            return self._lease_out(trial, study)
+            return convert.lease_out(trial, study)
 
     def add_measurement(
         self, trial_id: int, worker_id: str, step: int, metrics: dict[str, float]
@@ -396,7 +368,7 @@ class Store:
                 )
             )
             self._touch_worker(s, worker_id, trial.id)
-            return self._lease_out(trial, study, early_stop=self._early_stop(s, trial, study, step))
+            return convert.lease_out(trial, study, early_stop=q.early_stop(s, trial, study, step))
 
     def complete(
         self,
@@ -412,8 +384,8 @@ class Store:
         finished trial, or a completion by a worker that no longer holds it, is a ConflictError.
         """
         with self.db.transaction(write=True) as s:
-            trial = self._trial(s, trial_id, lock=True)
-            study = self._study(s, trial.study_id)
+            trial = q.trial(s, trial_id, lock=True)
+            study = q.study(s, trial.study_id)
             if trial.state in TERMINAL:
                 if self._same_outcome(trial, worker_id, metrics, infeasible_reason):
                     return self._trial_out(s, trial, measurements=True)
@@ -437,18 +409,18 @@ class Store:
             trial = done
             self._touch_worker(s, worker_id, None)
             s.flush()
-            last = self._is_done(s, study)
+            last = q.is_done(s, study)
             out = self._trial_out(s, trial, measurements=True)
         if last:  # a separate transaction: take the study lock holding no trial lock
             with self.db.transaction(write=True) as s:
-                self._maybe_finish_study(s, self._study(s, study.id, lock=True))
+                self._maybe_finish_study(s, q.study(s, study.id, lock=True))
         return out
 
     def release(self, trial_id: int, worker_id: str) -> wire.Trial:
         """Give a held trial back to the queue now (a worker shutting down)."""
         with self.db.transaction(write=True) as s:
-            trial = self._trial(s, trial_id, lock=True)
-            study = self._study(s, trial.study_id)
+            trial = q.trial(s, trial_id, lock=True)
+            study = q.study(s, trial.study_id)
             self._check_holder(trial, worker_id, allow_requeued=False)
             running = study.state == StudyState.RUNNING.value
             released = transitions.release(
@@ -464,7 +436,7 @@ class Store:
     def put_artifact(self, trial_id: int, worker_id: str, content: bytes) -> wire.ArtifactInfo:
         """Store the trained policy of a trial this worker holds or completed."""
         with self.db.transaction(write=True) as s:
-            trial = self._trial(s, trial_id, lock=True)
+            trial = q.trial(s, trial_id, lock=True)
             if trial.state not in DONE_STATES or trial.worker_id != worker_id:
                 self._check_holder(trial, worker_id, allow_requeued=False)
             digest = hashlib.sha256(content).hexdigest()
@@ -478,7 +450,7 @@ class Store:
 
     def get_artifact(self, trial_id: int) -> tuple[bytes, str]:
         with self.db.transaction(write=False) as s:
-            self._trial(s, trial_id)
+            q.trial(s, trial_id)
             art = s.get(Artifact, trial_id)
             if art is None:
                 raise NotFoundError(f"trial {trial_id} has no artifact")
@@ -508,8 +480,8 @@ class Store:
     def status(self, *, worker_seen_seconds: float) -> dict[str, Any]:
         now = self.clock()
         with self.db.transaction(write=False) as s:
-            counts = self._counts(s, None)
-            best = self._best_values(s)
+            counts = q.counts(s, None)
+            best = q.best_values(s)
             studies = [
                 wire.StudyStatus(
                     id=st.id,
@@ -551,24 +523,10 @@ class Store:
 
     # --- internals ----------------------------------------------------------------------------
 
-    def _study(self, s: Session, study_id: int, *, lock: bool = False) -> Study:
-        q = select(Study).where(Study.id == study_id)
-        study = s.scalar(q.with_for_update() if lock else q)
-        if study is None:
-            raise NotFoundError(f"study {study_id} not found")
-        return study
-
-    def _trial(self, s: Session, trial_id: int, *, lock: bool = False) -> Trial:
-        q = select(Trial).where(Trial.id == trial_id)
-        trial = s.scalar(q.with_for_update() if lock else q)
-        if trial is None:
-            raise NotFoundError(f"trial {trial_id} not found")
-        return trial
-
     def _held_trial(self, s: Session, trial_id: int, worker_id: str) -> tuple[Trial, Study]:
         """The trial this worker holds, its lease extended (heartbeats and measurements)."""
-        trial = self._trial(s, trial_id, lock=True)
-        study = self._study(s, trial.study_id)
+        trial = q.trial(s, trial_id, lock=True)
+        study = q.study(s, trial.study_id)
         self._check_holder(trial, worker_id, allow_requeued=False)
         extended = transitions.extend(
             s, transitions.Seen.of(trial), self.clock() + self.lease_duration
@@ -580,7 +538,7 @@ class Store:
     def _lost(self, s: Session, trial_id: int, worker_id: str) -> ConflictError:
         """The error for a compare-and-set that found the row changed under it (SQLite cannot
         take row locks, and a lock-free read may be stale): says what the trial is now."""
-        trial = self._trial(s, trial_id)
+        trial = q.trial(s, trial_id)
         try:
             self._check_holder(trial, worker_id, allow_requeued=False)
         except ConflictError as exc:
@@ -617,7 +575,7 @@ class Store:
     def _check_open(self, s: Session, study: Study) -> None:
         if study.state != StudyState.RUNNING.value:
             raise ConflictError(f"study {study.id} is {study.state}; it takes no more trials")
-        if self._next_number(s, study.id) >= study.max_trials:
+        if q.next_number(s, study.id) >= study.max_trials:
             raise ConflictError(f"study {study.id} holds its max_trials={study.max_trials} trials")
 
     def _new_trial(
@@ -632,7 +590,7 @@ class Store:
     ) -> Trial:
         """Numbers run 0, 1, 2, ... within a study."""
         if number is None:
-            number = self._next_number(s, study.id)
+            number = q.next_number(s, study.id)
         trial = Trial(
             study_id=study.id, number=number, parameters=params, state=state, is_seed=is_seed
         )
@@ -691,7 +649,7 @@ class Store:
                 .limit(capacity)
             )
         )
-        total = self._next_number(s, study.id)
+        total = q.next_number(s, study.id)
         fresh = min(capacity - len(chosen), study.max_trials - total)
         short = False
         if fresh > 0:
@@ -730,155 +688,31 @@ class Store:
             parallel_trials=study.parallel_trials,
             max_trials=study.max_trials,
             seed=study.seed,
-            space=search_space(study.parameters),
-            num_trials=self._next_number(s, study.id) if num_trials is None else num_trials,
+            space=convert.search_space(study.parameters),
+            num_trials=q.next_number(s, study.id) if num_trials is None else num_trials,
             created_at=study.created_at,
         )
 
-    @staticmethod
-    def _next_number(s: Session, study_id: int) -> int:
-        """Trials are never renumbered, so the next number is the last one plus one: an index
-        lookup (uq_trials_study_number), not a count of the study's history."""
-        last = s.scalar(
-            select(Trial.number)
-            .where(Trial.study_id == study_id)
-            .order_by(Trial.number.desc())
-            .limit(1)
-        )
-        return 0 if last is None else last + 1
-
-    def _history(self, study: Study) -> _History:
+    def _history(self, study: Study) -> q.History:
         key = (study.id, study.created_at)
         with self._histories_lock:
             history = self._histories.get(key)
             if history is None:
-                history = self._histories[key] = _History()
+                history = self._histories[key] = q.History()
             return history
-
-    def _read_finished(self, s: Session, study: Study, history: _History) -> list[Observation]:
-        """Merge the trials finished since the history's watermark; reload them all when the
-        count says some were missed. `history.lock` must be held."""
-        finished = (TrialState.COMPLETED.value, TrialState.INFEASIBLE.value)
-        q = select(Trial.number, Trial.parameters, Trial.state, Trial.value, Trial.completed_at)
-        q = q.where(Trial.study_id == study.id, Trial.state.in_(finished))
-        new = self._merge(
-            history,
-            s.execute(
-                q
-                if history.watermark is None
-                else q.where(Trial.completed_at >= history.watermark - _HISTORY_MARGIN)
-            ).all(),
-        )
-        total = s.scalar(
-            select(func.count(Trial.id)).where(
-                Trial.study_id == study.id, Trial.state.in_(finished)
-            )
-        )
-        if total != len(history.finished):  # missed or foreign rows: read everything again
-            history.finished.clear()
-            history.watermark = None
-            new = self._merge(history, s.execute(q).all())
-        if new:
-            history.ordered = [history.finished[n] for n in sorted(history.finished)]
-        return list(history.ordered)
-
-    @staticmethod
-    def _merge(history: _History, rows: Sequence[Any]) -> bool:
-        added = False
-        for number, params, state, value, completed_at in rows:
-            if number not in history.finished:
-                completed = state == TrialState.COMPLETED.value
-                history.finished[number] = Observation(params, value if completed else None)
-                added = True
-            if completed_at is not None and (
-                history.watermark is None or completed_at > history.watermark
-            ):
-                history.watermark = completed_at
-        return added
-
-    def _is_done(self, s: Session, study: Study) -> bool:
-        """Every one of the study's `max_trials` trials has finished (two index lookups)."""
-        if self._next_number(s, study.id) < study.max_trials:
-            return False
-        open_ = s.scalar(
-            select(Trial.id)
-            .where(Trial.study_id == study.id, Trial.state.in_((ACTIVE, QUEUED)))
-            .limit(1)
-        )
-        return open_ is None
 
     def _maybe_finish_study(self, s: Session, study: Study) -> None:
         """Mark a finished study completed; `study` must be locked."""
-        if study.state == StudyState.RUNNING.value and self._is_done(s, study):
+        if study.state == StudyState.RUNNING.value and q.is_done(s, study):
             study.state = StudyState.COMPLETED.value
 
     def _candidate_studies(self, executors: list[str] | None) -> list[int]:
         with self.db.transaction(write=False) as s:
-            q = select(Study.id).where(Study.state == StudyState.RUNNING.value)
-            if executors is not None:
-                q = q.where(Study.executor.in_(executors))
-            ids = list(s.scalars(q.order_by(Study.id)))
-            active = dict(
-                s.execute(
-                    select(Trial.study_id, func.count(Trial.id))
-                    .where(Trial.state == ACTIVE, Trial.study_id.in_(ids))
-                    .group_by(Trial.study_id)
-                ).all()
-            )
-        return sorted(ids, key=lambda i: (active.get(i, 0), i))
-
-    def _counts(self, s: Session, study_id: int | None) -> dict[int, dict[str, int]]:
-        q = select(Trial.study_id, Trial.state, func.count(Trial.id)).group_by(
-            Trial.study_id, Trial.state
-        )
-        if study_id is not None:
-            q = q.where(Trial.study_id == study_id)
-        out: dict[int, dict[str, int]] = {}
-        for sid, state, n in s.execute(q):
-            out.setdefault(sid, {})[state] = n
-        return out
-
-    def _best_values(self, s: Session) -> dict[int, float]:
-        rows = s.execute(
-            select(Study.id, Study.goal, func.max(Trial.value), func.min(Trial.value))
-            .join(Trial, Trial.study_id == Study.id)
-            .where(Trial.state == TrialState.COMPLETED.value)
-            .group_by(Study.id, Study.goal)
-        ).all()
-        best = {sid: hi if goal == "maximize" else lo for sid, goal, hi, lo in rows}
-        return {sid: float(v) for sid, v in best.items() if v is not None}
-
-    def _best_trial(self, s: Session, study: Study) -> Trial | None:
-        order = Trial.value.desc() if study.goal == "maximize" else Trial.value.asc()
-        return s.scalar(
-            select(Trial)
-            .where(Trial.study_id == study.id, Trial.state == TrialState.COMPLETED.value)
-            .order_by(order, Trial.number)
-            .limit(1)
-        )
-
-    def _artifact_ids(self, s: Session, trial_ids: list[int]) -> set[int]:
-        if not trial_ids:
-            return set()
-        return set(s.scalars(select(Artifact.trial_id).where(Artifact.trial_id.in_(trial_ids))))
+            return q.candidate_studies(s, executors)
 
     def _touch_worker(self, s: Session, worker_id: str, trial_id: int | None) -> None:
-        now = self.clock()
-        insert = pg_insert if self.db.backend == "postgresql" else sqlite_insert
-        stmt = insert(Worker).values(id=worker_id, first_seen=now, last_seen=now, trial_id=trial_id)
-        s.execute(
-            stmt.on_conflict_do_update(
-                index_elements=[Worker.id], set_={"last_seen": now, "trial_id": trial_id}
-            )
-        )
-
-    def _lease_out(self, trial: Trial, study: Study, *, early_stop: bool = False) -> wire.Lease:
-        stop = study.state != StudyState.RUNNING.value or trial.state != ACTIVE
-        reason = "study_stopped" if stop else "early_stopped" if early_stop else None
-        return wire.Lease(
-            should_stop=stop or early_stop,
-            stop_reason=reason,  # type: ignore[arg-type]
-            lease_expires_at=trial.lease_expires_at,
+        q.touch_worker(
+            s, backend=self.db.backend, now=self.clock(), worker_id=worker_id, trial_id=trial_id
         )
 
     def _study_out(
@@ -888,29 +722,20 @@ class Store:
         counts: dict[int, dict[str, int]] | None = None,
         *,
         summary: bool = True,
+        best: dict[int, Trial] | None = None,
     ) -> wire.Study:
-        """`counts` (all studies' counts by state, from one query) saves a query per study;
-        `summary=False` leaves out the counts and the best trial (the lease path)."""
-        best = self._best_trial(s, study) if summary else None
+        """`counts` and `best` (for a page of studies, each from one grouped query) save two
+        queries per study; `summary=False` leaves out the counts and the best trial (the lease
+        path, which must not read a study's history)."""
+        if not summary:
+            return convert.study_out(study, counts={}, best=None)
         if counts is None:
-            counts = self._counts(s, study.id) if summary else {}
-        return wire.Study(
-            id=study.id,
-            name=study.name,
-            state=study.state,  # type: ignore[arg-type]
-            goal=study.goal,  # type: ignore[arg-type]
-            metric=study.metric,
-            algorithm=study.algorithm,
-            parameters=[_stored_parameter(p) for p in study.parameters],
-            max_trials=study.max_trials,
-            parallel_trials=study.parallel_trials,
-            seed=study.seed,
-            config=study.config,
-            executor=study.executor,
-            early_stopping=wire.EarlyStopping.model_validate(study.early_stopping or {}),
+            counts = q.counts(s, [study.id])
+        top = q.best_trial(s, study) if best is None else best.get(study.id)
+        return convert.study_out(
+            study,
             counts=counts.get(study.id, {}),
-            best_trial=None if best is None else self._trial_out(s, best),
-            created_at=study.created_at,
+            best=None if top is None else self._trial_out(s, top),
         )
 
     def _trial_out(
@@ -922,74 +747,8 @@ class Store:
         has_artifact: bool | None = None,
     ) -> wire.Trial:
         if has_artifact is None:
-            has_artifact = bool(self._artifact_ids(s, [t.id]))
-        return wire.Trial(
-            id=t.id,
-            study_id=t.study_id,
-            number=t.number,
-            state=t.state,  # type: ignore[arg-type]
-            parameters=t.parameters,
-            is_seed=t.is_seed,
-            worker_id=t.worker_id,
-            attempt=t.attempt,
-            lease_expires_at=t.lease_expires_at,
-            metrics=t.metrics,
-            value=t.value,
-            infeasible_reason=t.reason if t.state == TrialState.INFEASIBLE.value else None,
-            failure_reason=t.reason if t.state == TrialState.FAILED.value else None,
-            has_artifact=has_artifact,
-            created_at=t.created_at,
-            started_at=t.started_at,
-            completed_at=t.completed_at,
-            measurements=[
-                wire.Measurement(step=m.step, metrics=m.metrics, created_at=m.created_at)
-                for m in t.measurements
-            ]
-            if measurements
-            else [],
-        )
-
-    def _early_stop(self, s: Session, trial: Trial, study: Study, step: int) -> bool:
-        """The study's early-stopping rule on the point just posted at `step`.
-
-        One query, bounded by the step: the judged metric of every point up to `step` of this
-        trial and of the study's trials that have reached `step` (the only ones the rules count).
-        """
-        spec = wire.EarlyStopping.model_validate(study.early_stopping or {})
-        if spec.rule == "none" or study.state != StudyState.RUNNING.value:
-            return False
-        value = Measurement.metrics[spec.metric or study.metric].as_float()
-        reached = (
-            select(Measurement.trial_id, func.max(Measurement.step).label("reached"))
-            .join(Trial, Trial.id == Measurement.trial_id)
-            .where(Trial.study_id == study.id)
-            .group_by(Measurement.trial_id)
-            .subquery()
-        )
-        rows = s.execute(
-            select(Measurement.trial_id, Measurement.step, value, reached.c.reached)
-            .join(reached, reached.c.trial_id == Measurement.trial_id)
-            .where(
-                Measurement.step <= step,
-                (reached.c.reached >= step) | (Measurement.trial_id == trial.id),
-                value.is_not(None),
-            )
-        ).all()
-        points: dict[int, list[tuple[int, float]]] = {}
-        last_step: dict[int, int] = {}
-        for tid, at, v, last in rows:
-            points.setdefault(tid, []).append((at, float(v)))
-            last_step[tid] = last
-        own = points.pop(trial.id, [])
-        others = [Curve(pts, last_step[tid]) for tid, pts in points.items()]
-        rule = StoppingRule(
-            rule=spec.rule,
-            grace_steps=spec.grace_steps,
-            min_trials=spec.min_trials,
-            min_step=spec.min_step or 1,
-            eta=spec.eta,
-        )
-        return should_stop(rule, goal=study.goal, step=step, own=own, others=others)
+            has_artifact = bool(q.artifact_ids(s, [t.id]))
+        return convert.trial_out(t, has_artifact=has_artifact, measurements=measurements)
 
     # --- dashboard reads (appended: incremental views for pages that poll) -------------------
 
@@ -1002,7 +761,7 @@ class Store:
         passes the latest time it saw (less a margin for transactions still in flight) misses
         nothing while reading a few rows instead of the whole study."""
         with self.db.transaction(write=False) as s:
-            self._study(s, study_id)
+            q.study(s, study_id)
             changed = (
                 Trial.state.in_((ACTIVE, QUEUED))
                 | (Trial.created_at >= since)
@@ -1014,7 +773,7 @@ class Store:
             rows = s.scalars(
                 select(Trial).where(*where).order_by(Trial.number).offset(offset).limit(limit)
             ).all()
-            with_artifact = self._artifact_ids(s, [t.id for t in rows])
+            with_artifact = q.artifact_ids(s, [t.id for t in rows])
             return wire.TrialPage(
                 trials=[self._trial_out(s, t, has_artifact=t.id in with_artifact) for t in rows],
                 total=total,
@@ -1028,7 +787,7 @@ class Store:
         """The study's learning-curve points with an id above `after_id`, in id order (a range
         of the primary key, so a poll reads only what is new)."""
         with self.db.transaction(write=False) as s:
-            self._study(s, study_id)
+            q.study(s, study_id)
             rows = s.execute(
                 select(Measurement)
                 .join(Trial, Trial.id == Measurement.trial_id)
@@ -1137,45 +896,7 @@ class Store:
             return wire.WorkerList(
                 seen_seconds=seen_seconds,
                 workers=[
-                    self._worker_out(w, counts.get(w.id, (0, 0)), failed.get(w.id), running)
+                    convert.worker_out(w, counts.get(w.id, (0, 0)), failed.get(w.id), running)
                     for w in workers
                 ],
             )
-
-    @staticmethod
-    def _worker_out(
-        w: Worker, counts: tuple[int, int], failed: Trial | None, running: dict[int, int]
-    ) -> wire.WorkerSummary:
-        error = None
-        if failed is not None:
-            error = wire.WorkerError(
-                trial_id=failed.id,
-                study_id=failed.study_id,
-                state=failed.state,  # type: ignore[arg-type]
-                reason=failed.reason,
-                at=failed.completed_at,
-            )
-        return wire.WorkerSummary(
-            id=w.id,
-            first_seen=w.first_seen,
-            last_seen=w.last_seen,
-            trial_id=w.trial_id,
-            study_id=running.get(w.trial_id) if w.trial_id is not None else None,
-            completed_total=counts[0],
-            completed_last_hour=counts[1],
-            last_error=error,
-        )
-
-
-def _stored_parameter(raw: dict[str, Any]) -> wire.ParameterSpec:
-    """A stored parameter as the wire has it. One that today's rules refuse (a row from an
-    older server, or written by hand) is served as it is, not as a 500: the clients treat what
-    they cannot read as untrusted input and skip the study with a message."""
-    try:
-        return wire.ParameterSpec.model_validate(raw)
-    except ValidationError:
-        return wire.ParameterSpec.model_construct(**raw)
-
-
-def _early_stopping_column(spec: wire.EarlyStopping) -> dict[str, Any] | None:
-    return None if spec.rule == "none" else spec.model_dump(exclude_none=True)

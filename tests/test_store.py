@@ -339,3 +339,17 @@ def test_an_unreadable_stored_study_does_not_stop_the_others(store: Store) -> No
         store.lease(bad.id, "w1", 1, SUGGEST)
     work = store.lease_any("w1", ["autorl-worker"], SUGGEST)
     assert work is not None and work.study.id == good.id
+
+
+def test_list_studies_best_trials_follow_each_goal(store: Store) -> None:
+    """The page's best trials come from one grouped query: each study's own goal decides."""
+    up = store.create_study(spec("up", max_trials=3, parallel_trials=3))
+    down = store.create_study(spec("down", goal="minimize", max_trials=3, parallel_trials=3))
+    for study, values in ((up, [1.0, 3.0, 2.0]), (down, [5.0, 4.0, 6.0])):
+        for t, v in zip(store.lease(study.id, "w", 3, SUGGEST), values, strict=True):
+            store.complete(t.id, "w", metrics={"fitness": v})
+    page = store.list_studies(state="completed")
+    best = {st.name: st.best_trial.value for st in page.studies if st.best_trial}
+    assert best == {"up": 3.0, "down": 4.0} and page.total == 2
+    assert store.list_studies(state="running").total == 0
+    assert [st.counts for st in page.studies] == [{"completed": 3}, {"completed": 3}]

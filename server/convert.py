@@ -1,0 +1,144 @@
+"""ORM rows to wire models (autorl.client.models): the only place that builds them, so no ORM
+object leaves the store. Pure: no queries (the store fetches what these need first)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from autorl.client import models as wire
+from pydantic import ValidationError
+
+from .designers.space import (
+    CategoricalParam,
+    FloatParam,
+    IntParam,
+    Parameter,
+    SearchSpace,
+)
+from .errors import InvalidArgumentError
+from .models import Study, StudyState, Trial, TrialState, Worker
+
+ACTIVE = TrialState.ACTIVE.value
+
+
+def search_space(specs: Sequence[dict[str, Any] | wire.ParameterSpec]) -> SearchSpace:
+    """Raises InvalidArgumentError for a stored definition that today's rules refuse."""
+    params: list[Parameter] = []
+    for raw in specs:
+        try:
+            p = (
+                raw
+                if isinstance(raw, wire.ParameterSpec)
+                else wire.ParameterSpec.model_validate(raw)
+            )
+        except ValidationError as exc:
+            raise InvalidArgumentError(
+                f"the stored search space is unreadable ({exc.error_count()} errors, first: "
+                f"{exc.errors()[0]['msg']}); delete the study or fix its row"
+            ) from exc
+        if p.type == "categorical":
+            params.append(CategoricalParam(p.name, tuple(p.values or ())))
+        elif p.type == "int":
+            params.append(IntParam(p.name, int(p.min or 0), int(p.max or 0), p.scale))
+        else:
+            params.append(FloatParam(p.name, float(p.min or 0), float(p.max or 0), p.scale))
+    return SearchSpace(tuple(params))
+
+
+def lease_out(trial: Trial, study: Study, *, early_stop: bool = False) -> wire.Lease:
+    stop = study.state != StudyState.RUNNING.value or trial.state != ACTIVE
+    reason = "study_stopped" if stop else "early_stopped" if early_stop else None
+    return wire.Lease(
+        should_stop=stop or early_stop,
+        stop_reason=reason,  # type: ignore[arg-type]
+        lease_expires_at=trial.lease_expires_at,
+    )
+
+
+def worker_out(
+    w: Worker, counts: tuple[int, int], failed: Trial | None, running: dict[int, int]
+) -> wire.WorkerSummary:
+    error = None
+    if failed is not None:
+        error = wire.WorkerError(
+            trial_id=failed.id,
+            study_id=failed.study_id,
+            state=failed.state,  # type: ignore[arg-type]
+            reason=failed.reason,
+            at=failed.completed_at,
+        )
+    return wire.WorkerSummary(
+        id=w.id,
+        first_seen=w.first_seen,
+        last_seen=w.last_seen,
+        trial_id=w.trial_id,
+        study_id=running.get(w.trial_id) if w.trial_id is not None else None,
+        completed_total=counts[0],
+        completed_last_hour=counts[1],
+        last_error=error,
+    )
+
+
+def study_out(study: Study, *, counts: dict[str, int], best: wire.Trial | None) -> wire.Study:
+    return wire.Study(
+        id=study.id,
+        name=study.name,
+        state=study.state,  # type: ignore[arg-type]
+        goal=study.goal,  # type: ignore[arg-type]
+        metric=study.metric,
+        algorithm=study.algorithm,
+        parameters=[stored_parameter(p) for p in study.parameters],
+        max_trials=study.max_trials,
+        parallel_trials=study.parallel_trials,
+        seed=study.seed,
+        config=study.config,
+        executor=study.executor,
+        early_stopping=wire.EarlyStopping.model_validate(study.early_stopping or {}),
+        counts=counts,
+        best_trial=best,
+        created_at=study.created_at,
+    )
+
+
+def trial_out(t: Trial, *, has_artifact: bool, measurements: bool = False) -> wire.Trial:
+    """`measurements` includes the learning curve (t.measurements, loaded by the ORM)."""
+    return wire.Trial(
+        id=t.id,
+        study_id=t.study_id,
+        number=t.number,
+        state=t.state,  # type: ignore[arg-type]
+        parameters=t.parameters,
+        is_seed=t.is_seed,
+        worker_id=t.worker_id,
+        attempt=t.attempt,
+        lease_expires_at=t.lease_expires_at,
+        metrics=t.metrics,
+        value=t.value,
+        infeasible_reason=t.reason if t.state == TrialState.INFEASIBLE.value else None,
+        failure_reason=t.reason if t.state == TrialState.FAILED.value else None,
+        has_artifact=has_artifact,
+        created_at=t.created_at,
+        started_at=t.started_at,
+        completed_at=t.completed_at,
+        measurements=[
+            wire.Measurement(step=m.step, metrics=m.metrics, created_at=m.created_at)
+            for m in t.measurements
+        ]
+        if measurements
+        else [],
+    )
+
+
+def stored_parameter(raw: dict[str, Any]) -> wire.ParameterSpec:
+    """A stored parameter as the wire has it. One that today's rules refuse (a row from an
+    older server, or written by hand) is served as it is, not as a 500: the clients treat what
+    they cannot read as untrusted input and skip the study with a message."""
+    try:
+        return wire.ParameterSpec.model_validate(raw)
+    except ValidationError:
+        return wire.ParameterSpec.model_construct(**raw)
+
+
+def early_stopping_column(spec: wire.EarlyStopping) -> dict[str, Any] | None:
+    return None if spec.rule == "none" else spec.model_dump(exclude_none=True)

@@ -1,0 +1,258 @@
+"""The store's reads: one function per query, each taking the session of the caller's
+transaction. Lease, heartbeat and completion paths use only index lookups here (`next_number`,
+`is_done`, the open trials), never a scan of a study's history; the snapshot a designer takes
+reads its history incrementally (`History`, `read_finished`)."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta
+from typing import Any
+
+from autorl.client import models as wire
+from sqlalchemy import case, func, select
+from sqlalchemy.dialects.postgresql import insert as pg_insert
+from sqlalchemy.dialects.sqlite import insert as sqlite_insert
+from sqlalchemy.orm import Session
+
+from .designers.base import Observation
+from .designers.stopping import Curve, StoppingRule, should_stop
+from .errors import NotFoundError
+from .models import Artifact, Measurement, Study, StudyState, Trial, TrialState, Worker
+
+ACTIVE, QUEUED = TrialState.ACTIVE.value, TrialState.QUEUED.value
+
+
+@dataclass
+class History:
+    """The finished trials of one study, read incrementally: finished trials never change, so a
+    snapshot reads only those finished since the last one (plus a margin for transactions that
+    committed late), and a count tells when anything was missed."""
+
+    finished: dict[int, Observation] = field(default_factory=dict)
+    ordered: list[Observation] = field(default_factory=list)
+    watermark: datetime | None = None
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+# A completion's timestamp is taken before its transaction commits; a snapshot re-reads this
+# much before the newest timestamp it has seen, so a late commit (or another server's clock a
+# little behind) is not missed. Anything older is caught by the count check and a full reload.
+HISTORY_MARGIN = timedelta(seconds=10)
+
+
+def study(s: Session, study_id: int, *, lock: bool = False) -> Study:
+    q = select(Study).where(Study.id == study_id)
+    study = s.scalar(q.with_for_update() if lock else q)
+    if study is None:
+        raise NotFoundError(f"study {study_id} not found")
+    return study
+
+
+def trial(s: Session, trial_id: int, *, lock: bool = False) -> Trial:
+    q = select(Trial).where(Trial.id == trial_id)
+    trial = s.scalar(q.with_for_update() if lock else q)
+    if trial is None:
+        raise NotFoundError(f"trial {trial_id} not found")
+    return trial
+
+
+def next_number(s: Session, study_id: int) -> int:
+    """Trials are never renumbered, so the next number is the last one plus one: an index
+    lookup (uq_trials_study_number), not a count of the study's history."""
+    last = s.scalar(
+        select(Trial.number)
+        .where(Trial.study_id == study_id)
+        .order_by(Trial.number.desc())
+        .limit(1)
+    )
+    return 0 if last is None else last + 1
+
+
+def is_done(s: Session, study: Study) -> bool:
+    """Every one of the study's `max_trials` trials has finished (two index lookups)."""
+    if next_number(s, study.id) < study.max_trials:
+        return False
+    open_ = s.scalar(
+        select(Trial.id)
+        .where(Trial.study_id == study.id, Trial.state.in_((ACTIVE, QUEUED)))
+        .limit(1)
+    )
+    return open_ is None
+
+
+def counts(s: Session, study_ids: Sequence[int] | None) -> dict[int, dict[str, int]]:
+    """Trials by state of these studies (None: all), in one grouped query."""
+    q = select(Trial.study_id, Trial.state, func.count(Trial.id)).group_by(
+        Trial.study_id, Trial.state
+    )
+    if study_ids is not None:
+        q = q.where(Trial.study_id.in_(study_ids))
+    out: dict[int, dict[str, int]] = {}
+    for sid, state, n in s.execute(q):
+        out.setdefault(sid, {})[state] = n
+    return out
+
+
+def best_values(s: Session) -> dict[int, float]:
+    rows = s.execute(
+        select(Study.id, Study.goal, func.max(Trial.value), func.min(Trial.value))
+        .join(Trial, Trial.study_id == Study.id)
+        .where(Trial.state == TrialState.COMPLETED.value)
+        .group_by(Study.id, Study.goal)
+    ).all()
+    best = {sid: hi if goal == "maximize" else lo for sid, goal, hi, lo in rows}
+    return {sid: float(v) for sid, v in best.items() if v is not None}
+
+
+def best_trial(s: Session, study: Study) -> Trial | None:
+    order = Trial.value.desc() if study.goal == "maximize" else Trial.value.asc()
+    return s.scalar(
+        select(Trial)
+        .where(Trial.study_id == study.id, Trial.state == TrialState.COMPLETED.value)
+        .order_by(order, Trial.number)
+        .limit(1)
+    )
+
+
+def artifact_ids(s: Session, trial_ids: list[int]) -> set[int]:
+    if not trial_ids:
+        return set()
+    return set(s.scalars(select(Artifact.trial_id).where(Artifact.trial_id.in_(trial_ids))))
+
+
+def read_finished(s: Session, study: Study, history: History) -> list[Observation]:
+    """Merge the trials finished since the history's watermark; reload them all when the
+    count says some were missed. `history.lock` must be held."""
+    finished = (TrialState.COMPLETED.value, TrialState.INFEASIBLE.value)
+    q = select(Trial.number, Trial.parameters, Trial.state, Trial.value, Trial.completed_at)
+    q = q.where(Trial.study_id == study.id, Trial.state.in_(finished))
+    new = _merge(
+        history,
+        s.execute(
+            q
+            if history.watermark is None
+            else q.where(Trial.completed_at >= history.watermark - HISTORY_MARGIN)
+        ).all(),
+    )
+    total = s.scalar(
+        select(func.count(Trial.id)).where(Trial.study_id == study.id, Trial.state.in_(finished))
+    )
+    if total != len(history.finished):  # missed or foreign rows: read everything again
+        history.finished.clear()
+        history.watermark = None
+        new = _merge(history, s.execute(q).all())
+    if new:
+        history.ordered = [history.finished[n] for n in sorted(history.finished)]
+    return list(history.ordered)
+
+
+def _merge(history: History, rows: Sequence[Any]) -> bool:
+    added = False
+    for number, params, state, value, completed_at in rows:
+        if number not in history.finished:
+            completed = state == TrialState.COMPLETED.value
+            history.finished[number] = Observation(params, value if completed else None)
+            added = True
+        if completed_at is not None and (
+            history.watermark is None or completed_at > history.watermark
+        ):
+            history.watermark = completed_at
+    return added
+
+
+def early_stop(s: Session, trial: Trial, study: Study, step: int) -> bool:
+    """The study's early-stopping rule on the point just posted at `step`.
+
+    One query, bounded by the step: the judged metric of every point up to `step` of this
+    trial and of the study's trials that have reached `step` (the only ones the rules count).
+    """
+    spec = wire.EarlyStopping.model_validate(study.early_stopping or {})
+    if spec.rule == "none" or study.state != StudyState.RUNNING.value:
+        return False
+    value = Measurement.metrics[spec.metric or study.metric].as_float()
+    reached = (
+        select(Measurement.trial_id, func.max(Measurement.step).label("reached"))
+        .join(Trial, Trial.id == Measurement.trial_id)
+        .where(Trial.study_id == study.id)
+        .group_by(Measurement.trial_id)
+        .subquery()
+    )
+    rows = s.execute(
+        select(Measurement.trial_id, Measurement.step, value, reached.c.reached)
+        .join(reached, reached.c.trial_id == Measurement.trial_id)
+        .where(
+            Measurement.step <= step,
+            (reached.c.reached >= step) | (Measurement.trial_id == trial.id),
+            value.is_not(None),
+        )
+    ).all()
+    points: dict[int, list[tuple[int, float]]] = {}
+    last_step: dict[int, int] = {}
+    for tid, at, v, last in rows:
+        points.setdefault(tid, []).append((at, float(v)))
+        last_step[tid] = last
+    own = points.pop(trial.id, [])
+    others = [Curve(pts, last_step[tid]) for tid, pts in points.items()]
+    rule = StoppingRule(
+        rule=spec.rule,
+        grace_steps=spec.grace_steps,
+        min_trials=spec.min_trials,
+        min_step=spec.min_step or 1,
+        eta=spec.eta,
+    )
+    return should_stop(rule, goal=study.goal, step=step, own=own, others=others)
+
+
+def best_trials(s: Session, studies: Sequence[Study]) -> dict[int, Trial]:
+    """The best completed trial of each of these studies, in one query (a window over the
+    page's studies, ordered by each study's goal), not one query per study."""
+    if not studies:
+        return {}
+    signed = case((Study.goal == "maximize", -Trial.value), else_=Trial.value)
+    rank = (
+        func.row_number()
+        .over(partition_by=Trial.study_id, order_by=(signed, Trial.number))
+        .label("rank")
+    )
+    ranked = (
+        select(Trial.id, rank)
+        .join(Study, Study.id == Trial.study_id)
+        .where(
+            Trial.study_id.in_([st.id for st in studies]),
+            Trial.state == TrialState.COMPLETED.value,
+        )
+        .subquery()
+    )
+    rows = s.scalars(select(Trial).join(ranked, ranked.c.id == Trial.id).where(ranked.c.rank == 1))
+    return {t.study_id: t for t in rows}
+
+
+def candidate_studies(s: Session, executors: list[str] | None) -> list[int]:
+    """Running studies meant for these executors, the least busy (fewest active trials) first."""
+    q = select(Study.id).where(Study.state == StudyState.RUNNING.value)
+    if executors is not None:
+        q = q.where(Study.executor.in_(executors))
+    ids = list(s.scalars(q.order_by(Study.id)))
+    active = dict(
+        s.execute(
+            select(Trial.study_id, func.count(Trial.id))
+            .where(Trial.state == ACTIVE, Trial.study_id.in_(ids))
+            .group_by(Trial.study_id)
+        ).all()
+    )
+    return sorted(ids, key=lambda i: (active.get(i, 0), i))
+
+
+def touch_worker(
+    s: Session, *, backend: str, now: datetime, worker_id: str, trial_id: int | None
+) -> None:
+    insert = pg_insert if backend == "postgresql" else sqlite_insert
+    stmt = insert(Worker).values(id=worker_id, first_seen=now, last_seen=now, trial_id=trial_id)
+    s.execute(
+        stmt.on_conflict_do_update(
+            index_elements=[Worker.id], set_={"last_seen": now, "trial_id": trial_id}
+        )
+    )
