@@ -223,7 +223,7 @@ class Store:
 
     # --- trials -------------------------------------------------------------------------------
 
-    def add_trial(self, study_id: int, parameters: dict[str, Any]) -> wire.Trial:
+    def add_trial(self, study_id: int, *, parameters: dict[str, Any]) -> wire.Trial:
         """A trial with given parameters, handed out before any suggestion.
 
         Raises InvalidArgumentError when the parameters are outside the space, ConflictError when
@@ -266,7 +266,7 @@ class Store:
     # --- leases -------------------------------------------------------------------------------
 
     def lease(
-        self, study_id: int, worker_id: str, count: int, source: SuggestionSource
+        self, study_id: int, *, worker_id: str, count: int, source: SuggestionSource
     ) -> list[wire.Trial]:
         """Lease up to `count` trials of one study: queued ones first (seed trials and trials
         whose lease expired), then new suggestions, within `max_trials` in total and
@@ -290,7 +290,7 @@ class Store:
         return leased
 
     def lease_any(
-        self, worker_id: str, executors: list[str] | None, source: SuggestionSource
+        self, *, worker_id: str, executors: list[str] | None, source: SuggestionSource
     ) -> wire.Work | None:
         """Lease one trial of any running study meant for these executors, the least busy first.
 
@@ -342,7 +342,7 @@ class Store:
                 )
                 return Snapshot(self._definition(s, study), completed, pending)
 
-    def heartbeat(self, trial_id: int, worker_id: str) -> wire.Lease:
+    def heartbeat(self, trial_id: int, *, worker_id: str) -> wire.Lease:
         """Extend the lease. Raises ConflictError when the lease has passed to another worker."""
         with self.db.transaction(write=True) as s:
             trial, study = self._held_trial(s, trial_id, worker_id)
@@ -350,7 +350,7 @@ class Store:
             return convert.lease_out(trial, study)
 
     def add_measurement(
-        self, trial_id: int, worker_id: str, step: int, metrics: dict[str, float]
+        self, trial_id: int, *, worker_id: str, step: int, metrics: dict[str, float]
     ) -> wire.Lease:
         """Record a point of the learning curve (a repeat of the same step replaces it)."""
         with self.db.transaction(write=True) as s:
@@ -373,8 +373,8 @@ class Store:
     def complete(
         self,
         trial_id: int,
-        worker_id: str,
         *,
+        worker_id: str,
         metrics: dict[str, float] | None = None,
         infeasible_reason: str | None = None,
     ) -> wire.Trial:
@@ -416,7 +416,7 @@ class Store:
                 self._maybe_finish_study(s, q.study(s, study.id, lock=True))
         return out
 
-    def release(self, trial_id: int, worker_id: str) -> wire.Trial:
+    def release(self, trial_id: int, *, worker_id: str) -> wire.Trial:
         """Give a held trial back to the queue now (a worker shutting down)."""
         with self.db.transaction(write=True) as s:
             trial = q.trial(s, trial_id, lock=True)
@@ -433,7 +433,7 @@ class Store:
 
     # --- artifacts ----------------------------------------------------------------------------
 
-    def put_artifact(self, trial_id: int, worker_id: str, content: bytes) -> wire.ArtifactInfo:
+    def put_artifact(self, trial_id: int, *, worker_id: str, content: bytes) -> wire.ArtifactInfo:
         """Store the trained policy of a trial this worker holds or completed."""
         with self.db.transaction(write=True) as s:
             trial = q.trial(s, trial_id, lock=True)
@@ -753,7 +753,7 @@ class Store:
     # --- dashboard reads (appended: incremental views for pages that poll) -------------------
 
     def trials_changed_since(
-        self, study_id: int, since: datetime, *, offset: int = 0, limit: int = 100
+        self, study_id: int, *, since: datetime, offset: int = 0, limit: int = 100
     ) -> wire.TrialPage:
         """The trials that may have changed at or after `since`: every open (queued or active)
         one, and those created, started or finished since. Every state change either leaves a

@@ -158,32 +158,38 @@ def test_a_measurement_below_the_median_gets_should_stop(store: Store, goal: str
     sign = 1.0 if goal == "maximize" else -1.0
     study = _study(store, goal, rule="median")
     assert store.get_study(study.id).early_stopping.rule == "median"
-    a, b, c, d = store.lease(study.id, "w", 4, Suggester())
+    a, b, c, d = store.lease(study.id, worker_id="w", count=4, source=Suggester())
     for t, values in ((a, (1.0, 2.0)), (b, (1.5, 2.5))):
         for i, v in enumerate(values):
-            lease = store.add_measurement(t.id, "w", 100 * (i + 1), {"fitness": sign * v})
+            lease = store.add_measurement(
+                t.id, worker_id="w", step=100 * (i + 1), metrics={"fitness": sign * v}
+            )
             assert not lease.should_stop
     # c is compared with a and b at step 100 (best so far 1.0 and 1.5: median 1.25)
-    low = store.add_measurement(c.id, "w", 100, {"fitness": sign * 0.1})
+    low = store.add_measurement(c.id, worker_id="w", step=100, metrics={"fitness": sign * 0.1})
     assert low.should_stop and low.stop_reason == "early_stopped" and low.lease_expires_at
-    high = store.add_measurement(d.id, "w", 100, {"fitness": sign * 1.3})
+    high = store.add_measurement(d.id, worker_id="w", step=100, metrics={"fitness": sign * 1.3})
     assert not high.should_stop and high.stop_reason is None
     # a point without the judged metric decides nothing; the heartbeat does not re-judge
-    assert not store.add_measurement(d.id, "w", 200, {"other": 0.0}).should_stop
-    assert not store.heartbeat(c.id, "w").should_stop
+    assert not store.add_measurement(
+        d.id, worker_id="w", step=200, metrics={"other": 0.0}
+    ).should_stop
+    assert not store.heartbeat(c.id, worker_id="w").should_stop
     # the stopped trial completes as a normal trial, evaluated where it stopped
-    done = store.complete(c.id, "w", metrics={"fitness": 0.2, "stopped_early": 1.0})
+    done = store.complete(c.id, worker_id="w", metrics={"fitness": 0.2, "stopped_early": 1.0})
     assert done.state == "completed" and done.value == 0.2
 
 
 def test_asha_on_the_store_and_the_study_stop_says_why(store: Store) -> None:
     study = _study(store, rule="asha", min_step=100, eta=2)
-    a, b, c = store.lease(study.id, "w", 3, Suggester())
-    store.add_measurement(a.id, "w", 100, {"fitness": 3.0})
-    store.add_measurement(b.id, "w", 100, {"fitness": 2.0})
-    assert store.add_measurement(c.id, "w", 100, {"fitness": 1.0}).should_stop
+    a, b, c = store.lease(study.id, worker_id="w", count=3, source=Suggester())
+    store.add_measurement(a.id, worker_id="w", step=100, metrics={"fitness": 3.0})
+    store.add_measurement(b.id, worker_id="w", step=100, metrics={"fitness": 2.0})
+    assert store.add_measurement(
+        c.id, worker_id="w", step=100, metrics={"fitness": 1.0}
+    ).should_stop
     store.stop_study(study.id)
-    lease = store.heartbeat(a.id, "w")
+    lease = store.heartbeat(a.id, worker_id="w")
     assert lease.should_stop and lease.stop_reason == "study_stopped"
 
 

@@ -75,22 +75,22 @@ def test_unknown_ids(store: Store) -> None:
     with pytest.raises(NotFoundError, match="study 99"):
         store.get_study(99)
     with pytest.raises(NotFoundError, match="trial 99"):
-        store.heartbeat(99, "w")
+        store.heartbeat(99, worker_id="w")
 
 
 def test_seed_trial_outside_space_is_refused(store: Store) -> None:
     s = store.create_study(spec())
     with pytest.raises(InvalidArgumentError, match="outside"):
-        store.add_trial(s.id, {"x": 2.0, "n": 1})
+        store.add_trial(s.id, parameters={"x": 2.0, "n": 1})
     with pytest.raises(InvalidArgumentError, match="unknown"):
-        store.add_trial(s.id, {"x": 0.5, "n": 1, "y": 1})
+        store.add_trial(s.id, parameters={"x": 0.5, "n": 1, "y": 1})
     assert store.list_trials(s.id).total == 0
 
 
 def test_seed_trials_come_first_then_suggestions(store: Store) -> None:
     s = store.create_study(spec())
-    seed = store.add_trial(s.id, {"x": 0.25, "n": 3})
-    got = store.lease(s.id, "w1", 2, SUGGEST)
+    seed = store.add_trial(s.id, parameters={"x": 0.25, "n": 3})
+    got = store.lease(s.id, worker_id="w1", count=2, source=SUGGEST)
     assert [t.number for t in got] == [0, 1]
     assert got[0].id == seed.id and got[0].parameters == {"x": 0.25, "n": 3}
     assert all(t.state == "active" and t.worker_id == "w1" and t.attempt == 1 for t in got)
@@ -99,80 +99,82 @@ def test_seed_trials_come_first_then_suggestions(store: Store) -> None:
 
 def test_parallel_and_max_trials_limits(store: Store) -> None:
     s = store.create_study(spec(max_trials=3, parallel_trials=2))
-    first = store.lease(s.id, "w1", 5, SUGGEST)
+    first = store.lease(s.id, worker_id="w1", count=5, source=SUGGEST)
     assert len(first) == 2
-    assert store.lease(s.id, "w2", 1, SUGGEST) == []  # two active already
-    store.complete(first[0].id, "w1", metrics={"fitness": 1.0})
-    assert len(store.lease(s.id, "w2", 5, SUGGEST)) == 1
-    store.complete(first[1].id, "w1", metrics={"fitness": 2.0})
-    assert store.lease(s.id, "w3", 5, SUGGEST) == []  # three handed out: max_trials
+    assert store.lease(s.id, worker_id="w2", count=1, source=SUGGEST) == []  # two active already
+    store.complete(first[0].id, worker_id="w1", metrics={"fitness": 1.0})
+    assert len(store.lease(s.id, worker_id="w2", count=5, source=SUGGEST)) == 1
+    store.complete(first[1].id, worker_id="w1", metrics={"fitness": 2.0})
+    assert (
+        store.lease(s.id, worker_id="w3", count=5, source=SUGGEST) == []
+    )  # three handed out: max_trials
     assert store.list_trials(s.id).total == 3
     with pytest.raises(ConflictError, match="max_trials"):
-        store.add_trial(s.id, {"x": 0.1, "n": 1})
+        store.add_trial(s.id, parameters={"x": 0.1, "n": 1})
 
 
 def test_heartbeat_extends_and_other_worker_conflicts(store: Store, clock: Clock) -> None:
     s = store.create_study(spec())
-    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
+    (t,) = store.lease(s.id, worker_id="w1", count=1, source=SUGGEST)
     clock.advance(50)
-    lease = store.heartbeat(t.id, "w1")
+    lease = store.heartbeat(t.id, worker_id="w1")
     assert lease.should_stop is False
     assert lease.lease_expires_at == clock.now + timedelta(seconds=60)
     with pytest.raises(ConflictError, match="leased to worker 'w1'"):
-        store.heartbeat(t.id, "w2")
+        store.heartbeat(t.id, worker_id="w2")
 
 
 def test_expired_lease_goes_back_with_same_parameters(store: Store, clock: Clock) -> None:
     s = store.create_study(spec(parallel_trials=1))
-    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
-    store.add_measurement(t.id, "w1", 100, {"fitness": 0.5})
+    (t,) = store.lease(s.id, worker_id="w1", count=1, source=SUGGEST)
+    store.add_measurement(t.id, worker_id="w1", step=100, metrics={"fitness": 0.5})
     clock.advance(61)
-    (again,) = store.lease(s.id, "w2", 1, SUGGEST)
+    (again,) = store.lease(s.id, worker_id="w2", count=1, source=SUGGEST)
     assert again.id == t.id and again.parameters == t.parameters
     assert again.attempt == 2 and again.worker_id == "w2"
     assert store.get_trial(t.id).measurements == []  # the new attempt starts its own curve
     # The old worker's late writes change nothing.
     for late in (
-        lambda: store.heartbeat(t.id, "w1"),
-        lambda: store.add_measurement(t.id, "w1", 200, {"fitness": 9.0}),
-        lambda: store.complete(t.id, "w1", metrics={"fitness": 9.0}),
+        lambda: store.heartbeat(t.id, worker_id="w1"),
+        lambda: store.add_measurement(t.id, worker_id="w1", step=200, metrics={"fitness": 9.0}),
+        lambda: store.complete(t.id, worker_id="w1", metrics={"fitness": 9.0}),
     ):
         with pytest.raises(ConflictError):
             late()
     after = store.get_trial(t.id)
     assert after.state == "active" and after.worker_id == "w2" and after.measurements == []
-    store.complete(t.id, "w2", metrics={"fitness": 3.0})
+    store.complete(t.id, worker_id="w2", metrics={"fitness": 3.0})
     assert store.get_trial(t.id).value == 3.0
 
 
 def test_expired_but_not_retaken_still_completes(store: Store, clock: Clock) -> None:
     s = store.create_study(spec())
-    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
+    (t,) = store.lease(s.id, worker_id="w1", count=1, source=SUGGEST)
     clock.advance(1000)
-    assert store.heartbeat(t.id, "w1").should_stop is False  # nobody took it over
+    assert store.heartbeat(t.id, worker_id="w1").should_stop is False  # nobody took it over
     clock.advance(1000)
-    store.lease(s.id, "w9", 1, SUGGEST)  # requeues t, leases it to w9
+    store.lease(s.id, worker_id="w9", count=1, source=SUGGEST)  # requeues t, leases it to w9
     with pytest.raises(ConflictError):
-        store.complete(t.id, "w1", metrics={"fitness": 1.0})
+        store.complete(t.id, worker_id="w1", metrics={"fitness": 1.0})
 
 
 def test_released_trial_refuses_an_older_holder(store: Store, clock: Clock) -> None:
     s = store.create_study(spec(parallel_trials=1, max_trials=1))
-    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
+    (t,) = store.lease(s.id, worker_id="w1", count=1, source=SUGGEST)
     clock.advance(61)
-    assert store.lease(s.id, "w2", 1, SUGGEST)[0].id == t.id
-    store.release(t.id, "w2")  # back in the queue, held by nobody
+    assert store.lease(s.id, worker_id="w2", count=1, source=SUGGEST)[0].id == t.id
+    store.release(t.id, worker_id="w2")  # back in the queue, held by nobody
     with pytest.raises(ConflictError):
-        store.complete(t.id, "w1", metrics={"fitness": 1.0})
+        store.complete(t.id, worker_id="w1", metrics={"fitness": 1.0})
 
 
 def test_attempts_exhausted_fails_with_reason(store: Store, clock: Clock) -> None:
     s = store.create_study(spec(parallel_trials=1, max_trials=1))
-    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
+    (t,) = store.lease(s.id, worker_id="w1", count=1, source=SUGGEST)
     clock.advance(61)
-    store.lease(s.id, "w2", 1, SUGGEST)
+    store.lease(s.id, worker_id="w2", count=1, source=SUGGEST)
     clock.advance(61)
-    assert store.lease(s.id, "w3", 1, SUGGEST) == []
+    assert store.lease(s.id, worker_id="w3", count=1, source=SUGGEST) == []
     failed = store.get_trial(t.id)
     assert failed.state == "failed" and "expired 2 times" in (failed.failure_reason or "")
     assert store.get_study(s.id).state == "completed"
@@ -182,16 +184,18 @@ def test_releases_are_not_failed_attempts(store: Store, clock: Clock) -> None:
     """max_attempts=2 counts expiries only: a worker giving its trial back on SIGTERM (twice
     here) costs the trial nothing, and the failure reason counts the expiries."""
     s = store.create_study(spec(parallel_trials=1, max_trials=1))
-    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
-    store.release(t.id, "w1")
-    (t,) = store.lease(s.id, "w2", 1, SUGGEST)
-    store.release(t.id, "w2")
-    (t,) = store.lease(s.id, "w3", 1, SUGGEST)
+    (t,) = store.lease(s.id, worker_id="w1", count=1, source=SUGGEST)
+    store.release(t.id, worker_id="w1")
+    (t,) = store.lease(s.id, worker_id="w2", count=1, source=SUGGEST)
+    store.release(t.id, worker_id="w2")
+    (t,) = store.lease(s.id, worker_id="w3", count=1, source=SUGGEST)
     clock.advance(61)
-    (again,) = store.lease(s.id, "w4", 1, SUGGEST)  # one expiry: still in the running
+    (again,) = store.lease(
+        s.id, worker_id="w4", count=1, source=SUGGEST
+    )  # one expiry: still in the running
     assert again.id == t.id and again.attempt == 4
     clock.advance(61)
-    assert store.lease(s.id, "w5", 1, SUGGEST) == []
+    assert store.lease(s.id, worker_id="w5", count=1, source=SUGGEST) == []
     failed = store.get_trial(t.id)
     assert failed.state == "failed"
     assert failed.failure_reason == "lease expired 2 times (last worker 'w4')"
@@ -206,93 +210,95 @@ def test_lease_clock_starts_after_the_suggestion(store: Store, clock: Clock) -> 
             return super().suggest(snap, count)
 
     s = store.create_study(spec(parallel_trials=1, max_trials=1))
-    (t,) = store.lease(s.id, "w1", 1, Slow(background=False))
+    (t,) = store.lease(s.id, worker_id="w1", count=1, source=Slow(background=False))
     assert t.lease_expires_at == clock.now + timedelta(seconds=60)
-    assert store.heartbeat(t.id, "w1").should_stop is False
+    assert store.heartbeat(t.id, worker_id="w1").should_stop is False
 
 
 def test_complete_is_idempotent_and_validated(store: Store) -> None:
     s = store.create_study(spec())
-    a, b = store.lease(s.id, "w1", 2, SUGGEST)
+    a, b = store.lease(s.id, worker_id="w1", count=2, source=SUGGEST)
     with pytest.raises(InvalidArgumentError, match="objective 'fitness'"):
-        store.complete(a.id, "w1", metrics={"reward": 1.0})
+        store.complete(a.id, worker_id="w1", metrics={"reward": 1.0})
     assert store.get_trial(a.id).state == "active"
-    done = store.complete(a.id, "w1", metrics={"fitness": 1.5, "standard_return": 10.0})
-    again = store.complete(a.id, "w1", metrics={"fitness": 1.5, "standard_return": 10.0})
+    done = store.complete(a.id, worker_id="w1", metrics={"fitness": 1.5, "standard_return": 10.0})
+    again = store.complete(a.id, worker_id="w1", metrics={"fitness": 1.5, "standard_return": 10.0})
     assert done.state == again.state == "completed" and again.value == 1.5
     with pytest.raises(ConflictError, match="completed already"):
-        store.complete(a.id, "w1", metrics={"fitness": 2.0})
-    inf = store.complete(b.id, "w1", infeasible_reason="NaN in actor loss")
+        store.complete(a.id, worker_id="w1", metrics={"fitness": 2.0})
+    inf = store.complete(b.id, worker_id="w1", infeasible_reason="NaN in actor loss")
     assert inf.state == "infeasible" and inf.infeasible_reason == "NaN in actor loss"
     assert store.get_study(s.id).best_trial.id == a.id
 
 
 def test_measurements_upsert_by_step(store: Store) -> None:
     s = store.create_study(spec())
-    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
-    store.add_measurement(t.id, "w1", 10, {"fitness": 1.0})
-    store.add_measurement(t.id, "w1", 20, {"fitness": 2.0})
-    store.add_measurement(t.id, "w1", 10, {"fitness": 1.5})  # a retried post
+    (t,) = store.lease(s.id, worker_id="w1", count=1, source=SUGGEST)
+    store.add_measurement(t.id, worker_id="w1", step=10, metrics={"fitness": 1.0})
+    store.add_measurement(t.id, worker_id="w1", step=20, metrics={"fitness": 2.0})
+    store.add_measurement(t.id, worker_id="w1", step=10, metrics={"fitness": 1.5})  # a retried post
     got = store.get_trial(t.id).measurements
     assert [(m.step, m.metrics["fitness"]) for m in got] == [(10, 1.5), (20, 2.0)]
 
 
 def test_stop_study(store: Store) -> None:
     s = store.create_study(spec(max_trials=4, parallel_trials=1))
-    store.add_trial(s.id, {"x": 0.1, "n": 1})
-    store.add_trial(s.id, {"x": 0.2, "n": 1})
-    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
+    store.add_trial(s.id, parameters={"x": 0.1, "n": 1})
+    store.add_trial(s.id, parameters={"x": 0.2, "n": 1})
+    (t,) = store.lease(s.id, worker_id="w1", count=1, source=SUGGEST)
     stopped = store.stop_study(s.id)
     assert stopped.state == "stopped" and stopped.counts == {"active": 1, "stopped": 1}
-    assert store.heartbeat(t.id, "w1").should_stop is True
-    assert store.lease(s.id, "w2", 1, SUGGEST) == []
+    assert store.heartbeat(t.id, worker_id="w1").should_stop is True
+    assert store.lease(s.id, worker_id="w2", count=1, source=SUGGEST) == []
     with pytest.raises(ConflictError, match="stopped"):
-        store.add_trial(s.id, {"x": 0.3, "n": 1})
-    store.complete(t.id, "w1", metrics={"fitness": 1.0})  # its result is still kept
+        store.add_trial(s.id, parameters={"x": 0.3, "n": 1})
+    store.complete(t.id, worker_id="w1", metrics={"fitness": 1.0})  # its result is still kept
     assert store.get_trial(t.id).state == "completed"
 
 
 def test_a_dead_workers_trial_in_a_stopped_study_stops(store: Store, clock: Clock) -> None:
     s = store.create_study(spec(executor="autorl-worker"))
-    (t,) = store.lease(s.id, "dead", 1, SUGGEST)
+    (t,) = store.lease(s.id, worker_id="dead", count=1, source=SUGGEST)
     store.stop_study(s.id)
-    assert store.lease_any("idle", ["autorl-worker"], SUGGEST) is None
+    assert store.lease_any(worker_id="idle", executors=["autorl-worker"], source=SUGGEST) is None
     assert store.get_trial(t.id).state == "active"  # its lease has not expired yet
     clock.advance(61)
-    assert store.lease_any("idle", ["autorl-worker"], SUGGEST) is None
+    assert store.lease_any(worker_id="idle", executors=["autorl-worker"], source=SUGGEST) is None
     assert store.get_trial(t.id).state == "stopped"
     assert store.get_study(s.id).counts == {"stopped": 1}
 
 
 def test_study_completes_when_all_trials_finish(store: Store) -> None:
     s = store.create_study(spec(max_trials=2))
-    a, b = store.lease(s.id, "w1", 2, SUGGEST)
-    store.complete(a.id, "w1", metrics={"fitness": 1.0})
+    a, b = store.lease(s.id, worker_id="w1", count=2, source=SUGGEST)
+    store.complete(a.id, worker_id="w1", metrics={"fitness": 1.0})
     assert store.get_study(s.id).state == "running"
-    store.complete(b.id, "w1", infeasible_reason="diverged")
+    store.complete(b.id, worker_id="w1", infeasible_reason="diverged")
     assert store.get_study(s.id).state == "completed"
-    assert store.lease_any("w2", None, SUGGEST) is None
+    assert store.lease_any(worker_id="w2", executors=None, source=SUGGEST) is None
 
 
 def test_release_hands_the_trial_to_another_worker(store: Store) -> None:
     s = store.create_study(spec(parallel_trials=1))
-    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
-    assert store.release(t.id, "w1").state == "queued"
-    (again,) = store.lease(s.id, "w2", 1, SUGGEST)
+    (t,) = store.lease(s.id, worker_id="w1", count=1, source=SUGGEST)
+    assert store.release(t.id, worker_id="w1").state == "queued"
+    (again,) = store.lease(s.id, worker_id="w2", count=1, source=SUGGEST)
     assert again.id == t.id and again.attempt == 2
 
 
 def test_artifacts(store: Store) -> None:
     s = store.create_study(spec())
-    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
+    (t,) = store.lease(s.id, worker_id="w1", count=1, source=SUGGEST)
     with pytest.raises(ConflictError):
-        store.put_artifact(t.id, "w2", b"nope")
+        store.put_artifact(t.id, worker_id="w2", content=b"nope")
     with pytest.raises(NotFoundError, match="no artifact"):
         store.get_artifact(t.id)
-    info = store.put_artifact(t.id, "w1", b"policy-bytes")
+    info = store.put_artifact(t.id, worker_id="w1", content=b"policy-bytes")
     assert info.size == 12
-    store.complete(t.id, "w1", metrics={"fitness": 1.0})
-    store.put_artifact(t.id, "w1", b"policy-bytes-2")  # the completing worker may replace it
+    store.complete(t.id, worker_id="w1", metrics={"fitness": 1.0})
+    store.put_artifact(
+        t.id, worker_id="w1", content=b"policy-bytes-2"
+    )  # the completing worker may replace it
     content, sha = store.get_artifact(t.id)
     assert content == b"policy-bytes-2" and len(sha) == 64
     assert store.get_trial(t.id).has_artifact
@@ -302,19 +308,26 @@ def test_lease_any_filters_by_executor_and_spreads(store: Store) -> None:
     client_driven = store.create_study(spec("client"))
     a = store.create_study(spec("a", executor="autorl-worker"))
     b = store.create_study(spec("b", executor="autorl-worker"))
-    got = [store.lease_any(f"w{i}", ["autorl-worker"], SUGGEST) for i in range(4)]
+    got = [
+        store.lease_any(worker_id=f"w{i}", executors=["autorl-worker"], source=SUGGEST)
+        for i in range(4)
+    ]
     assert all(w is not None for w in got)
     studies = sorted(w.study.id for w in got if w is not None)
     assert studies == [a.id, a.id, b.id, b.id]  # the least busy study first
-    assert store.lease_any("w9", ["autorl-worker"], SUGGEST) is None  # both full
+    assert (
+        store.lease_any(worker_id="w9", executors=["autorl-worker"], source=SUGGEST) is None
+    )  # both full
     assert store.get_study(client_driven.id).counts == {}
-    assert store.lease_any("w9", None, SUGGEST).study.id == client_driven.id
+    assert (
+        store.lease_any(worker_id="w9", executors=None, source=SUGGEST).study.id == client_driven.id
+    )
 
 
 def test_status_summary(store: Store) -> None:
     s = store.create_study(spec())
-    (t,) = store.lease(s.id, "w1", 1, SUGGEST)
-    store.complete(t.id, "w1", metrics={"fitness": 4.0})
+    (t,) = store.lease(s.id, worker_id="w1", count=1, source=SUGGEST)
+    store.complete(t.id, worker_id="w1", metrics={"fitness": 4.0})
     st = store.status(worker_seen_seconds=60)
     assert st["completed_last_hour"] == 1
     assert [(x.id, x.best_value, x.counts) for x in st["studies"]] == [
@@ -336,8 +349,8 @@ def test_an_unreadable_stored_study_does_not_stop_the_others(store: Store) -> No
         )
     assert store.get_study(bad.id).name == "bad"
     with pytest.raises(InvalidArgumentError, match="stored search space is unreadable"):
-        store.lease(bad.id, "w1", 1, SUGGEST)
-    work = store.lease_any("w1", ["autorl-worker"], SUGGEST)
+        store.lease(bad.id, worker_id="w1", count=1, source=SUGGEST)
+    work = store.lease_any(worker_id="w1", executors=["autorl-worker"], source=SUGGEST)
     assert work is not None and work.study.id == good.id
 
 
@@ -346,8 +359,10 @@ def test_list_studies_best_trials_follow_each_goal(store: Store) -> None:
     up = store.create_study(spec("up", max_trials=3, parallel_trials=3))
     down = store.create_study(spec("down", goal="minimize", max_trials=3, parallel_trials=3))
     for study, values in ((up, [1.0, 3.0, 2.0]), (down, [5.0, 4.0, 6.0])):
-        for t, v in zip(store.lease(study.id, "w", 3, SUGGEST), values, strict=True):
-            store.complete(t.id, "w", metrics={"fitness": v})
+        for t, v in zip(
+            store.lease(study.id, worker_id="w", count=3, source=SUGGEST), values, strict=True
+        ):
+            store.complete(t.id, worker_id="w", metrics={"fitness": v})
     page = store.list_studies(state="completed")
     best = {st.name: st.best_trial.value for st in page.studies if st.best_trial}
     assert best == {"up": 3.0, "down": 4.0} and page.total == 2

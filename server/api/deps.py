@@ -38,11 +38,11 @@ LEASE_THREADS = 16
 _lease_limiter: anyio.CapacityLimiter | None = None
 
 
-async def run_lease(fn: Callable[..., T], *args: Any) -> T:
+async def run_lease(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
     global _lease_limiter
     if _lease_limiter is None:  # made on first use: it belongs to the running event loop
         _lease_limiter = anyio.CapacityLimiter(LEASE_THREADS)
-    return await anyio.to_thread.run_sync(partial(fn, *args), limiter=_lease_limiter)
+    return await anyio.to_thread.run_sync(partial(fn, *args, **kwargs), limiter=_lease_limiter)
 
 
 StoreDep = Annotated[Store, Depends(get_store)]

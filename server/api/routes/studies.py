@@ -55,7 +55,7 @@ def delete_study(study_id: StudyId, store: StoreDep, force: bool = False) -> Res
 )
 def add_trial(study_id: StudyId, body: wire.TrialCreate, store: StoreDep) -> wire.Trial:
     """Add a trial with given parameters (a seed trial); it is handed out before suggestions."""
-    return store.add_trial(study_id, body.parameters)
+    return store.add_trial(study_id, parameters=body.parameters)
 
 
 @router.get("/{study_id}/trials", response_model=wire.TrialPage, responses=responses(404, 422))
@@ -79,7 +79,7 @@ def list_trials(
     if state is not None:
         raise InvalidArgumentError("give either state or updated_since, not both")
     since = updated_since if updated_since.tzinfo else updated_since.replace(tzinfo=timezone.utc)
-    return store.trials_changed_since(study_id, since, offset=offset, limit=limit)
+    return store.trials_changed_since(study_id, since=since, offset=offset, limit=limit)
 
 
 @router.get(
@@ -106,7 +106,9 @@ async def suggest(
     study_id: StudyId, body: wire.SuggestRequest, store: StoreDep, suggester: SuggesterDep
 ) -> wire.SuggestResponse:
     """Lease up to `count` trials to the worker; an empty list when there is nothing left."""
-    trials = await run_lease(store.lease, study_id, body.worker_id, body.count, suggester)
+    trials = await run_lease(
+        store.lease, study_id, worker_id=body.worker_id, count=body.count, source=suggester
+    )
     return wire.SuggestResponse(trials=trials)
 
 

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+from functools import partial
 from typing import Annotated
 
 from autorl.client import models as wire
@@ -24,7 +25,7 @@ def get_trial(trial_id: TrialId, store: StoreDep) -> wire.Trial:
 @router.post("/{trial_id}/heartbeat", response_model=wire.Lease, responses=HELD)
 def heartbeat(trial_id: TrialId, body: wire.WorkerRequest, store: StoreDep) -> wire.Lease:
     """Extend the lease; 409 when it has passed to another worker."""
-    return store.heartbeat(trial_id, body.worker_id)
+    return store.heartbeat(trial_id, worker_id=body.worker_id)
 
 
 @router.post("/{trial_id}/measurements", response_model=wire.Lease, responses=HELD)
@@ -32,7 +33,9 @@ def add_measurement(
     trial_id: TrialId, body: wire.MeasurementRequest, store: StoreDep
 ) -> wire.Lease:
     """A point of the learning curve; extends the lease."""
-    return store.add_measurement(trial_id, body.worker_id, body.step, body.metrics)
+    return store.add_measurement(
+        trial_id, worker_id=body.worker_id, step=body.step, metrics=body.metrics
+    )
 
 
 @router.post("/{trial_id}/complete", response_model=wire.Trial, responses=HELD)
@@ -41,7 +44,10 @@ def complete(
 ) -> wire.Trial:
     """Finish with metrics (the objective among them) or with an infeasible_reason."""
     trial = store.complete(
-        trial_id, body.worker_id, metrics=body.metrics, infeasible_reason=body.infeasible_reason
+        trial_id,
+        worker_id=body.worker_id,
+        metrics=body.metrics,
+        infeasible_reason=body.infeasible_reason,
     )
     suggester.refresh_later(store, trial.study_id)  # a result arrived: the next batch uses it
     return trial
@@ -50,7 +56,7 @@ def complete(
 @router.post("/{trial_id}/release", response_model=wire.Trial, responses=HELD)
 def release(trial_id: TrialId, body: wire.WorkerRequest, store: StoreDep) -> wire.Trial:
     """Give the trial back to the queue now, for another worker (a worker shutting down)."""
-    return store.release(trial_id, body.worker_id)
+    return store.release(trial_id, worker_id=body.worker_id)
 
 
 @router.put(
@@ -74,7 +80,9 @@ async def put_artifact(
 ) -> wire.ArtifactInfo:
     """Upload the trained policy (the raw bytes as the body; size-limited)."""
     content = await request.body()
-    return await run_in_threadpool(store.put_artifact, trial_id, worker_id, content)
+    return await run_in_threadpool(
+        partial(store.put_artifact, trial_id, worker_id=worker_id, content=content)
+    )
 
 
 @router.get(

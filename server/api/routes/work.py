@@ -19,5 +19,7 @@ async def work(
     body: wire.WorkRequest, store: StoreDep, suggester: SuggesterDep
 ) -> wire.Work | Response:
     """Lease one trial of any running study meant for the worker, with its study."""
-    found = await run_lease(store.lease_any, body.worker_id, body.executors, suggester)
+    found = await run_lease(
+        store.lease_any, worker_id=body.worker_id, executors=body.executors, source=suggester
+    )
     return Response(status_code=204) if found is None else found
