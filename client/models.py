@@ -343,14 +343,19 @@ class WorkerStatus(BaseModel):
     trial_id: int | None
 
 
-class Status(BaseModel):
-    version: str
-    database: str
-    uptime_seconds: float
+class Activity(BaseModel):
+    """What the store reports for the status endpoint: studies, recent workers, throughput."""
+
     studies: list[StudyStatus]
     workers: list[WorkerStatus]
     completed_last_hour: int
     completed_per_hour: float
+
+
+class Status(Activity):
+    version: str
+    database: str
+    uptime_seconds: float
     suggestion_latency_ms: dict[str, float | None]
     suggestions: int
     gp_fits: int

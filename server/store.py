@@ -477,7 +477,7 @@ class Store:
             running=int(running or 0),
         )
 
-    def status(self, *, worker_seen_seconds: float) -> dict[str, Any]:
+    def status(self, *, worker_seen_seconds: float) -> wire.Activity:
         now = self.clock()
         with self.db.transaction(write=False) as s:
             counts = q.counts(s, None)
@@ -514,12 +514,12 @@ class Store:
         last_hour = sum(1 for t in done if t >= now - timedelta(hours=1))
         span_h = (now - min(done)).total_seconds() / 3600 if done else 0.0
         per_hour = len(done) / max(span_h, 1.0) if done else 0.0
-        return {
-            "studies": studies,
-            "workers": workers,
-            "completed_last_hour": last_hour,
-            "completed_per_hour": per_hour,
-        }
+        return wire.Activity(
+            studies=studies,
+            workers=workers,
+            completed_last_hour=last_hour,
+            completed_per_hour=per_hour,
+        )
 
     # --- internals ----------------------------------------------------------------------------
 

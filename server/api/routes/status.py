@@ -45,6 +45,6 @@ def status(
         version=__version__,
         database=store.db.backend,
         uptime_seconds=time.monotonic() - request.app.state.started,
-        **store.status(worker_seen_seconds=settings.worker_seen_seconds),
+        **dict(store.status(worker_seen_seconds=settings.worker_seen_seconds)),
         **suggester.figures(),
     )
