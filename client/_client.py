@@ -140,11 +140,24 @@ class Client:
 
     # --- work and trials ----------------------------------------------------------------------
 
-    def work(self, worker_id: str, executors: list[str] | None = None) -> m.Work | None:
-        """Lease one trial of any running study (meant for `executors`); None if there is none."""
+    def work(
+        self,
+        worker_id: str,
+        executors: list[str] | None = None,
+        *,
+        finished: m.FinishedTrial | Mapping[str, Any] | None = None,
+    ) -> m.Work | None:
+        """Lease one trial of any running study (meant for `executors`); None if there is none.
+
+        `finished` ({"trial_id", "metrics"} or {"trial_id", "infeasible_reason"}) completes that
+        trial first, in the same round trip; if the completion is refused (Conflict, NotFound,
+        Invalid) nothing is leased. Not retried after the request may have reached the server
+        (a lease is not safe to repeat); a retried completion alone is: call `complete`."""
         body: dict[str, Any] = {"worker_id": worker_id}
         if executors is not None:
             body["executors"] = executors
+        if finished is not None:
+            body["finished"] = _body(finished)
         resp = self._request("POST", f"{API}/work", json=body, idempotent=False)
         return None if resp.status_code == 204 else _parse(m.Work, resp)
 

@@ -181,12 +181,6 @@ class SuggestRequest(_Request):
     count: int = Field(default=1, ge=1, le=1000)
 
 
-class WorkRequest(_Request):
-    worker_id: WorkerId
-    # Only studies whose `executor` is one of these; None: any running study.
-    executors: list[ShortName] | None = Field(default=None, max_length=100)
-
-
 class WorkerRequest(_Request):
     worker_id: WorkerId
 
@@ -202,8 +196,9 @@ class MeasurementRequest(_Request):
         return _finite_metrics(metrics)
 
 
-class CompleteRequest(_Request):
-    worker_id: WorkerId
+class Outcome(_Request):
+    """How a trial ended: its metrics (the study's objective among them) or why it could not."""
+
     metrics: Annotated[dict[MetricName, float], MetricsField] | None = None
     infeasible_reason: (
         Annotated[
@@ -215,12 +210,31 @@ class CompleteRequest(_Request):
     ) = None
 
     @model_validator(mode="after")
-    def _one_outcome(self) -> CompleteRequest:
+    def _one_outcome(self) -> Outcome:
         if (self.metrics is None) == (self.infeasible_reason is None):
             raise ValueError("give exactly one of 'metrics' and 'infeasible_reason'")
         if self.metrics is not None:
             _finite_metrics(self.metrics)
         return self
+
+
+class CompleteRequest(Outcome):
+    worker_id: WorkerId
+
+
+class FinishedTrial(Outcome):
+    """The trial a worker finished, completed in the same round trip as its next lease."""
+
+    trial_id: int = Field(ge=1, le=INT32_MAX)
+
+
+class WorkRequest(_Request):
+    worker_id: WorkerId
+    # Only studies whose `executor` is one of these; None: any running study.
+    executors: list[ShortName] | None = Field(default=None, max_length=100)
+    # Complete this trial first, then lease the next: one round trip per trial. Refused as a
+    # whole (nothing leased) when the completion is (a 409: the trial went to another worker).
+    finished: FinishedTrial | None = None
 
 
 # --- responses --------------------------------------------------------------------------------

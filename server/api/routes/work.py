@@ -1,7 +1,10 @@
 from __future__ import annotations
 
+from functools import partial
+
 from autorl.client import models as wire
 from fastapi import APIRouter, Response
+from fastapi.concurrency import run_in_threadpool
 
 from ..deps import StoreDep, SuggesterDep, run_lease
 from ..errors import responses
@@ -13,12 +16,26 @@ router = APIRouter(tags=["work"], route_class=StrictJSONRoute)
 @router.post(
     "/work",
     response_model=wire.Work,
-    responses={204: {"description": "no work"}, **responses(422)},
+    responses={204: {"description": "no work"}, **responses(404, 409, 422)},
 )
 async def work(
     body: wire.WorkRequest, store: StoreDep, suggester: SuggesterDep
 ) -> wire.Work | Response:
-    """Lease one trial of any running study meant for the worker, with its study."""
+    """Lease one trial of any running study meant for the worker, with its study. With
+    `finished`, complete that trial first (as POST /trials/{id}/complete would; its 404, 409 or
+    422 answers the whole request, and nothing is leased)."""
+    if body.finished is not None:
+        done = body.finished
+        trial = await run_in_threadpool(
+            partial(
+                store.complete,
+                done.trial_id,
+                worker_id=body.worker_id,
+                metrics=done.metrics,
+                infeasible_reason=done.infeasible_reason,
+            )
+        )
+        suggester.refresh_later(store, trial.study_id)
     found = await run_lease(
         store.lease_any, worker_id=body.worker_id, executors=body.executors, source=suggester
     )
