@@ -35,11 +35,18 @@ log = logging.getLogger(__name__)
 
 _MAX_CACHED = 256
 _LATENCY_WINDOW = 1000
-# Suggestions made ahead per study. More costs a longer batch computation after each result;
-# fewer makes leases wait for one when many workers ask at once.
-AHEAD = 8
-# A batch is refreshed in the background once fewer than this many are left.
-LOW_WATER = AHEAD // 2
+# Suggestions made ahead per study: a quarter of the workers it runs at once, within these
+# bounds. More costs a longer batch computation after each result; fewer makes leases wait for
+# one when many workers ask at once (100 workers finishing 4 s trials ask 25 times a second).
+AHEAD_MIN, AHEAD_MAX = 8, 32
+
+
+def ahead_for(study: StudyDefinition) -> int:
+    if study.num_trials < study.parallel_trials:
+        # The quasi-random start: every worker asks at once, and these points cost nothing.
+        return max(AHEAD_MIN, study.parallel_trials - study.num_trials)
+    return min(AHEAD_MAX, max(AHEAD_MIN, study.parallel_trials // 4))
+
 
 _Key = tuple[str, int]  # database URL, study id
 
@@ -82,8 +89,7 @@ class Suggester:
     `background=False` makes suggestions only on demand (tests that want every call to happen
     in the calling thread)."""
 
-    def __init__(self, *, ahead: int = AHEAD, background: bool = True, processes: int = 0) -> None:
-        self.ahead = ahead
+    def __init__(self, *, background: bool = True, processes: int = 0) -> None:
         self._pool = _DesignerPool() if processes > 0 else None
         self._designers: OrderedDict[tuple[Any, ...], Designer] = OrderedDict()
         self._batches: OrderedDict[_Key, _Batch] = OrderedDict()
@@ -109,7 +115,7 @@ class Suggester:
                 got, left = batch.slice(study.num_trials, count)
             if len(got) < count:
                 self.misses += 1
-        if left < LOW_WATER:
+        if left < ahead_for(study) // 2:  # running low: remake it before it runs out
             self.refresh_later(store, study.id)
         return got
 
@@ -152,7 +158,7 @@ class Suggester:
             and old.completed == len(snap.completed)
         ):
             return  # nothing happened since it was made
-        count = min(self.ahead, study.max_trials - study.num_trials)
+        count = min(ahead_for(study), study.max_trials - study.num_trials)
         items = self.suggest(snap, count) if count > 0 else []
         batch = _Batch(_design(study), study.num_trials, len(snap.completed), items)
         with self._lock:

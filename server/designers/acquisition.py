@@ -363,8 +363,15 @@ def select_batch(
     num_pending: int,
     num_starts: int,
     maxiter: int,
+    refined: int = 4,
 ) -> np.ndarray:
-    """Pick `count` points one after another, conditioning on each pick before the next."""
+    """Pick `count` points one after another, conditioning on each pick before the next.
+
+    The first `refined` picks are climbed with L-BFGS-B from the best candidates; the rest are
+    the best candidate itself. A refinement costs tens of solves of the whole conditioning set,
+    so a batch made ahead for many workers (25 points with 1000 trials and 100 pending) would
+    otherwise cost seconds; the later picks of a batch are exploration picks (PE), for which
+    the candidate set, dense around the best trials, is fine enough."""
     inside = region.inside(acq.candidates)
     if not inside.any():
         inside[:] = True
@@ -374,9 +381,12 @@ def select_batch(
         mode: Mode = first if j == 0 else "pe"
         scores = np.where(inside, acq.scores(mode), -np.inf)
         top = np.argsort(-scores, kind="stable")[: min(num_starts, int(inside.sum()))]
-        points, values = refine(
-            acq, mode, acq.candidates[top], snapper.continuous, region, maxiter=maxiter
-        )
+        if j < refined:
+            points, values = refine(
+                acq, mode, acq.candidates[top], snapper.continuous, region, maxiter=maxiter
+            )
+        else:
+            points, values = acq.candidates[top[:1]], scores[top[:1]]
         best = snapper(points[[int(np.argmax(values))]])
         picks.append(best[0])
         acq.condition_on(best)
