@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 import re
 from datetime import datetime
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 from pydantic import (
     AfterValidator,
@@ -19,6 +19,15 @@ from pydantic import (
 
 TrialStateName = Literal["queued", "active", "completed", "infeasible", "failed", "stopped"]
 StudyStateName = Literal["running", "stopped", "completed"]
+# The one definition of what each trial state means; the server's enum, the store, the CLI and
+# the experiment runner all read these. (`server/models.py` checks its enum against them.)
+TRIAL_STATES: tuple[str, ...] = get_args(TrialStateName)
+OPEN_STATES = frozenset({"queued", "active"})  # waiting for, or held by, a worker
+# Finished for good: a result (completed, infeasible), a worker's failure, or its study stopped
+# it. A study is done when all its `max_trials` trials are finished.
+FINISHED_STATES = frozenset({"completed", "infeasible", "failed", "stopped"})
+OUTCOME_STATES = frozenset({"completed", "infeasible"})  # finished with a result designers see
+STUDY_STATES: tuple[str, ...] = get_args(StudyStateName)
 
 # The widest integer the server stores or looks up: PostgreSQL's INTEGER (int4). SQLite would take
 # more, but both backends must answer alike.

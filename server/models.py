@@ -45,6 +45,9 @@ class UTCDateTime(TypeDecorator[datetime]):
         return None if value is None else value.replace(tzinfo=timezone.utc)
 
 
+# The states' names and meanings are defined once, in the wire format (autorl.client.models:
+# TRIAL_STATES, FINISHED_STATES, OUTCOME_STATES, OPEN_STATES); these enums name the same strings
+# for the SQL side, and tests/test_states.py checks that the two agree.
 class StudyState(enum.StrEnum):
     RUNNING = "running"
     STOPPED = "stopped"
@@ -58,14 +61,6 @@ class TrialState(enum.StrEnum):
     INFEASIBLE = "infeasible"
     FAILED = "failed"
     STOPPED = "stopped"
-
-
-TERMINAL_STATES = (
-    TrialState.COMPLETED,
-    TrialState.INFEASIBLE,
-    TrialState.FAILED,
-    TrialState.STOPPED,
-)
 
 
 class Base(DeclarativeBase):
