@@ -18,6 +18,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from autorl.client import formatting as fmt
 from rich.console import Console
 from rich.table import Table
 
@@ -352,7 +353,7 @@ def best_cmd(args: argparse.Namespace) -> int:
             if s["stopped_early"]:
                 note = f", stopped early at {s['train_steps']:.0f} of {s['budget_steps']} steps"
             console.print(
-                f"{s['study']}: trial {s['trial_id']} (fitness {s['fitness']:.4g}{note}) "
+                f"{s['study']}: trial {s['trial_id']} (fitness {fmt.number(s['fitness'])}{note}) "
                 f"-> {s['policy']}"
             )
     return 0
@@ -421,10 +422,8 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
         title_justify="left",
     )
     for key, row in result["comparison"].items():
-        table.add_row(key, *(_fmt(row[k]) for k in ("recorded", "evaluated", "difference")))
+        table.add_row(
+            key, *(fmt.number(row[k], 6) for k in ("recorded", "evaluated", "difference"))
+        )
     console.print(table)
     return 0
-
-
-def _fmt(v: float | None) -> str:
-    return "-" if v is None else f"{v:.6g}"

@@ -8,8 +8,16 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
-from autorl.client import Client, UnexpectedResponse
-from autorl.client.models import Study, StudyPage, StudyStatus, Trial, TrialPage
+from autorl.client import Client, UnexpectedResponse, walk_pages
+from autorl.client import formatting as fmt
+from autorl.client.models import (
+    FINISHED_STATES,
+    Study,
+    StudyPage,
+    StudyStatus,
+    Trial,
+    TrialPage,
+)
 from pydantic import BaseModel, ValidationError
 from rich.console import Console
 from rich.table import Table
@@ -116,7 +124,8 @@ def _print_status_studies(studies: Sequence[StudyStatus | Raw]) -> None:
         if not isinstance(s, StudyStatus):
             table.add_row(*_raw_cells(s, "id", "name", "state"), "?", "?", "?", "(unreadable)")
             continue
-        done = sum(s.counts.get(k, 0) for k in ("completed", "infeasible", "failed"))
+        # Stopped trials count too: the study is done when all its trials are finished.
+        done = sum(s.counts.get(k, 0) for k in FINISHED_STATES)
         table.add_row(
             str(s.id),
             s.name,
@@ -124,7 +133,7 @@ def _print_status_studies(studies: Sequence[StudyStatus | Raw]) -> None:
             f"{done}/{s.max_trials}",
             str(s.counts.get("active", 0)),
             str(s.counts.get("queued", 0)),
-            _fmt(s.best_value),
+            fmt.number(s.best_value),
         )
     console.print(table)
 
@@ -160,7 +169,7 @@ def list_studies(args: argparse.Namespace) -> int:
             s.algorithm,
             s.state,
             f"{sum(s.counts.values())}/{s.max_trials}",
-            _fmt(best),
+            fmt.number(best),
         )
     console.print(table)
     return 0
@@ -185,10 +194,10 @@ def show_study(args: argparse.Namespace) -> int:
         if not isinstance(t, Trial):
             table.add_row(*_raw_cells(t, "number", "state"), "(unreadable)", "?", "?", "?")
             continue
-        params = ", ".join(f"{k}={_fmt(v)}" for k, v in t.parameters.items())
+        params = ", ".join(f"{k}={fmt.number(v)}" for k, v in t.parameters.items())
         state = t.state + (" (stopped early)" if (t.metrics or {}).get("stopped_early") else "")
         table.add_row(
-            str(t.number), state, _fmt(t.value), t.worker_id or "", str(t.attempt), params
+            str(t.number), state, fmt.number(t.value), t.worker_id or "", str(t.attempt), params
         )
     console.print(table)
     return 0
@@ -306,20 +315,17 @@ def _pages(
     what: str,
     warn: bool = True,
 ) -> list[M | Raw]:
-    out: list[M | Raw] = []
-    while True:
+    def lenient(offset: int) -> tuple[list[M | Raw], int]:
         try:
-            page = fetch(len(out))
-            items: list[M | Raw] = list(getattr(page, key))
-            total = page.total
+            page = fetch(offset)
+            return list(getattr(page, key)), page.total
         except UnexpectedResponse as exc:
             payload = exc.payload if isinstance(exc.payload, dict) else {}
             if not isinstance(payload.get(key), list) or not isinstance(payload.get("total"), int):
                 raise
-            items, total = _parsed(payload[key], model, what, warn=warn), payload["total"]
-        out += items
-        if not items or len(out) >= total:
-            return out
+            return _parsed(payload[key], model, what, warn=warn), payload["total"]
+
+    return list(walk_pages(lenient))
 
 
 def _parsed(raw: object, model: type[M], what: str, *, warn: bool = True) -> list[M | Raw]:
@@ -347,16 +353,8 @@ def _dump(item: BaseModel | Raw) -> dict[str, Any]:
 
 
 def _raw_cells(item: Raw, *keys: str) -> list[str]:
-    return [_fmt(item.get(k)) for k in keys]
+    return [fmt.number(item.get(k)) for k in keys]
 
 
 def _warn(message: str) -> None:
     print(f"autorl: warning: {message}", file=sys.stderr)
-
-
-def _fmt(v: Any) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)

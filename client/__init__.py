@@ -1,7 +1,7 @@
 """The autorl Python SDK: `Client(url, token=...)`, typed models, and the exception tree."""
 
 from . import models
-from ._client import Client
+from ._client import Client, walk_pages
 from ._errors import (
     APIError,
     AutorlClientError,
@@ -28,4 +28,5 @@ __all__ = [
     "Unauthorized",
     "UnexpectedResponse",
     "models",
+    "walk_pages",
 ]

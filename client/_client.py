@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import random
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any, TypeVar
 
 import httpx
@@ -16,6 +16,7 @@ from ._errors import APIError, NotFound, ServerUnavailable, UnexpectedResponse, 
 
 log = logging.getLogger("autorl.client")
 T = TypeVar("T", bound=BaseModel)
+X = TypeVar("X")
 
 DEFAULT_TIMEOUT = httpx.Timeout(30.0, connect=5.0)
 API = "/api/v1"
@@ -69,23 +70,43 @@ class Client:
     def create_study(self, spec: m.StudySpec | Mapping[str, Any]) -> m.Study:
         return self._call("POST", "/studies", m.Study, json=_body(spec), idempotent=False)
 
-    def list_studies(self, *, offset: int = 0, limit: int = 100) -> m.StudyPage:
-        return self._call("GET", "/studies", m.StudyPage, params={"offset": offset, "limit": limit})
+    def list_studies(
+        self,
+        *,
+        offset: int = 0,
+        limit: int = 100,
+        state: m.StudyStateName | None = None,
+        executor: str | None = None,
+    ) -> m.StudyPage:
+        """A page of studies in id order; `state` and `executor` filter on the server."""
+        params: dict[str, Any] = {"offset": offset, "limit": limit}
+        if state is not None:
+            params["state"] = state
+        if executor is not None:
+            params["executor"] = executor
+        return self._call("GET", "/studies", m.StudyPage, params=params)
+
+    def iter_studies(
+        self,
+        *,
+        state: m.StudyStateName | None = None,
+        executor: str | None = None,
+        page_size: int = 1000,
+    ) -> Iterator[m.Study]:
+        """Every study (or those in `state`, meant for `executor`), a page at a time."""
+
+        def fetch(offset: int) -> tuple[list[m.Study], int]:
+            page = self.list_studies(offset=offset, limit=page_size, state=state, executor=executor)
+            return page.studies, page.total
+
+        return walk_pages(fetch)
 
     def get_study(self, study_id: int) -> m.Study:
         return self._call("GET", f"/studies/{study_id}", m.Study)
 
     def find_study(self, name: str) -> m.Study | None:
         """The study with this name, or None (walks the pages)."""
-        offset = 0
-        while True:
-            page = self.list_studies(offset=offset, limit=1000)
-            for study in page.studies:
-                if study.name == name:
-                    return study
-            offset += len(page.studies)
-            if not page.studies or offset >= page.total:
-                return None
+        return next((s for s in self.iter_studies() if s.name == name), None)
 
     def lookup_study(self, ref: int | str) -> m.Study:
         """A study by id (an int or a string of digits) or by name; NotFound if there is none."""
@@ -116,20 +137,31 @@ class Client:
         )
 
     def list_trials(
-        self, study_id: int, *, state: str | None = None, offset: int = 0, limit: int = 1000
+        self,
+        study_id: int,
+        *,
+        state: m.TrialStateName | None = None,
+        offset: int = 0,
+        limit: int = 1000,
     ) -> m.TrialPage:
         params: dict[str, Any] = {"offset": offset, "limit": limit}
         if state is not None:
             params["state"] = state
         return self._call("GET", f"/studies/{study_id}/trials", m.TrialPage, params=params)
 
-    def all_trials(self, study_id: int, *, state: str | None = None) -> list[m.Trial]:
-        out: list[m.Trial] = []
-        while True:
-            page = self.list_trials(study_id, state=state, offset=len(out))
-            out += page.trials
-            if not page.trials or len(out) >= page.total:
-                return out
+    def iter_trials(
+        self, study_id: int, *, state: m.TrialStateName | None = None, page_size: int = 1000
+    ) -> Iterator[m.Trial]:
+        """Every trial of a study in number order (or those in `state`), a page at a time."""
+
+        def fetch(offset: int) -> tuple[list[m.Trial], int]:
+            page = self.list_trials(study_id, state=state, offset=offset, limit=page_size)
+            return page.trials, page.total
+
+        return walk_pages(fetch)
+
+    def all_trials(self, study_id: int, *, state: m.TrialStateName | None = None) -> list[m.Trial]:
+        return list(self.iter_trials(study_id, state=state))
 
     def suggest(self, study_id: int, worker_id: str, count: int = 1) -> list[m.Trial]:
         body = {"worker_id": worker_id, "count": count}
@@ -255,6 +287,20 @@ class Client:
         delay = random.uniform(0, min(self.max_backoff, self.backoff * 2**attempt))
         log.info("retrying in %.1fs after %s", delay, why)
         time.sleep(delay)
+
+
+def walk_pages(fetch: Callable[[int], tuple[Sequence[X], int]]) -> Iterator[X]:
+    """Every item of a paged listing; `fetch(offset)` answers one page's items and the total.
+
+    Lazy: a caller that finds what it wants early fetches no further pages. It stops at the total
+    or at an empty page (a listing that shrank while it was being walked)."""
+    offset = 0
+    while True:
+        items, total = fetch(offset)
+        yield from items
+        offset += len(items)
+        if not items or offset >= total:
+            return
 
 
 def _body(spec: BaseModel | Mapping[str, Any]) -> Any:

@@ -21,6 +21,7 @@ import statistics
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from autorl.client import formatting as fmt
 from rich.console import Console
 from rich.table import Table
 
@@ -240,18 +241,12 @@ def _retrain_differences(report: Mapping[str, Any], a: str, b: str) -> list[floa
 # --- tables -----------------------------------------------------------------------------------
 
 
-def _num(v: float | None, digits: int = 4) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "-"
-    return f"{v:.{digits}g}"
-
-
 def _ci(stats: Mapping[str, Any] | None) -> str:
     if not stats or stats.get("mean") is None:
         return "-"
     if stats.get("ci") is None:
-        return f"{_num(stats['mean'])} (n={stats['n']})"
-    return f"{_num(stats['mean'])} ± {_num(stats['ci'], 3)} (n={stats['n']})"
+        return f"{fmt.number(stats['mean'])} (n={stats['n']})"
+    return f"{fmt.number(stats['mean'])} ± {fmt.number(stats['ci'], 3)} (n={stats['n']})"
 
 
 def _label(arm: str) -> str:
@@ -286,7 +281,7 @@ def print_retrain(summary: Mapping[str, Any] | None, console: Console) -> None:
     )
     table.title_justify = "left"
     for arm, s in summary["arms"].items():
-        values = ", ".join(_num(v, 3) for v in s["values"])
+        values = ", ".join(fmt.number(v, 3) for v in s["values"])
         table.add_row(_label(arm), values, _ci(s))
     for key, s in summary["paired"].items():
         table.add_row(_pair_label(key), f"{s['wins']}/{s['n']} seeds better", _ci(s))

@@ -11,14 +11,14 @@ from datetime import datetime, timezone
 from typing import Any
 
 from autorl.client import Client
-from autorl.client.models import Study, Trial
+from autorl.client import formatting as fmt
+from autorl.client.models import FINISHED_STATES, Study, Trial
 from rich.console import Console, Group
 from rich.live import Live
 from rich.table import Table
 
 from .experiment import ARM_LABELS
 
-_DONE_STATES = ("completed", "infeasible", "failed", "stopped")
 _MAX_WORKER_ROWS = 12
 
 
@@ -35,7 +35,7 @@ class ArmProgress:
 
     @property
     def done(self) -> int:
-        return sum(self.counts.get(s, 0) for s in _DONE_STATES)
+        return sum(self.counts.get(s, 0) for s in FINISHED_STATES)
 
     @property
     def active(self) -> int:
@@ -117,7 +117,7 @@ class Tracker:
             )
             self._refresh_durations(arm, study, counts.get("completed", 0))
             if counts.get("active", 0):
-                for trial in self.client.all_trials(study.id, state="active"):
+                for trial in self.client.iter_trials(study.id, state="active"):
                     running.append(self._trial_progress(arm, study, trial, len(running)))
                     busy.add(trial.worker_id)
         now = datetime.now(timezone.utc)
@@ -140,7 +140,7 @@ class Tracker:
         self._completed_count[arm] = completed
         self._durations[arm] = [
             t.metrics["wall_time_s"]
-            for t in self.client.all_trials(study.id, state="completed")
+            for t in self.client.iter_trials(study.id, state="completed")
             if t.metrics and "wall_time_s" in t.metrics
         ]
 
@@ -179,21 +179,6 @@ def _aware(dt: datetime) -> datetime:
     return dt if dt.tzinfo else dt.replace(tzinfo=timezone.utc)
 
 
-def fmt_duration(seconds: float | None) -> str:
-    if seconds is None:
-        return "-"
-    seconds = round(seconds)
-    if seconds < 60:
-        return f"{seconds}s"
-    if seconds < 3600:
-        return f"{seconds // 60}m{seconds % 60:02d}s"
-    return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m"
-
-
-def fmt_value(value: float | None) -> str:
-    return "-" if value is None else f"{value:.4g}"
-
-
 def render(snap: Snapshot, title: str) -> Group:
     arms = Table(title=title, title_justify="left")
     for col in ("arm", "study", "done", "active", "failed", "best fitness"):
@@ -205,7 +190,7 @@ def render(snap: Snapshot, title: str) -> Group:
             f"{a.done}/{a.total}",
             str(a.active),
             str(a.failed),
-            fmt_value(a.best),
+            fmt.number(a.best),
         )
     workers = Table("worker", "trial", "progress")
     for t in snap.running[:_MAX_WORKER_ROWS]:
@@ -220,18 +205,18 @@ def render(snap: Snapshot, title: str) -> Group:
         workers.add_row(w, "idle", "")
     footer = (
         f"{snap.done}/{snap.total} trials, {snap.workers} workers, "
-        f"elapsed {fmt_duration(snap.elapsed_s)}, ETA {fmt_duration(snap.eta_s)}"
+        f"elapsed {fmt.duration(snap.elapsed_s)}, ETA {fmt.duration(snap.eta_s)}"
     )
     return Group(arms, workers, footer)
 
 
 def plain_line(snap: Snapshot) -> str:
     arms = "  ".join(
-        f"{ARM_LABELS[a.arm]} {a.done}/{a.total} best {fmt_value(a.best)}" for a in snap.arms
+        f"{ARM_LABELS[a.arm]} {a.done}/{a.total} best {fmt.number(a.best)}" for a in snap.arms
     )
     return (
-        f"[{fmt_duration(snap.elapsed_s)}] {arms}  | {len(snap.running)} running, "
-        f"{snap.workers} workers, ETA {fmt_duration(snap.eta_s)}"
+        f"[{fmt.duration(snap.elapsed_s)}] {arms}  | {len(snap.running)} running, "
+        f"{snap.workers} workers, ETA {fmt.duration(snap.eta_s)}"
     )
 
 

@@ -15,13 +15,13 @@ training) and the report then says so; `compute` is the train steps spent agains
 
 from __future__ import annotations
 
-import math
 import statistics
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from autorl.client import Client, NotFound
+from autorl.client import formatting as fmt
 from autorl.client.models import Measurement, Study, Trial
 from rich.console import Console
 from rich.table import Table
@@ -92,7 +92,7 @@ def find_experiment(client: Client, ref: str) -> tuple[str | None, Study | None]
     """What `ref` names on this server: (experiment name, None) for an experiment (its arms
     are studies `<ref>-ht|hp|autorl`), the same for a study that is one of those arms, or
     (None, study) for a study of no experiment. NotFound if neither."""
-    names = {s.name for s in _all_studies(client)}
+    names = {s.name for s in client.iter_studies()}
     if any(f"{ref}-{arm}" in names for arm in ARMS):
         return ref, None
     study = _find(client, ref)
@@ -105,15 +105,6 @@ def find_experiment(client: Client, ref: str) -> tuple[str | None, Study | None]
     if parsed is not None:
         return parsed[0], None
     return None, study
-
-
-def _all_studies(client: Client) -> list[Study]:
-    out: list[Study] = []
-    while True:
-        page = client.list_studies(offset=len(out), limit=1000)
-        out += page.studies
-        if not page.studies or len(out) >= page.total:
-            return out
 
 
 def fetch_study(client: Client, study: Study, arm: str, *, curves: str = "best") -> ArmData:
@@ -129,7 +120,7 @@ def fetch_study(client: Client, study: Study, arm: str, *, curves: str = "best")
 
 def fetch_experiment(client: Client, name: str) -> dict[str, ArmData]:
     """The arms of experiment `name` that exist on the server, in the order HT, HP, AutoRL."""
-    studies = {s.name: s for s in _all_studies(client)}
+    studies = {s.name: s for s in client.iter_studies()}
     out = {}
     for arm in ARMS:
         study = studies.get(f"{name}-{arm}")
@@ -279,18 +270,12 @@ def _total_compute(summaries: Mapping[str, Any]) -> dict[str, Any]:
 # --- tables -----------------------------------------------------------------------------------
 
 
-def _num(v: float | None, digits: int = 4) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "-"
-    return f"{v:.{digits}g}"
-
-
 def _pct(v: float | None) -> str:
     return "-" if v is None else f"{v:+.1f}%"
 
 
 def _pm(mean: float | None, std: float | None) -> str:
-    return "-" if mean is None else f"{_num(mean)} ± {_num(std, 3)}"
+    return "-" if mean is None else f"{fmt.number(mean)} ± {fmt.number(std, 3)}"
 
 
 def fitness_label(report: Mapping[str, Any]) -> str:
@@ -327,7 +312,7 @@ def comparison_table(report: Mapping[str, Any]) -> Table:
         table.add_row(
             ARM_LABELS.get(arm, arm),
             done,
-            _num(s["best_fitness"]) + (" †" if best_stopped else ""),
+            fmt.number(s["best_fitness"]) + (" †" if best_stopped else ""),
             _pm(s["top_mean"], s["top_std"]),
             _pct(imp.get(f"{arm}_over_ht")) if arm != "ht" else "",
             _pct(imp.get(f"{arm}_over_hp")) if arm == "autorl" else "",
@@ -348,7 +333,7 @@ def cross_table(report: Mapping[str, Any]) -> Table:
             f"#{c['number']} (id {c['trial_id']})",
             _pm(c["task_objective_mean"], c["task_objective_std"]),
             _pm(c["standard_return_mean"], c["standard_return_std"]),
-            _num(c["episode_length_mean"]),
+            fmt.number(c["episode_length_mean"]),
         )
     return table
 

@@ -111,7 +111,7 @@ def ensure_studies(client: Client, experiment: Experiment) -> tuple[dict[str, St
         else:
             _check_study(study, spec)
         # Seed trials missing after a create that was interrupted before they were added.
-        have = sum(1 for t in client.all_trials(study.id) if t.is_seed)
+        have = sum(1 for t in client.iter_trials(study.id) if t.is_seed)
         if study.state == "running":
             for body in seeds[have:]:
                 client.add_trial(study.id, body["parameters"])
@@ -124,7 +124,7 @@ def release_orphans(client: Client, studies: dict[str, Study]) -> int:
     without releasing them (killed outright): no worker is alive yet, so they are orphans."""
     released = 0
     for study in studies.values():
-        for trial in client.all_trials(study.id, state="active"):
+        for trial in client.iter_trials(study.id, state="active"):
             if trial.worker_id:
                 client.release(trial.id, trial.worker_id)
                 released += 1

@@ -40,7 +40,9 @@ from autorl.client import (
     ServerUnavailable,
     Unauthorized,
     UnexpectedResponse,
+    walk_pages,
 )
+from autorl.client import formatting as fmt
 from autorl.client.models import Lease, Study, Trial, Work
 
 from .outbox import (
@@ -58,6 +60,8 @@ log = logging.getLogger("autorl.worker")
 
 # The server may be down or restarting: the worker's own loops wait and try again.
 TRANSIENT = (ServerUnavailable, ServerError)
+# What a learning-curve point shows in the log, of all it holds.
+_LOGGED_METRICS = ("fitness", "task_objective_mean", "standard_return_mean")
 
 
 class Interrupted(Exception):
@@ -150,7 +154,7 @@ class _Follower(threading.Thread):
         left = max(self.total_steps - self.steps, 0) / rate if rate > 0 else float("inf")
         return (
             f"step {self.steps}/{self.total_steps} ({self.steps / self.total_steps:.0%}), "
-            f"{rate:.0f} steps/s, about {_fmt_duration(left)} left"
+            f"{rate:.0f} steps/s, about {fmt.duration(left)} left"
         )
 
     def _post_pending(self) -> bool:
@@ -167,7 +171,12 @@ class _Follower(threading.Thread):
             self._pending.pop(0)
             if path is not None:
                 path.unlink(missing_ok=True)
-            log.info("trial %d: step %d %s", self.trial.id, point.step, _fmt(point.metrics))
+            log.info(
+                "trial %d: step %d %s",
+                self.trial.id,
+                point.step,
+                fmt.metrics(point.metrics, _LOGGED_METRICS),
+            )
         return True
 
     def _heartbeat(self) -> bool:
@@ -256,21 +265,6 @@ def _heartbeat_interval(expires: datetime | None) -> float:
         return 10.0
     remaining = (expires - datetime.now(timezone.utc)).total_seconds()
     return min(30.0, max(0.5, remaining / 4))
-
-
-def _fmt(metrics: dict[str, float]) -> str:
-    keys = [k for k in ("fitness", "task_objective_mean", "standard_return_mean") if k in metrics]
-    return " ".join(f"{k}={metrics[k]:.4g}" for k in keys)
-
-
-def _fmt_duration(seconds: float) -> str:
-    if seconds == float("inf"):
-        return "?"
-    if seconds < 90:
-        return f"{seconds:.0f}s"
-    if seconds < 5400:
-        return f"{seconds / 60:.0f}min"
-    return f"{seconds / 3600:.1f}h"
 
 
 class Worker:
@@ -485,17 +479,13 @@ class Worker:
         it (one whose trials are all leased may still hand one back, so it keeps the worker)."""
         if self.outbox.pending():
             return False
-        offset = 0
         try:
-            while True:
-                studies, total = self._study_page(offset)
-                if any(
-                    s.get("state") == "running" and s.get("executor") == EXECUTOR for s in studies
-                ):
-                    return False
-                offset += len(studies)
-                if not studies or offset >= total:
-                    return True
+            mine = (
+                s
+                for s in walk_pages(self._study_page)
+                if s.get("state") == "running" and s.get("executor") == EXECUTOR
+            )
+            return next(mine, None) is None
         except AutorlClientError:
             return False
 
@@ -503,7 +493,11 @@ class Worker:
         """A page of studies as plain dicts, read leniently: one odd study (it does not fit the
         wire models) must not make the worker think there is nothing to do, nor kill it."""
         try:
-            page = self.client.list_studies(offset=offset, limit=1000)
+            # The server filters; the check in _finished stays for a server from before the
+            # filters, which ignores them.
+            page = self.client.list_studies(
+                offset=offset, limit=1000, state="running", executor=EXECUTOR
+            )
             return [s.model_dump() for s in page.studies], page.total
         except UnexpectedResponse as exc:
             payload = exc.payload if isinstance(exc.payload, dict) else {}
