@@ -36,7 +36,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 from autorl.client import Client  # noqa: E402
-from autorl.worker.studies import build_study_spec, trial_seed  # noqa: E402
+from autorl.rl.studies import build_study_spec, trial_seed  # noqa: E402
 from autorl.worker.training import SB3_KEYS  # noqa: E402
 from helpers import server_process  # noqa: E402
 
@@ -82,7 +82,7 @@ def signature(model: Any, normalizer: Any) -> dict[str, Any]:
 def bare_child(spec: dict[str, Any]) -> dict[str, Any]:
     import gymnasium as gym
     import torch
-    from autorl.worker.studies import validate_config
+    from autorl.rl.studies import validate_config
     from autorl.worker.training import effective_hyperparameters, sb3_kwargs
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize

@@ -229,7 +229,7 @@ def delete_study(args: argparse.Namespace) -> int:
 
 
 def create_study(args: argparse.Namespace) -> int:
-    from autorl.worker.studies import build_study_spec
+    from autorl.rl.studies import build_study_spec
 
     spec, seed_trials = build_study_spec(
         task=args.task,

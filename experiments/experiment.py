@@ -52,7 +52,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from autorl.worker.spec import (
+from autorl.rl.spec import (
     AlgorithmName,
     FixedHyperparameters,
     Int,
@@ -61,8 +61,8 @@ from autorl.worker.spec import (
     TaskName,
     error_lines,
 )
-from autorl.worker.studies import build_study_spec
-from autorl.worker.tasks import (
+from autorl.rl.studies import build_study_spec
+from autorl.rl.tasks import (
     hyperparameter_space,
 )
 from pydantic import (
@@ -123,7 +123,7 @@ class Experiment(BaseModel):
     box: Literal["default", "paper"] = "default"
     quasi_random_start: StrictBool = False
     retrain_seeds: Annotated[Int, Field(ge=0)] = 3
-    # A rule (worker.studies.early_stopping_spec) for the searching arms, HP and AutoRL; HT's
+    # A rule (rl.studies.early_stopping_spec) for the searching arms, HP and AutoRL; HT's
     # seeds always train to the end (they are the baseline's spread, not a search).
     early_stopping: Literal["none", "median", "asha"] = "none"
     preset: PresetName = "default"

@@ -10,6 +10,6 @@ if [ ! -x /usr/bin/chromium ]; then
 fi
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
-.venv/bin/mypy server client cli worker experiments
+.venv/bin/mypy server client cli rl worker experiments
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 .venv/bin/python -m pytest "$@"

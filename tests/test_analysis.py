@@ -23,7 +23,7 @@ from autorl.experiments.analysis import (
 )
 from autorl.experiments.plots import importance_plot
 from autorl.experiments.report import ArmData
-from autorl.worker.tasks import reward_space
+from autorl.rl.tasks import reward_space
 
 T_975_DF2 = 4.302652729911275  # scipy.stats.t.ppf(0.975, 2)
 

@@ -17,7 +17,7 @@ from urllib.parse import urlsplit
 import pytest
 import yaml
 from autorl.client import Client
-from autorl.worker.studies import build_study_spec
+from autorl.rl.studies import build_study_spec
 from helpers import ROOT, free_port, stop_process, wait_http
 from sqlalchemy.engine import make_url
 

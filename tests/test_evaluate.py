@@ -17,8 +17,8 @@ import pytest
 from autorl.cli.main import main
 from autorl.client import Client
 from autorl.client.models import Trial
+from autorl.rl.studies import build_study_spec
 from autorl.worker.evaluation import load_policy
-from autorl.worker.studies import build_study_spec
 from helpers import server_process, stop_process
 
 pytestmark = pytest.mark.slow

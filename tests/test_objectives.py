@@ -7,7 +7,7 @@ import math
 
 import gymnasium as gym
 import pytest
-from autorl.worker.objectives import (
+from autorl.rl.objectives import (
     HEIGHT_OBJECTIVE,
     EpisodeOutcome,
     EpisodeRecorder,

@@ -7,8 +7,8 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
-from autorl.worker.rewards import ReweightedReward, make_env
-from autorl.worker.tasks import (
+from autorl.rl.rewards import ReweightedReward, make_env
+from autorl.rl.tasks import (
     TASKS,
     Diverged,
     InvalidConfig,

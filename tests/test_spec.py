@@ -1,4 +1,4 @@
-"""The one study-configuration model (worker/spec.py): the CLI, the SDK's `build_study_spec`,
+"""The one study-configuration model (rl/spec.py): the CLI, the SDK's `build_study_spec`,
 experiment files and the worker accept and refuse the same configs, with the same messages,
 naming each bad value by its location; and the module imports without torch."""
 
@@ -13,9 +13,9 @@ from typing import Any
 import pytest
 from autorl.client import Client
 from autorl.experiments.experiment import Experiment, ExperimentError
-from autorl.worker.spec import StudyConfig, ppo_batch_size, validate_config
-from autorl.worker.studies import build_study_spec
-from autorl.worker.tasks import PPO_PAPER, InvalidConfig, defaults
+from autorl.rl.spec import StudyConfig, ppo_batch_size, validate_config
+from autorl.rl.studies import build_study_spec
+from autorl.rl.tasks import PPO_PAPER, InvalidConfig, defaults
 from helpers import server_process
 
 COMMON: dict[str, Any] = {
@@ -102,8 +102,9 @@ def test_the_paper_preset_and_protocol_in_study_definitions() -> None:
 
 def test_the_model_imports_without_torch() -> None:
     code = (
-        "import sys, autorl.worker.spec, autorl.worker.studies, autorl.experiments.experiment, "
-        "autorl.cli.main; assert 'torch' not in sys.modules, 'torch imported'"
+        "import sys, autorl.rl.spec, autorl.rl.studies, autorl.rl.objectives, "
+        "autorl.experiments.experiment, autorl.cli.main; "
+        "assert not {'torch', 'gymnasium'} & set(sys.modules), 'torch or gymnasium imported'"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
 

@@ -12,11 +12,11 @@ import httpx
 import pytest
 from autorl.client import Client
 from autorl.client import models as wire
+from autorl.rl.studies import EXECUTOR, build_study_spec
 from autorl.server.db import Database, ensure_schema
 from autorl.server.designers.stopping import Curve, StoppingRule, rungs, should_stop
 from autorl.server.store import Store
 from autorl.server.suggestions import Suggester
-from autorl.worker.studies import EXECUTOR, build_study_spec
 from helpers import ROOT, server_process, stop_process
 from hypothesis import given
 from hypothesis import strategies as st
@@ -279,7 +279,7 @@ def test_a_worker_trial_stopped_early_completes_with_stopped_early(
 
 def test_study_definitions_carry_the_rule_sized_to_the_budget() -> None:
     from autorl.experiments.experiment import QUICK
-    from autorl.worker.tasks import InvalidConfig
+    from autorl.rl.tasks import InvalidConfig
 
     kw: dict = dict(
         task="Hopper-v5", algorithm="ppo", search="reward", objective="task", eval_episodes=2

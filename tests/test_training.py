@@ -9,20 +9,20 @@ from typing import Any
 
 import pytest
 import torch
-from autorl.worker.evaluation import evaluate, load_policy
-from autorl.worker.studies import (
+from autorl.rl.studies import (
     build_study_spec,
     eval_seed,
     trial_seed,
     validate_config,
 )
-from autorl.worker.tasks import (
+from autorl.rl.tasks import (
     TASKS,
     hand_tuned_hyperparameters,
     hyperparameter_space,
     reward_space,
     standard_weights,
 )
+from autorl.worker.evaluation import evaluate, load_policy
 from autorl.worker.training import Diverged, InvalidConfig, train
 
 # Tiny budgets: SAC does 100 gradient steps after 100 random ones; PPO does 2 iterations of

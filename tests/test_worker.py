@@ -19,9 +19,9 @@ from typing import Any
 import pytest
 from autorl.client import Client, Conflict, Invalid, ServerUnavailable, UnexpectedResponse
 from autorl.client.models import Lease, Trial
+from autorl.rl.studies import build_study_spec
 from autorl.worker.loop import Interrupted, _Follower
 from autorl.worker.outbox import Outbox, OutboxInUse, Point, Result, adopt_orphans
-from autorl.worker.studies import build_study_spec
 from autorl.worker.training import train
 from helpers import ROOT, free_port, server_process, stop_process
 

@@ -7,7 +7,7 @@ from a server you trust.
 
 Evaluation episodes run on the raw gymnasium env (standard reward, no proxy weights), seeded
 eval_seed(study seed) + k: the same start states for every trial of a study, and disjoint from
-the training seeds (studies.py).
+the training seeds (rl/studies.py).
 """
 
 from __future__ import annotations
@@ -23,13 +23,12 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from autorl.rl.objectives import EpisodeOutcome, EpisodeRecorder, summarize, torso_height
+from autorl.rl.studies import StudyConfig, eval_seed, validate_config
+from autorl.rl.tasks import Diverged, ObjectiveKind, get_task
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecNormalize
-
-from .objectives import EpisodeOutcome, EpisodeRecorder, summarize, torso_height
-from .studies import StudyConfig, eval_seed, validate_config
-from .tasks import Diverged, ObjectiveKind, get_task
 
 __all__ = [
     "ARTIFACT_FORMAT",

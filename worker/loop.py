@@ -44,6 +44,8 @@ from autorl.client import (
 )
 from autorl.client import formatting as fmt
 from autorl.client.models import Lease, Study, Trial, Work
+from autorl.rl.studies import EXECUTOR, check_parameters, trial_seed, validate_config
+from autorl.rl.tasks import Diverged, InvalidConfig
 
 from .outbox import (
     Outbox,
@@ -53,8 +55,6 @@ from .outbox import (
     default_outbox_root,
     outbox_dir,
 )
-from .studies import EXECUTOR, check_parameters, trial_seed, validate_config
-from .tasks import Diverged, InvalidConfig
 
 log = logging.getLogger("autorl.worker")
 

@@ -18,6 +18,10 @@ import gymnasium as gym
 import numpy as np
 import stable_baselines3
 import torch
+from autorl.rl.rewards import make_env
+from autorl.rl.spec import StudyConfig, check_parameters, ppo_batch_size, validate_config
+from autorl.rl.studies import eval_seed
+from autorl.rl.tasks import Diverged, InvalidConfig, Task, defaults, get_task, standard_weights
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
@@ -25,10 +29,6 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper,
 
 from .evaluation import Policy, evaluate, load_policy, pack_artifact, trial_metrics
 from .ppo_kl import KLPenaltyPPO
-from .rewards import make_env
-from .spec import StudyConfig, check_parameters, ppo_batch_size, validate_config
-from .studies import eval_seed
-from .tasks import Diverged, InvalidConfig, Task, defaults, get_task, standard_weights
 
 __all__ = [
     "Diverged",
@@ -271,7 +271,7 @@ def effective_hyperparameters(cfg: StudyConfig, parameters: Mapping[str, Any]) -
         # would be all of a short one; never spend more than a tenth of the run on them.
         hp["learning_starts"] = min(hp["learning_starts"], cfg.train_steps // 10)
     if cfg.algorithm == "ppo":
-        ppo_batch_size(hp)  # the study's check (spec.py), again with the trial's parameters
+        ppo_batch_size(hp)  # the study's check (rl/spec.py), again with the trial's parameters
     return hp
 
 
