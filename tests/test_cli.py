@@ -62,6 +62,9 @@ def test_study_commands(sqlite_url: str) -> None:
         assert "is stopped" in stopped.stdout
         status = json.loads(autorl("status", "--server", url, "--json").stdout)
         assert status["studies"][0]["state"] == "stopped"
+        # Its queued seed trial was stopped with it: finished, so it counts as done.
+        assert status["studies"][0]["counts"] == {"stopped": 1}
+        assert "1/5" in autorl("status", "--server", url).stdout
         missing = autorl("study", "show", "nope", "--server", url)
         assert missing.returncode == 1 and "no study named 'nope'" in missing.stderr
         bad = autorl("study", "create", "--server", url, "--task", "Nope-v1")
