@@ -77,7 +77,7 @@ def is_done(s: Session, study: Study) -> bool:
         return False
     open_ = s.scalar(
         select(Trial.id)
-        .where(Trial.study_id == study.id, Trial.state.in_((ACTIVE, QUEUED)))
+        .where(Trial.study_id == study.id, Trial.state.in_(wire.OPEN_STATES))
         .limit(1)
     )
     return open_ is None
@@ -126,7 +126,7 @@ def artifact_ids(s: Session, trial_ids: list[int]) -> set[int]:
 def read_finished(s: Session, study: Study, history: History) -> list[Observation]:
     """Merge the trials finished since the history's watermark; reload them all when the
     count says some were missed. `history.lock` must be held."""
-    finished = (TrialState.COMPLETED.value, TrialState.INFEASIBLE.value)
+    finished = wire.OUTCOME_STATES
     q = select(Trial.number, Trial.parameters, Trial.state, Trial.value, Trial.completed_at)
     q = q.where(Trial.study_id == study.id, Trial.state.in_(finished))
     new = _merge(

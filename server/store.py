@@ -55,8 +55,8 @@ from .models import (
 log = logging.getLogger(__name__)
 
 ACTIVE, QUEUED = TrialState.ACTIVE.value, TrialState.QUEUED.value
-DONE_STATES = {s.value for s in (TrialState.COMPLETED, TrialState.INFEASIBLE, TrialState.FAILED)}
-TERMINAL = DONE_STATES | {TrialState.STOPPED.value}
+# A finished trial's policy may still be uploaded by the worker that ran it, unless stopped.
+WITH_POLICY = wire.FINISHED_STATES - {TrialState.STOPPED.value}
 
 
 @dataclass(frozen=True)
@@ -336,7 +336,7 @@ class Store:
                 pending = list(
                     s.scalars(
                         select(Trial.parameters)
-                        .where(Trial.study_id == study.id, Trial.state.in_((ACTIVE, QUEUED)))
+                        .where(Trial.study_id == study.id, Trial.state.in_(wire.OPEN_STATES))
                         .order_by(Trial.number)
                     )
                 )
@@ -386,7 +386,7 @@ class Store:
         with self.db.transaction(write=True) as s:
             trial = q.trial(s, trial_id, lock=True)
             study = q.study(s, trial.study_id)
-            if trial.state in TERMINAL:
+            if trial.state in wire.FINISHED_STATES:
                 if self._same_outcome(trial, worker_id, metrics, infeasible_reason):
                     return self._trial_out(s, trial, measurements=True)
                 raise ConflictError(f"trial {trial.id} is {trial.state} already")
@@ -437,7 +437,7 @@ class Store:
         """Store the trained policy of a trial this worker holds or completed."""
         with self.db.transaction(write=True) as s:
             trial = q.trial(s, trial_id, lock=True)
-            if trial.state not in DONE_STATES or trial.worker_id != worker_id:
+            if trial.state not in WITH_POLICY or trial.worker_id != worker_id:
                 self._check_holder(trial, worker_id, allow_requeued=False)
             digest = hashlib.sha256(content).hexdigest()
             art = s.get(Artifact, trial.id)
@@ -763,7 +763,7 @@ class Store:
         with self.db.transaction(write=False) as s:
             q.study(s, study_id)
             changed = (
-                Trial.state.in_((ACTIVE, QUEUED))
+                Trial.state.in_(wire.OPEN_STATES)
                 | (Trial.created_at >= since)
                 | (Trial.started_at >= since)
                 | (Trial.completed_at >= since)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
+import httpx
 import pytest
 from autorl.client import Client, walk_pages
 from helpers import server_process
@@ -41,6 +42,21 @@ def test_iter_trials_walks_every_page_and_filters_by_state(client: Client) -> No
     assert [t.id for t in client.iter_trials(study.id, state="active", page_size=2)] == [leased.id]
     queued = client.all_trials(study.id, state="queued")
     assert len(queued) == 4 and leased.id not in {t.id for t in queued}
+
+
+def test_list_studies_filters_on_the_server(client: Client) -> None:
+    mine = client.create_study(
+        {"name": "f-mine", "parameters": PARAMS, "executor": "autorl-worker"}
+    )
+    other = client.create_study({"name": "f-other", "parameters": PARAMS, "executor": "other"})
+    client.stop_study(client.create_study({"name": "f-stopped", "parameters": PARAMS}).id)
+    page = client.list_studies(state="running", executor="autorl-worker")
+    assert [s.id for s in page.studies] == [mine.id] and page.total == 1
+    assert other.id in {s.id for s in client.iter_studies(executor="other", page_size=1)}
+    stopped = list(client.iter_studies(state="stopped"))
+    assert [s.name for s in stopped] == ["f-stopped"]
+    bad = httpx.get(f"{client.url}/api/v1/studies", params={"state": "done"})
+    assert bad.status_code == 422 and "state" in bad.json()["detail"]
 
 
 def test_walk_pages_is_lazy_and_stops_at_an_empty_page() -> None:

@@ -329,11 +329,11 @@ def test_status_summary(store: Store) -> None:
     (t,) = store.lease(s.id, worker_id="w1", count=1, source=SUGGEST)
     store.complete(t.id, worker_id="w1", metrics={"fitness": 4.0})
     st = store.status(worker_seen_seconds=60)
-    assert st["completed_last_hour"] == 1
-    assert [(x.id, x.best_value, x.counts) for x in st["studies"]] == [
+    assert st.completed_last_hour == 1
+    assert [(x.id, x.best_value, x.counts) for x in st.studies] == [
         (s.id, 4.0, {"completed": 1})
     ]
-    assert [w.id for w in st["workers"]] == ["w1"]
+    assert [w.id for w in st.workers] == ["w1"]
 
 
 def test_an_unreadable_stored_study_does_not_stop_the_others(store: Store) -> None:

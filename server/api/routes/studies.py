@@ -25,8 +25,20 @@ def create_study(spec: wire.StudySpec, store: StoreDep, suggester: SuggesterDep)
 
 
 @router.get("", response_model=wire.StudyPage, responses=responses(422))
-def list_studies(store: StoreDep, offset: Offset = 0, limit: Limit = 100) -> wire.StudyPage:
-    return store.list_studies(offset=offset, limit=limit)
+def list_studies(
+    store: StoreDep,
+    offset: Offset = 0,
+    limit: Limit = 100,
+    state: Annotated[
+        wire.StudyStateName | None, Query(description="only the studies in this state")
+    ] = None,
+    executor: Annotated[
+        str | None,
+        Query(min_length=1, max_length=100, description="only the studies meant for it"),
+    ] = None,
+) -> wire.StudyPage:
+    """Studies in id order; `total` counts those that pass the filters."""
+    return store.list_studies(offset=offset, limit=limit, state=state, executor=executor)
 
 
 @router.get("/{study_id}", response_model=wire.Study, responses=responses(404, 422))
