@@ -238,9 +238,19 @@ class Experiment(BaseModel):
 
 # The quick experiment, also `autorl run` without a file: Walker2d-v5 with PPO, 3 + 8 + 8 trials
 # of 30k steps, about ten minutes on a 2-core laptop (docs/experiments.md has the measurements).
+# `autorl run` without a file (examples/quick.toml says the same). Hopper-v5 with PPO at 100k
+# steps is the smallest budget at which agents visibly learn on a laptop (the hand-tuned agent
+# starts to hop between 100k and 150k steps: docs/results/hopper-ppo-laptop/); 2 + 4 + 4 trials
+# and one re-training seed per arm take about ten minutes on 2 cores.
 QUICK = Experiment(
-    name="walker2d-ppo-quick",
-    description="HT vs HP vs AutoRL on Walker2d-v5 with PPO, short budgets (~10 min on 2 cores)",
+    name="hopper-ppo-quick",
+    description="HT vs HP vs AutoRL on Hopper-v5 with PPO, 100k steps (~10 min on 2 cores)",
+    task="Hopper-v5",
+    train_steps=100_000,
+    eval_interval=10_000,
+    trials=4,
+    ht_seeds=2,
+    retrain_seeds=1,
 )
 
 # TOML layout: section -> keys; None is the top level.

@@ -337,7 +337,7 @@ def test_run_against_a_separately_started_server(tmp_path: Path, sqlite_url: str
 
 def test_the_quick_example_is_the_default_experiment() -> None:
     assert load_experiment(ROOT / "examples" / "quick.toml") == QUICK
-    assert QUICK.total_trials == 3 + 8 + 8
+    assert QUICK.total_trials == 2 + 4 + 4
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.name)
@@ -414,11 +414,11 @@ def _run_args(*argv: str) -> argparse.Namespace:
 
 def test_flags_define_an_experiment_with_a_stable_name() -> None:
     assert experiment_cmds.experiment_from_args(_run_args()) == QUICK
-    a = experiment_cmds.experiment_from_args(_run_args("--trials", "4", "--ht-seeds", "2"))
-    b = experiment_cmds.experiment_from_args(_run_args("--ht-seeds", "2", "--trials", "4"))
+    a = experiment_cmds.experiment_from_args(_run_args("--trials", "3", "--ht-seeds", "1"))
+    b = experiment_cmds.experiment_from_args(_run_args("--ht-seeds", "1", "--trials", "3"))
     c = experiment_cmds.experiment_from_args(_run_args("--trials", "5"))
     assert (
-        a == b and a.name.startswith("walker2d-v5-ppo-task-") and (a.trials, a.ht_seeds) == (4, 2)
+        a == b and a.name.startswith("hopper-v5-ppo-task-") and (a.trials, a.ht_seeds) == (3, 1)
     )
     assert c.name != a.name
     named = experiment_cmds.experiment_from_args(_run_args("--trials", "5", "--name", "mine"))
@@ -426,13 +426,13 @@ def test_flags_define_an_experiment_with_a_stable_name() -> None:
     from_file = experiment_cmds.experiment_from_args(
         _run_args(str(ROOT / "examples" / "quick.toml"), "--train-steps", "1000")
     )
-    assert (from_file.name, from_file.train_steps) == ("walker2d-ppo-quick", 1000)
+    assert (from_file.name, from_file.train_steps) == ("hopper-ppo-quick", 1000)
 
 
 def test_a_run_folder_refuses_another_experiment(tmp_path: Path) -> None:
     assert prepare_run_dir(QUICK, tmp_path / "run") is False
     assert prepare_run_dir(QUICK, tmp_path / "run") is True
-    with pytest.raises(ExperimentError, match="train_steps: 30000 -> 1000"):
+    with pytest.raises(ExperimentError, match="train_steps: 100000 -> 1000"):
         prepare_run_dir(QUICK.with_overrides(train_steps=1000), tmp_path / "run")
     # The parallelism may change between a run and its resume.
     assert prepare_run_dir(QUICK.with_overrides(parallel=4), tmp_path / "run") is True
