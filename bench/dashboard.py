@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -22,11 +21,9 @@ from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import httpx
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from autorl.server.db import Database, ensure_schema
 from autorl.server.models import Measurement, Study, Trial
-from helpers import server_process
+from autorl.server.process import server_process
 
 
 def build(db_url: str, trials: int, active: int, points: int) -> int:

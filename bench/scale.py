@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import heapq
-import sys
 import tempfile
 import threading
 import time
@@ -28,10 +27,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from autorl.client import Client
-from helpers import PostgresCluster, server_process
+from autorl.server.process import server_process
+from autorl.server.testing import PostgresCluster
 
 EXECUTOR = "bench-scale"
 DIM = 4

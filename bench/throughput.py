@@ -11,18 +11,15 @@ trials leased twice (must be 0).
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from autorl.client import Client
-from hammer import run_threads
-from helpers import PostgresCluster, server_process
+from autorl.server.process import server_process
+from autorl.server.testing import PostgresCluster, run_threads
 
 
 def measure(db_url: str, workers: int, trials: int, algorithm: str) -> dict[str, float]:

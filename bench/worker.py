@@ -33,13 +33,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
-from autorl.client import Client  # noqa: E402
-from autorl.worker.studies import build_study_spec, trial_seed  # noqa: E402
-from autorl.worker.training import SB3_KEYS  # noqa: E402
-from helpers import server_process  # noqa: E402
+from autorl.client import Client
+from autorl.server.process import server_process
+from autorl.worker.studies import build_study_spec, trial_seed
+from autorl.worker.training import SB3_KEYS
 
+ROOT = Path(__file__).resolve().parents[1]
 LEASE_S = 20.0
 
 # What signature() reads off a model besides the common attributes.

@@ -6,12 +6,10 @@ their trials back while the server is still there), the server last."""
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import json
 import logging
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -20,6 +18,7 @@ from pathlib import Path
 from typing import IO
 
 import httpx
+from autorl.server.process import free_port, server_command, spawn, stop_process, wait_http
 
 log = logging.getLogger("autorl.experiments")
 
@@ -28,12 +27,6 @@ SERVER_FILE = "server.json"  # the URL of the run's server while it runs
 
 class ProcessError(RuntimeError):
     """A process of the run failed to start or died."""
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def log_tail(path: Path, lines: int = 20) -> str:
@@ -48,35 +41,10 @@ def _terminate(proc: subprocess.Popen[bytes], sig: int = signal.SIGTERM) -> None
         os.killpg(proc.pid, sig)
 
 
-def _python_module(module: str) -> list[str]:
-    return [sys.executable, "-m", module]
-
-
-_PR_SET_PDEATHSIG = 1
-# Looked up here, not in the child: after a fork only async-signal-safe work is wise.
-_PRCTL = ctypes.CDLL(None).prctl if sys.platform.startswith("linux") else None
-
-
-def _die_with_parent() -> None:
-    """In the child, before exec (Linux): SIGTERM when the runner dies, even by SIGKILL, so that
-    no server or worker outlives a runner that was killed outright."""
-    if _PRCTL is not None:
-        _PRCTL(_PR_SET_PDEATHSIG, signal.SIGTERM)
-
-
-_PREEXEC = _die_with_parent if _PRCTL is not None else None
-
-
 def _popen(cmd: list[str], out: IO[bytes], env: dict[str, str]) -> subprocess.Popen[bytes]:
-    # A session of its own: a Ctrl-C at the terminal reaches the runner only.
-    return subprocess.Popen(
-        cmd,
-        stdout=out,
-        stderr=subprocess.STDOUT,
-        start_new_session=True,
-        env=env,
-        preexec_fn=_PREEXEC,
-    )
+    # A session of its own (a Ctrl-C at the terminal reaches the runner only), and gone with
+    # the runner even if it is killed outright.
+    return spawn(cmd, out=out, env=env, die_with_parent=True)
 
 
 class LocalServer:
@@ -94,21 +62,10 @@ class LocalServer:
     def start(self, timeout: float = 60.0) -> str:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         port = free_port()
-        cmd = [
-            *_python_module("autorl.cli.main"),
-            "server",
-            "--db",
-            f"sqlite:///{self.db_path.resolve()}",
-            "--host",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            # Short leases: a trial held by a worker that was killed outright comes back soon.
-            "--lease-seconds",
-            str(self.lease_seconds),
-            "--log-level",
-            "warning",
-        ]
+        # Short leases: a trial held by a worker that was killed outright comes back soon.
+        cmd = server_command(
+            f"sqlite:///{self.db_path.resolve()}", port=port, lease_seconds=self.lease_seconds
+        )
         self._log = self.log_path.open("ab")
         env = {k: v for k, v in os.environ.items() if k != "AUTORL_TOKEN"}
         self.proc = _popen(cmd, self._log, env)
@@ -119,34 +76,25 @@ class LocalServer:
 
     def _wait_healthy(self, timeout: float) -> None:
         assert self.proc is not None
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise ProcessError(
-                    f"the server exited with code {self.proc.returncode}:\n"
-                    f"{log_tail(self.log_path)}"
-                )
-            try:
-                if httpx.get(self.url + "/healthz", timeout=1.0).status_code == 200:
-                    return
-            except httpx.TransportError:
-                pass
-            time.sleep(0.1)
-        self.stop()
-        raise ProcessError(f"the server did not answer within {timeout:.0f}s (see {self.log_path})")
+        try:
+            wait_http(self.url + "/healthz", timeout=timeout, proc=self.proc)
+        except RuntimeError:
+            raise ProcessError(
+                f"the server exited with code {self.proc.returncode}:\n{log_tail(self.log_path)}"
+            ) from None
+        except TimeoutError:
+            self.stop()
+            raise ProcessError(
+                f"the server did not answer within {timeout:.0f}s (see {self.log_path})"
+            ) from None
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
 
     def stop(self, timeout: float = 20.0) -> None:
         (self.run_dir / SERVER_FILE).unlink(missing_ok=True)
-        if self.proc is not None and self.proc.poll() is None:
-            _terminate(self.proc)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                _terminate(self.proc, signal.SIGKILL)
-                self.proc.wait()
+        if self.proc is not None:
+            stop_process(self.proc, timeout=timeout)
         if self._log is not None:
             self._log.close()
             self._log = None
@@ -209,7 +157,9 @@ class WorkerPool:
         out = self._logs.get(worker_id) or (logs / f"worker-{index}.log").open("ab")
         self._logs[worker_id] = out
         cmd = [
-            *_python_module("autorl.worker.cli"),
+            sys.executable,
+            "-m",
+            "autorl.worker.cli",
             "--server",
             self.server_url,
             "--worker-id",

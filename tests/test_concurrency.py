@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 from autorl.client import Client, Conflict
-from hammer import run_threads
-from helpers import ROOT, PostgresCluster, server_process
+from autorl.server.testing import run_threads
+from helpers import PostgresCluster, server_process
 
 
 def make_study(url: str, max_trials: int, parallel: int) -> int:
@@ -54,7 +54,8 @@ def _spawn(urls: str, study: int, threads: int, prefix: str, out: Path) -> subpr
     return subprocess.Popen(
         [
             sys.executable,
-            str(ROOT / "tests" / "hammer.py"),
+            "-m",
+            "autorl.server.testing",
             urls,
             str(study),
             str(threads),

@@ -1,0 +1,170 @@
+"""Tools for testing and benchmarking a live service: a throw-away PostgreSQL cluster and
+simulated workers that hammer a server.
+
+Used by the test suite and by bench/; they live in the package (not in tests/) so that the
+benches import them without touching sys.path. Nothing in the service imports this module.
+The simulated workers run as a script too, for the multi-process tests:
+
+    python -m autorl.server.testing URL[,URL...] STUDY_ID THREADS PREFIX OUT.json
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from autorl.client import Client
+
+from .process import free_port
+
+__all__ = ["PostgresCluster", "Tally", "run_threads", "simulated_worker"]
+
+
+def _pg_bin(name: str) -> str:
+    found = shutil.which(name)
+    if found:
+        return found
+    for candidate in sorted(Path("/usr/lib/postgresql").glob(f"*/bin/{name}"), reverse=True):
+        return str(candidate)
+    raise FileNotFoundError(f"PostgreSQL's {name} is not installed")
+
+
+class PostgresCluster:
+    """A throw-away PostgreSQL cluster. As root it runs as the `postgres` user, which PostgreSQL
+    insists on."""
+
+    def __init__(self) -> None:
+        self.dir = Path(tempfile.mkdtemp(prefix="autorl-pg-"))
+        self.port = free_port()
+        self._as_postgres = os.geteuid() == 0
+        if self._as_postgres:
+            shutil.chown(self.dir, "postgres")
+        self.data = self.dir / "data"
+        self._n = 0
+
+    def _run(self, *cmd: str) -> None:
+        prefix = ["runuser", "-u", "postgres", "--"] if self._as_postgres else []
+        subprocess.run([*prefix, *cmd], check=True, capture_output=True, cwd="/tmp")
+
+    def start(self) -> None:
+        self._run(
+            _pg_bin("initdb"), "-D", str(self.data), "-U", "postgres", "--auth=trust", "-E", "UTF8"
+        )
+        opts = (
+            f"-p {self.port} -k {self.dir} -c listen_addresses=127.0.0.1 -c fsync=off "
+            "-c synchronous_commit=off -c full_page_writes=off -c max_connections=400"
+        )
+        self._run(
+            _pg_bin("pg_ctl"),
+            "-D",
+            str(self.data),
+            "-o",
+            opts,
+            "-w",
+            "-t",
+            "60",
+            "-l",
+            str(self.dir / "log"),
+            "start",
+        )
+
+    def stop(self) -> None:
+        try:
+            self._run(_pg_bin("pg_ctl"), "-D", str(self.data), "-m", "immediate", "stop")
+        finally:
+            shutil.rmtree(self.dir, ignore_errors=True)
+
+    @property
+    def admin_url(self) -> str:
+        return f"postgresql+psycopg://postgres@127.0.0.1:{self.port}/postgres"
+
+    def new_database(self) -> str:
+        import psycopg
+
+        self._n += 1
+        name = f"autorl_test_{os.getpid()}_{self._n}"
+        with psycopg.connect(
+            f"host=127.0.0.1 port={self.port} user=postgres", autocommit=True
+        ) as conn:
+            conn.execute(f'CREATE DATABASE "{name}"')
+        return f"postgresql+psycopg://postgres@127.0.0.1:{self.port}/{name}"
+
+
+# --- simulated workers: lease -> measure -> complete, as fast as they can -----------------
+
+
+@dataclass
+class Tally:
+    leases: list[tuple[int, int, str]] = field(default_factory=list)  # trial id, attempt, worker
+    lease_seconds: list[float] = field(default_factory=list)
+    operations: int = 0
+    errors: list[str] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+def simulated_worker(
+    url: str, study_id: int, worker_id: str, tally: Tally, token: str | None = None
+) -> None:
+    with Client(url, token=token, retries=20, backoff=0.05, max_backoff=1.0) as c:
+        while True:
+            t0 = time.perf_counter()
+            got = c.suggest(study_id, worker_id, 1)
+            dt = time.perf_counter() - t0
+            with tally.lock:
+                tally.lease_seconds.append(dt)
+                tally.operations += 1
+            if not got:
+                if c.get_study(study_id).state != "running":
+                    return
+                time.sleep(0.005)
+                continue
+            trial = got[0]
+            with tally.lock:
+                tally.leases.append((trial.id, trial.attempt, worker_id))
+            try:
+                x = float(sum(v for v in trial.parameters.values() if isinstance(v, (int, float))))
+                c.add_measurement(trial.id, worker_id, 1, {"fitness": x / 2})
+                c.complete(trial.id, worker_id, {"fitness": x})
+            except Exception as exc:  # recorded, and the test fails on it
+                with tally.lock:
+                    tally.errors.append(f"{worker_id} trial {trial.id}: {exc!r}")
+                raise
+            with tally.lock:
+                tally.operations += 2
+
+
+def run_threads(
+    urls: list[str], study_id: int, threads: int, prefix: str, token: str | None = None
+) -> Tally:
+    tally = Tally()
+    workers = [
+        threading.Thread(
+            target=simulated_worker,
+            args=(urls[i % len(urls)], study_id, f"{prefix}-{i}", tally, token),
+            daemon=True,
+        )
+        for i in range(threads)
+    ]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join(timeout=600)
+    return tally
+
+
+def main(argv: list[str]) -> None:
+    url, study, n, prefix, out = argv[:5]
+    result = run_threads(url.split(","), int(study), int(n), prefix)
+    Path(out).write_text(json.dumps({"leases": result.leases, "errors": result.errors}))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
