@@ -95,7 +95,7 @@ def main() -> None:
         sid = build(db_url, args.trials, args.active, args.points)
         with server_process(db_url) as url, httpx.Client(base_url=url, timeout=60) as http:
             api = f"/api/v1/studies/{sid}"
-            full = [(api, {})]
+            full: list[tuple[str, dict]] = [(api, {})]
             full += [
                 (f"{api}/trials", {"offset": o, "limit": 1000}) for o in range(0, args.trials, 1000)
             ]
@@ -126,10 +126,10 @@ def main() -> None:
                     f"{name:>20}: {args.tabs} tabs x {args.refreshes}: p50 {p50:7.1f} ms"
                     f"  p90 {p90:7.1f} ms  {runs[0][1] / 1024:8.1f} KiB each"
                 )
-            ms, size = timed(http, full)
+            first_ms, size = timed(http, full)
             print(
                 f"{'first load':>20}: {args.trials} trials, {total} points: "
-                f"{ms:.0f} ms, {size / 1024:.0f} KiB (one tab alone)"
+                f"{first_ms:.0f} ms, {size / 1024:.0f} KiB (one tab alone)"
             )
 
 

@@ -10,6 +10,7 @@ if [ ! -x /usr/bin/chromium ]; then
 fi
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
-.venv/bin/mypy server client cli worker experiments
+.venv/bin/mypy  # the package's folders ([tool.mypy] files)
+.venv/bin/mypy tests bench  # apart: bench/worker.py and worker/ would both be module `worker`
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 .venv/bin/python -m pytest "$@"

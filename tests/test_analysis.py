@@ -98,7 +98,11 @@ def test_importance_plot(tmp_path: Path) -> None:
 
 
 def test_retrain_summary_pairs_the_arms_by_seed() -> None:
-    values = {"ht": [1.0, 2.0, 3.0], "hp": [1.5, 2.0, None], "autorl": [2.0, 4.0, 3.5]}
+    values: dict[str, list[float | None]] = {
+        "ht": [1.0, 2.0, 3.0],
+        "hp": [1.5, 2.0, None],
+        "autorl": [2.0, 4.0, 3.5],
+    }
     retrain = {
         arm: ArmData(
             arm,

@@ -159,7 +159,7 @@ def test_lost_lease_conflicts(client: Client) -> None:
     assert client.get_trial(t.id).value == 1.0
 
 
-BAD_STUDIES = {
+BAD_STUDIES: dict[str, tuple[dict, str]] = {
     "min >= max": (
         {"parameters": [{"name": "a", "type": "float", "min": 1, "max": 1}]},
         "min must be less",

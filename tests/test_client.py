@@ -8,6 +8,7 @@ import json
 import httpx
 import pytest
 from autorl.client import (
+    APIError,
     Client,
     Conflict,
     Invalid,
@@ -62,7 +63,7 @@ def test_gives_up_after_the_retries() -> None:
     ("status", "error"),
     [(401, Unauthorized), (404, NotFound), (409, Conflict), (413, PayloadTooLarge), (422, Invalid)],
 )
-def test_errors_map_to_the_sdk_tree(status: int, error: type[Exception]) -> None:
+def test_errors_map_to_the_sdk_tree(status: int, error: type[APIError]) -> None:
     c, seen = scripted((status, {"detail": "what went wrong", "code": "x"}))
     with pytest.raises(error, match="what went wrong") as info:
         c.get_trial(5)

@@ -212,9 +212,12 @@ class Page:
         self.page = self.context.new_page()
         self.errors: list[str] = []
         self.requests: list[str] = []
-        self.page.on(
-            "console", lambda m: m.type == "error" and self.errors.append(f"console: {m.text}")
-        )
+
+        def console(m: Any) -> None:
+            if m.type == "error":
+                self.errors.append(f"console: {m.text}")
+
+        self.page.on("console", console)
         self.page.on("pageerror", lambda e: self.errors.append(f"page: {e}"))
         self.page.on("request", lambda r: self.requests.append(r.url))
         self.url = url

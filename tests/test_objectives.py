@@ -15,6 +15,7 @@ from autorl.worker.objectives import (
     summarize,
     torso_height,
 )
+from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
 
 def _steps(xs: list[float], rewards: list[float]) -> list[tuple[dict, float]]:
@@ -125,6 +126,7 @@ def test_summarize_rejects_nothing_and_unknown_objectives() -> None:
 def test_live_torso_height_matches_info_and_starts_lying_down() -> None:
     env = gym.make("HumanoidStandup-v5")
     _, info = env.reset(seed=0)
+    assert isinstance(env.unwrapped, MujocoEnv)
     z0 = env.unwrapped.init_qpos[2]
     assert z0 == pytest.approx(0.105)
     assert torso_height(env) == pytest.approx(info["z_distance_from_origin"] + z0, abs=1e-12)
@@ -144,6 +146,7 @@ def test_live_distance_uses_x_position_not_velocity() -> None:
     rec = EpisodeRecorder("distance")
     rec.reset(info)
     integrated = 0.0
+    assert isinstance(env.unwrapped, MujocoEnv)
     for _ in range(15):
         _, r, term, trunc, info = env.step(env.action_space.sample())
         rec.step(info, float(r))

@@ -69,6 +69,7 @@ def _twin_rollout(env_id: str, weights: dict[str, float], seed: int = 0):
     wrapped.reset(seed=seed)
     try:
         for _ in range(STEPS):
+            assert isinstance(raw.action_space, gym.spaces.Box)
             action = rng.uniform(raw.action_space.low, raw.action_space.high)
             a = raw.step(action)
             b = wrapped.step(action)
