@@ -1,18 +1,30 @@
-"""`autorl`: run the service, manage studies, and (with the worker extra) run experiments.
+"""`autorl`: the study service, its studies, and experiments that compare HT, HP and AutoRL.
 
-Each sub-command lives in the module named for what it does; this file only wires the parser.
+Start a service with `autorl server`, or let `autorl run` start one with its own workers;
+`autorl-worker --server URL` trains the trials of a service, on as many machines as you like.
+Training, reports and videos need the worker and report extras (`autorl[all]`).
 """
+
+# Each sub-command lives in the module named for what it does (server_cmds, db_cmds, study_cmds,
+# experiment_cmds); this module only wires them into one parser.
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import logging
 import os
 import sys
 from collections.abc import Sequence
 
-from . import db_cmds, server_cmds, study_cmds
+from . import db_cmds, experiment_cmds, server_cmds, study_cmds
+
+EXAMPLES = """examples:
+  autorl server --db sqlite:///autorl.db         the service on 127.0.0.1:8765
+  autorl run examples/quick.toml --workers 2     an experiment with a local service and workers
+  autorl report autorl-runs/walker2d-ppo-quick   its tables, report.json and plots
+  autorl study list --server http://HOST:8765    the studies of a service
+
+`autorl COMMAND --help` describes each command."""
 
 
 def _client_options(p: argparse.ArgumentParser) -> None:
@@ -21,24 +33,30 @@ def _client_options(p: argparse.ArgumentParser) -> None:
         default=os.environ.get("AUTORL_SERVER", "http://127.0.0.1:8765"),
         help="the service's URL (AUTORL_SERVER)",
     )
-    p.add_argument("--token", default=os.environ.get("AUTORL_TOKEN"), help="(AUTORL_TOKEN)")
+    p.add_argument(
+        "--token",
+        default=os.environ.get("AUTORL_TOKEN"),
+        help="the server's bearer token, if it has one (AUTORL_TOKEN)",
+    )
     p.add_argument("--json", action="store_true", help="print JSON instead of tables")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="autorl", description=__doc__)
-    parser.add_argument("-v", "--verbose", action="store_true")
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = argparse.ArgumentParser(
+        prog="autorl",
+        description=__doc__,
+        epilog=EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     server_cmds.add_parser(sub)
     db_cmds.add_parser(sub)
     study_cmds.add_parsers(sub, _client_options)
-    try:  # commands that train or render need the worker extra
-        experiments = importlib.import_module("autorl.cli.experiment_cmds")
-    except ImportError:
-        experiments = None
-    if experiments is not None:
-        experiments.add_parsers(sub, _client_options)
+    # No import guard: experiment_cmds imports the worker's and report's libraries only inside
+    # the command that needs them, so the module itself always imports.
+    experiment_cmds.add_parsers(sub, _client_options)
     return parser
 
 

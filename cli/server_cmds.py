@@ -9,17 +9,47 @@ from typing import Any
 
 
 def add_parser(sub: Any) -> None:
-    p = sub.add_parser("server", help="run the study service (REST API)")
-    p.add_argument("--db", help="database URL (AUTORL_DATABASE_URL); default ./autorl.db")
+    p = sub.add_parser(
+        "server",
+        help="run the study service (REST API)",
+        description="The study service: the REST API under /api/v1, the dashboard at /, the API "
+        "docs at /docs, /healthz and /metrics. Each option can also be set by the environment "
+        "variable in parentheses. An empty database gets the schema on start; one made by an older "
+        "version is refused until `autorl db upgrade`.",
+    )
+    p.add_argument(
+        "--db",
+        help="database URL, sqlite:///PATH or postgresql://USER:PASSWORD@HOST/DB "
+        "(AUTORL_DATABASE_URL; default ./autorl.db)",
+    )
     p.add_argument("--host", help="address to listen on (AUTORL_HOST; default 127.0.0.1)")
     p.add_argument("--port", type=int, help="port (AUTORL_PORT; default 8765)")
-    p.add_argument("--token", help="bearer token every /api/v1 call must carry (AUTORL_TOKEN)")
-    p.add_argument("--lease-seconds", type=float, help="trial lease (AUTORL_LEASE_SECONDS; 300)")
     p.add_argument(
-        "--insecure", action="store_true", help="allow a non-loopback host without token"
+        "--token", help="a secret every /api/v1 call must carry as a bearer token (AUTORL_TOKEN)"
     )
-    p.add_argument("--workers", type=int, default=1, help="server processes (uvicorn --workers)")
-    p.add_argument("--log-level", default="info")
+    p.add_argument(
+        "--lease-seconds",
+        type=float,
+        help="how long a worker holds a trial without a heartbeat before it goes back to the "
+        "queue (AUTORL_LEASE_SECONDS; default 300)",
+    )
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="listen on a non-loopback address without a token (refused otherwise)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="server processes sharing the port (uvicorn --workers; default 1)",
+    )
+    p.add_argument(
+        "--log-level",
+        default="info",
+        choices=["critical", "error", "warning", "info", "debug", "trace"],
+        help="uvicorn's log level (default info)",
+    )
     p.set_defaults(func=run)
 
 

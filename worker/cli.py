@@ -37,16 +37,29 @@ def build_parser() -> argparse.ArgumentParser:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--server", default=os.environ.get("AUTORL_SERVER", "http://127.0.0.1:8765"))
-    p.add_argument("--token", default=os.environ.get("AUTORL_TOKEN"))
-    p.add_argument("--worker-id", default=os.environ.get("AUTORL_WORKER_ID"))
+    p.add_argument(
+        "--server",
+        default=os.environ.get("AUTORL_SERVER", "http://127.0.0.1:8765"),
+        help="the study service's URL (AUTORL_SERVER; default http://127.0.0.1:8765)",
+    )
+    p.add_argument(
+        "--token",
+        default=os.environ.get("AUTORL_TOKEN"),
+        help="the server's bearer token, if it has one (AUTORL_TOKEN)",
+    )
+    p.add_argument(
+        "--worker-id",
+        default=os.environ.get("AUTORL_WORKER_ID"),
+        help="this worker's name on the server and in its outbox (AUTORL_WORKER_ID; default: "
+        "the host name and a random suffix)",
+    )
     p.add_argument(
         "--device",
         choices=["auto", "cpu", "cuda"],
         default="auto",
         help="auto: the GPU for SAC when there is one, the CPU for PPO",
     )
-    p.add_argument("--max-trials", type=_positive, default=None, help="exit after this many")
+    p.add_argument("--max-trials", type=_positive, default=None, help="exit after this many trials")
     p.add_argument(
         "--exit-when-idle", action="store_true", help="exit when no running study is left for it"
     )
@@ -65,8 +78,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=1,
         help="torch threads (default 1: N workers on N cores do not fight); 0: torch's default",
     )
-    p.add_argument("--poll-max", type=float, default=30.0, help="longest wait between polls (s)")
-    p.add_argument("-v", "--verbose", action="store_true")
+    p.add_argument(
+        "--poll-max",
+        type=float,
+        default=30.0,
+        help="longest wait in seconds between asks for work while there is none (default 30)",
+    )
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     return p
 
 
