@@ -289,7 +289,7 @@ def experiment_from_toml(data: Mapping[str, Any], *, default_name: str) -> Exper
     """Build an experiment from parsed TOML (see the module docstring for the layout)."""
     values: dict[str, Any] = {}
     for key, value in data.items():
-        if key in _LAYOUT and key is not None:
+        if key in _LAYOUT:  # a TOML key is a string: never the top level (None)
             if not isinstance(value, dict):
                 raise ExperimentError(f"{key}: must be a table [{key}]")
             for sub, subvalue in value.items():
