@@ -7,12 +7,12 @@ import os
 import re
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 from autorl.client import Client
+from autorl.server.process import server_command, spawn
 from helpers import ROOT, free_port, server_process, stop_process, wait_http
 from test_worker import create, start_worker, wait_for
 
@@ -24,14 +24,7 @@ TINY = {"n_envs": 1, "n_steps": 64, "batch_size": 64}
 
 def _server(db: Path, port: int) -> subprocess.Popen:
     """`autorl server` that the test may SIGKILL (helpers.server_process stops it politely)."""
-    proc = subprocess.Popen(
-        [
-            *(sys.executable, "-m", "autorl.cli.main", "server", "--db", f"sqlite:///{db}"),
-            *("--port", str(port), "--log-level", "warning"),
-        ],
-        cwd=ROOT,
-        start_new_session=True,
-    )
+    proc = spawn(server_command(f"sqlite:///{db}", port=port), cwd=ROOT)
     wait_http(f"http://127.0.0.1:{port}/healthz", proc=proc)
     return proc
 
