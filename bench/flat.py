@@ -14,14 +14,13 @@ bench/suggest.py).
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from autorl.client import Client
-from helpers import PostgresCluster, server_process
+from autorl.server.process import server_process
+from autorl.server.testing import PostgresCluster
 
 EXECUTOR = "bench-flat"
 

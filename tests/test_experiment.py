@@ -417,9 +417,7 @@ def test_flags_define_an_experiment_with_a_stable_name() -> None:
     a = experiment_cmds.experiment_from_args(_run_args("--trials", "3", "--ht-seeds", "1"))
     b = experiment_cmds.experiment_from_args(_run_args("--ht-seeds", "1", "--trials", "3"))
     c = experiment_cmds.experiment_from_args(_run_args("--trials", "5"))
-    assert (
-        a == b and a.name.startswith("hopper-v5-ppo-task-") and (a.trials, a.ht_seeds) == (3, 1)
-    )
+    assert a == b and a.name.startswith("hopper-v5-ppo-task-") and (a.trials, a.ht_seeds) == (3, 1)
     assert c.name != a.name
     named = experiment_cmds.experiment_from_args(_run_args("--trials", "5", "--name", "mine"))
     assert named.name == "mine" and named.trials == 5

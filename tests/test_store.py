@@ -330,9 +330,7 @@ def test_status_summary(store: Store) -> None:
     store.complete(t.id, worker_id="w1", metrics={"fitness": 4.0})
     st = store.status(worker_seen_seconds=60)
     assert st.completed_last_hour == 1
-    assert [(x.id, x.best_value, x.counts) for x in st.studies] == [
-        (s.id, 4.0, {"completed": 1})
-    ]
+    assert [(x.id, x.best_value, x.counts) for x in st.studies] == [(s.id, 4.0, {"completed": 1})]
     assert [w.id for w in st.workers] == ["w1"]
 
 
