@@ -21,6 +21,7 @@ from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import httpx
+
 from autorl.server.db import Database, ensure_schema
 from autorl.server.models import Measurement, Study, Trial
 from autorl.server.process import server_process

@@ -18,10 +18,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from suggest import limit_threads  # bench/ is on sys.path when run as a script
+
 from autorl.server.designers.base import Observation
 from autorl.server.designers.registry import make_designer
 from autorl.server.designers.space import FloatParam, SearchSpace
-from suggest import limit_threads  # bench/ is on sys.path when run as a script
 
 Params = dict[str, float]
 

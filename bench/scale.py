@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
 from autorl.client import Client
 from autorl.server.process import server_process
 from autorl.server.testing import PostgresCluster

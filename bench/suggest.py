@@ -18,6 +18,7 @@ from collections.abc import Callable
 from typing import TypeVar
 
 import numpy as np
+
 from autorl.server.designers.base import Observation
 from autorl.server.designers.gp import fit_params
 from autorl.server.designers.gp_bandit import (

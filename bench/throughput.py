@@ -17,6 +17,7 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
+
 from autorl.client import Client
 from autorl.server.process import server_process
 from autorl.server.testing import PostgresCluster, run_threads

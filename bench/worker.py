@@ -81,10 +81,11 @@ def signature(model: Any, normalizer: Any) -> dict[str, Any]:
 def bare_child(spec: dict[str, Any]) -> dict[str, Any]:
     import gymnasium as gym
     import torch
-    from autorl.rl.studies import validate_config
-    from autorl.worker.training import effective_hyperparameters, sb3_kwargs
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from autorl.rl.studies import validate_config
+    from autorl.worker.training import effective_hyperparameters, sb3_kwargs
 
     torch.set_num_threads(1)  # the worker's default (--torch-threads 1)
     cfg = validate_config(spec["config"])

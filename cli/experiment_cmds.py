@@ -18,9 +18,10 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from autorl.client import formatting as fmt
 from rich.console import Console
 from rich.table import Table
+
+from autorl.client import formatting as fmt
 
 console = Console()
 

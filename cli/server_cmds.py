@@ -69,9 +69,10 @@ def settings_from(args: argparse.Namespace) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     import uvicorn
+    from pydantic import ValidationError
+
     from autorl.server.app import create_app
     from autorl.server.errors import SchemaOutdatedError
-    from pydantic import ValidationError
 
     try:
         settings = settings_from(args)

@@ -8,6 +8,10 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
+from pydantic import BaseModel, ValidationError
+from rich.console import Console
+from rich.table import Table
+
 from autorl.client import Client, UnexpectedResponse, walk_pages
 from autorl.client import formatting as fmt
 from autorl.client.models import (
@@ -18,9 +22,6 @@ from autorl.client.models import (
     Trial,
     TrialPage,
 )
-from pydantic import BaseModel, ValidationError
-from rich.console import Console
-from rich.table import Table
 
 console = Console()
 M = TypeVar("M", bound=BaseModel)

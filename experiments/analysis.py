@@ -21,9 +21,10 @@ import statistics
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from autorl.client import formatting as fmt
 from rich.console import Console
 from rich.table import Table
+
+from autorl.client import formatting as fmt
 
 from .experiment import ARM_LABELS
 from .report import ArmData

@@ -89,6 +89,7 @@ def reevaluate(
     `episodes` or `seed` give a fresh estimate of the same J(pi).
     """
     import torch
+
     from autorl.worker.evaluation import evaluate, load_policy
 
     torch.set_num_threads(1)  # as the worker trains and evaluates: the same arithmetic

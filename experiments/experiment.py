@@ -52,6 +52,16 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
 from autorl.rl.spec import (
     AlgorithmName,
     FixedHyperparameters,
@@ -64,15 +74,6 @@ from autorl.rl.spec import (
 from autorl.rl.studies import build_study_spec
 from autorl.rl.tasks import (
     hyperparameter_space,
-)
-from pydantic import (
-    BaseModel,
-    ConfigDict,
-    Field,
-    StrictBool,
-    ValidationError,
-    field_validator,
-    model_validator,
 )
 
 __all__ = [

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import IO
 
 import httpx
+
 from autorl.server.process import free_port, server_command, spawn, stop_process, wait_http
 
 log = logging.getLogger("autorl.experiments")

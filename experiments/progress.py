@@ -10,12 +10,13 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from typing import Any
 
-from autorl.client import Client
-from autorl.client import formatting as fmt
-from autorl.client.models import FINISHED_STATES, Study, Trial
 from rich.console import Console, Group
 from rich.live import Live
 from rich.table import Table
+
+from autorl.client import Client
+from autorl.client import formatting as fmt
+from autorl.client.models import FINISHED_STATES, Study, Trial
 
 from .experiment import ARM_LABELS
 

@@ -20,11 +20,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from rich.console import Console
+from rich.table import Table
+
 from autorl.client import Client, NotFound
 from autorl.client import formatting as fmt
 from autorl.client.models import Measurement, Study, Trial
-from rich.console import Console
-from rich.table import Table
 
 from .experiment import ARM_LABELS, ARMS, arm_of_study_name
 

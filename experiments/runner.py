@@ -20,9 +20,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rich.console import Console
+
 from autorl.client import Client, ServerUnavailable
 from autorl.client.models import ParameterSpec, Study
-from rich.console import Console
 
 from .experiment import ARMS, Experiment, ExperimentError
 from .processes import LocalServer, ProcessError, WorkerPool, running_server_url

@@ -4,8 +4,9 @@ or from `sqlalchemy.url` when alembic's own CLI is pointed at an alembic.ini."""
 from __future__ import annotations
 
 from alembic import context
-from autorl.server.models import Base
 from sqlalchemy import engine_from_config, pool
+
+from autorl.server.models import Base
 
 config = context.config
 target_metadata = Base.metadata

@@ -6,8 +6,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from autorl.client import models as wire
 from pydantic import ValidationError
+
+from autorl.client import models as wire
 
 from .designers.space import (
     CategoricalParam,

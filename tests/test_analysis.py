@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+
 from autorl.cli.main import main
 from autorl.client.models import Study, Trial
 from autorl.experiments.analysis import (

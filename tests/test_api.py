@@ -12,6 +12,7 @@ from pathlib import Path
 
 import httpx
 import pytest
+
 from autorl.client import Client, Conflict, Invalid, NotFound, PayloadTooLarge, Unauthorized
 from helpers import ROOT, server_process
 
@@ -531,9 +532,10 @@ def test_nul_in_texts_and_lone_surrogates_are_refused(client: Client, http: http
 
 def _rows(db_url: str, trial_ids: list[int]) -> dict[str, int]:
     """Rows left in each child table for these trials, read straight from the database."""
+    from sqlalchemy import func, select
+
     from autorl.server.db import Database
     from autorl.server.models import Artifact, Measurement, Trial
-    from sqlalchemy import func, select
 
     db = Database(db_url)
     try:
@@ -593,10 +595,11 @@ def test_unexpected_error_keeps_the_connection(server: str, db_url: str) -> None
     import json
     from urllib.parse import urlsplit
 
+    from sqlalchemy import update
+
     from autorl.client import ServerError
     from autorl.server.db import Database
     from autorl.server.models import Study
-    from sqlalchemy import update
 
     with Client(server, retries=0) as c:
         broken = c.create_study(study_body())

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from alembic.script import ScriptDirectory
+
 from autorl.server.db import Database, alembic_config
 from helpers import ROOT, server_process
 

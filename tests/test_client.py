@@ -7,6 +7,7 @@ import json
 
 import httpx
 import pytest
+
 from autorl.client import (
     APIError,
     Client,

@@ -16,10 +16,11 @@ from urllib.parse import urlsplit
 
 import pytest
 import yaml
+from sqlalchemy.engine import make_url
+
 from autorl.client import Client
 from autorl.rl.studies import build_study_spec
 from helpers import ROOT, free_port, stop_process, wait_http
-from sqlalchemy.engine import make_url
 
 TOKEN = "compose-test-token-0123456789"
 _VAR = re.compile(r"\$\{(\w+)(?::([?-])([^}]*))?\}")

@@ -11,6 +11,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
+
 from autorl.client import Client, Conflict
 from autorl.server.testing import run_threads
 from helpers import PostgresCluster, server_process

@@ -18,6 +18,7 @@ from urllib.parse import parse_qs, urlsplit
 
 import httpx
 import pytest
+
 from autorl.client import Client
 from helpers import server_process
 

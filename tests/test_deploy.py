@@ -13,6 +13,7 @@ import jsonschema
 import kubernetes_validate
 import pytest
 import yaml
+
 from helpers import ROOT
 
 KUBERNETES = ROOT / "docs" / "kubernetes-workers.yaml"

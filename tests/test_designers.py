@@ -14,6 +14,9 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 import scipy.stats
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
 from autorl.server.designers import gp
 from autorl.server.designers.acquisition import BatchAcquisition, Snapper
 from autorl.server.designers.base import Observation
@@ -31,8 +34,6 @@ from autorl.server.designers.space import (
     IntParam,
     SearchSpace,
 )
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -14,6 +14,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
 from autorl.cli.main import main
 from autorl.client import Client
 from autorl.client.models import Trial

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+
 from autorl.cli import experiment_cmds
 from autorl.cli.main import main
 from autorl.client import Client

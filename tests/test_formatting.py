@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+
 from autorl.client import formatting as fmt
 
 

@@ -5,9 +5,10 @@ from __future__ import annotations
 import time
 
 import httpx
+from prometheus_client.parser import text_string_to_metric_families
+
 from autorl.client import Client
 from helpers import server_process
-from prometheus_client.parser import text_string_to_metric_families
 
 TOKEN = "t" * 24
 

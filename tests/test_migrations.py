@@ -5,10 +5,11 @@ from __future__ import annotations
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
+from sqlalchemy import inspect, text
+
 from autorl.server.db import Database, current_revision, ensure_schema, head_revision, upgrade
 from autorl.server.errors import SchemaOutdatedError
 from autorl.server.models import Base
-from sqlalchemy import inspect, text
 
 
 def test_migrations_match_models(db_url: str) -> None:

@@ -7,6 +7,8 @@ import math
 
 import gymnasium as gym
 import pytest
+from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
+
 from autorl.rl.objectives import (
     HEIGHT_OBJECTIVE,
     EpisodeOutcome,
@@ -15,7 +17,6 @@ from autorl.rl.objectives import (
     summarize,
     torso_height,
 )
-from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
 
 def _steps(xs: list[float], rewards: list[float]) -> list[tuple[dict, float]]:

@@ -7,6 +7,7 @@ from collections.abc import Iterator
 
 import httpx
 import pytest
+
 from autorl.client import Client, walk_pages
 from helpers import server_process
 

@@ -7,6 +7,7 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+
 from autorl.rl.rewards import ReweightedReward, make_env
 from autorl.rl.tasks import (
     TASKS,

@@ -16,7 +16,6 @@ from typing import Any
 import httpx
 import pytest
 import schemathesis
-from helpers import server_process
 from hypothesis import HealthCheck, settings
 from schemathesis.checks import not_a_server_error
 from schemathesis.specs.openapi.checks import (
@@ -26,6 +25,8 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 from threadpoolctl import threadpool_limits
+
+from helpers import server_process
 
 TOKEN = "schema-token-0123456789abcdef"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}

@@ -11,6 +11,7 @@ import sys
 from typing import Any
 
 import pytest
+
 from autorl.client import Client
 from autorl.experiments.experiment import Experiment, ExperimentError
 from autorl.rl.spec import StudyConfig, ppo_batch_size, validate_config

@@ -10,6 +10,10 @@ from pathlib import Path
 
 import httpx
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from pydantic import ValidationError
+
 from autorl.client import Client
 from autorl.client import models as wire
 from autorl.rl.studies import EXECUTOR, build_study_spec
@@ -18,9 +22,6 @@ from autorl.server.designers.stopping import Curve, StoppingRule, rungs, should_
 from autorl.server.store import Store
 from autorl.server.suggestions import Suggester
 from helpers import ROOT, server_process, stop_process
-from hypothesis import given
-from hypothesis import strategies as st
-from pydantic import ValidationError
 
 MEDIAN = StoppingRule(rule="median", min_trials=2)
 ASHA = StoppingRule(rule="asha", min_trials=2, min_step=100, eta=2)
@@ -208,8 +209,9 @@ def test_a_bad_rule_is_refused_and_nothing_stored(sqlite_url: str) -> None:
 
 def test_a_database_from_before_early_stopping_reads_as_none(tmp_path: Path) -> None:
     """0003 adds the column as NULL for the studies that exist."""
-    from autorl.server.db import upgrade
     from sqlalchemy import text
+
+    from autorl.server.db import upgrade
 
     db = Database(f"sqlite:///{tmp_path / 'old.db'}")
     upgrade(db, "0001")

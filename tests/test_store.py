@@ -5,12 +5,13 @@ from __future__ import annotations
 from datetime import datetime, timedelta, timezone
 
 import pytest
+from sqlalchemy import text
+
 from autorl.client import models as wire
 from autorl.server.db import Database, ensure_schema
 from autorl.server.errors import ConflictError, InvalidArgumentError, NotFoundError
 from autorl.server.store import Snapshot, Store
 from autorl.server.suggestions import Suggester
-from sqlalchemy import text
 
 
 class Clock:

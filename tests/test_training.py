@@ -9,6 +9,7 @@ from typing import Any
 
 import pytest
 import torch
+
 from autorl.rl.studies import (
     build_study_spec,
     eval_seed,

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+
 from autorl.client import Client, Conflict, Invalid, ServerUnavailable, UnexpectedResponse
 from autorl.client.models import Lease, Trial
 from autorl.rl.studies import build_study_spec

@@ -11,10 +11,11 @@ import time
 from pathlib import Path
 
 import pytest
+from test_worker import create, start_worker, wait_for
+
 from autorl.client import Client
 from autorl.server.process import server_command, spawn
 from helpers import ROOT, free_port, server_process, stop_process, wait_http
-from test_worker import create, start_worker, wait_for
 
 pytestmark = pytest.mark.slow
 

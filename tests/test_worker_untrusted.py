@@ -11,9 +11,10 @@ from pathlib import Path
 
 import pytest
 import sqlalchemy as sa
+from test_worker import create, start_worker
+
 from autorl.client import Client, UnexpectedResponse
 from helpers import ROOT
-from test_worker import create, start_worker
 
 pytestmark = pytest.mark.slow
 

@@ -23,12 +23,13 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from autorl.rl.objectives import EpisodeOutcome, EpisodeRecorder, summarize, torso_height
-from autorl.rl.studies import StudyConfig, eval_seed, validate_config
-from autorl.rl.tasks import Diverged, ObjectiveKind, get_task
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecNormalize
+
+from autorl.rl.objectives import EpisodeOutcome, EpisodeRecorder, summarize, torso_height
+from autorl.rl.studies import StudyConfig, eval_seed, validate_config
+from autorl.rl.tasks import Diverged, ObjectiveKind, get_task
 
 __all__ = [
     "ARTIFACT_FORMAT",

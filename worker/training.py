@@ -18,14 +18,15 @@ import gymnasium as gym
 import numpy as np
 import stable_baselines3
 import torch
-from autorl.rl.rewards import make_env
-from autorl.rl.spec import StudyConfig, check_parameters, ppo_batch_size, validate_config
-from autorl.rl.studies import eval_seed
-from autorl.rl.tasks import Diverged, InvalidConfig, Task, defaults, get_task, standard_weights
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecNormalize
+
+from autorl.rl.rewards import make_env
+from autorl.rl.spec import StudyConfig, check_parameters, ppo_batch_size, validate_config
+from autorl.rl.studies import eval_seed
+from autorl.rl.tasks import Diverged, InvalidConfig, Task, defaults, get_task, standard_weights
 
 from .evaluation import Policy, evaluate, load_policy, pack_artifact, trial_metrics
 from .ppo_kl import KLPenaltyPPO

@@ -9,12 +9,13 @@ from __future__ import annotations
 import logging
 from typing import Any
 
-from autorl.client.models import ErrorBody, ValidationErrorBody
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from autorl.client.models import ErrorBody, ValidationErrorBody
 
 from ..errors import (
     AutorlError,

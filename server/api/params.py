@@ -6,8 +6,9 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from autorl.client.models import INT32_MAX
 from fastapi import Path, Query
+
+from autorl.client.models import INT32_MAX
 
 StudyId = Annotated[int, Path(ge=1, le=INT32_MAX, description="the study's id")]
 TrialId = Annotated[int, Path(ge=1, le=INT32_MAX, description="the trial's id")]

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from autorl.client import models as wire
 from fastapi import APIRouter, Query
+
+from autorl.client import models as wire
 
 from ..deps import SettingsDep, StoreDep
 from ..errors import responses

@@ -2,8 +2,9 @@ from __future__ import annotations
 
 import time
 
-from autorl.client import models as wire
 from fastapi import APIRouter, Depends, Request, Response
+
+from autorl.client import models as wire
 
 from ... import __version__
 from ...metrics import CONTENT_TYPE

@@ -3,9 +3,10 @@ from __future__ import annotations
 from datetime import datetime, timezone
 from typing import Annotated
 
+from fastapi import APIRouter, Query, Response
+
 from autorl.client import models as wire
 from autorl.client.models import INT32_MAX
-from fastapi import APIRouter, Query, Response
 
 from ...errors import InvalidArgumentError
 from ..deps import StoreDep, SuggesterDep, run_lease

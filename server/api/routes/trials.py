@@ -3,9 +3,10 @@ from __future__ import annotations
 from functools import partial
 from typing import Annotated
 
-from autorl.client import models as wire
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
+
+from autorl.client import models as wire
 
 from ..deps import StoreDep, SuggesterDep
 from ..errors import responses

@@ -2,9 +2,10 @@ from __future__ import annotations
 
 from functools import partial
 
-from autorl.client import models as wire
 from fastapi import APIRouter, Response
 from fastapi.concurrency import run_in_threadpool
+
+from autorl.client import models as wire
 
 from ..deps import StoreDep, SuggesterDep, run_lease
 from ..errors import responses
