@@ -55,7 +55,7 @@ def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], No
     cmp = sub.add_parser(
         "compare",
         help="aggregate runs of one experiment with different seeds (and Figure 3)",
-        description="Each arm's best and top-k fitness as mean ± 95%% interval over the runs, "
+        description="Each arm's best and top-k fitness as mean ± 95% interval over the runs, "
         "AutoRL against HT and HP paired by seed, the re-trained comparison, and with runs "
         "optimised for both objectives the paper's Figure 3.",
     )
