@@ -7,11 +7,15 @@ from __future__ import annotations
 import subprocess
 import sys
 from collections.abc import Iterator
+from contextlib import ExitStack
+from functools import partial
 from itertools import count
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
+from anyio.from_thread import start_blocking_portal
 
 from autorl.client import Client, Conflict, Invalid, NotFound, PayloadTooLarge, Unauthorized
 from helpers import ROOT, server_process
@@ -44,6 +48,55 @@ def http(api_url: str) -> Iterator[httpx.Client]:
     headers = {"Authorization": f"Bearer {TOKEN}"}
     with httpx.Client(base_url=api_url + "/api/v1", headers=headers, timeout=30) as c:
         yield c
+
+
+class InProcess:
+    """The app in this process through httpx.ASGITransport (no socket, no server process), with
+    a sync face like httpx.Client's: for the many request-validation cases, which need the
+    real app and database but not a real server. The live-process tests keep what does."""
+
+    def __init__(self, app: object) -> None:
+        self._stack = ExitStack()
+        self._portal = self._stack.enter_context(start_blocking_portal())
+        transport = httpx.ASGITransport(app=app)  # type: ignore[arg-type]
+        self._client = httpx.AsyncClient(
+            transport=transport,
+            base_url="http://in-process/api/v1",
+            headers={"Authorization": f"Bearer {TOKEN}"},
+        )
+
+    def request(self, method: str, url: str, **kw: Any) -> httpx.Response:
+        return self._portal.call(partial(self._client.request, method, url, **kw))
+
+    def get(self, url: str, **kw: Any) -> httpx.Response:
+        return self.request("GET", url, **kw)
+
+    def post(self, url: str, **kw: Any) -> httpx.Response:
+        return self.request("POST", url, **kw)
+
+    def close(self) -> None:
+        self._portal.call(self._client.aclose)
+        self._stack.close()
+
+
+@pytest.fixture(scope="module", params=["sqlite", "postgresql"])
+def app_http(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[InProcess]:
+    from autorl.server.app import create_app
+    from autorl.server.config import Settings
+
+    if request.param == "sqlite":
+        url = f"sqlite:///{tmp_path_factory.mktemp('api-app') / 'autorl.db'}"
+    else:
+        url = request.getfixturevalue("postgres").new_database()
+    settings = Settings(database_url=url, token=TOKEN, max_body_bytes=65536, suggestion_processes=0)
+    app = create_app(settings)
+    client = InProcess(app)
+    yield client
+    client.close()
+    app.state.suggester.close()
+    app.state.store.db.dispose()
 
 
 def study_body(**kw: object) -> dict[str, object]:
@@ -185,13 +238,13 @@ BAD_STUDIES: dict[str, tuple[dict, str]] = {
 
 
 @pytest.mark.parametrize("case", sorted(BAD_STUDIES))
-def test_invalid_study_definitions(case: str, http: httpx.Client) -> None:
+def test_invalid_study_definitions(case: str, app_http: InProcess) -> None:
     patch, message = BAD_STUDIES[case]
     body = study_body(**patch)
-    r = http.post("/studies", json=body)
+    r = app_http.post("/studies", json=body)
     assert r.status_code == 422, r.text
     assert r.json()["code"] == "invalid" and message in r.json()["detail"]
-    names = [s["name"] for s in http.get("/studies", params={"limit": 1000}).json()["studies"]]
+    names = [s["name"] for s in app_http.get("/studies", params={"limit": 1000}).json()["studies"]]
     assert body["name"] not in names
 
 
@@ -356,10 +409,10 @@ NON_FINITE_STUDIES = {
 
 
 @pytest.mark.parametrize("case", sorted(NON_FINITE_STUDIES))
-def test_non_finite_numbers_are_refused_anywhere(case: str, http: httpx.Client) -> None:
+def test_non_finite_numbers_are_refused_anywhere(case: str, app_http: InProcess) -> None:
     template, field = NON_FINITE_STUDIES[case]
     name = f"nonfinite-{next(_names)}"
-    r = http.post(
+    r = app_http.post(
         "/studies",
         content=template.format(name=name),
         headers={"Content-Type": "application/json"},
@@ -369,7 +422,7 @@ def test_non_finite_numbers_are_refused_anywhere(case: str, http: httpx.Client) 
     assert body["code"] == "invalid" and field in body["detail"], body
     assert "finite" in body["detail"]
     assert [field] == [".".join(str(p) for p in e["loc"][1:]) for e in body["errors"]]
-    names = [s["name"] for s in http.get("/studies", params={"limit": 1000}).json()["studies"]]
+    names = [s["name"] for s in app_http.get("/studies", params={"limit": 1000}).json()["studies"]]
     assert name not in names
 
 
@@ -398,8 +451,8 @@ def test_non_finite_seed_trial_is_refused(client: Client, http: httpx.Client) ->
         f"/trials/{2**31}/artifact",
     ],
 )
-def test_ids_past_the_column_range_are_not_server_errors(path: str, http: httpx.Client) -> None:
-    r = http.get(path)
+def test_ids_past_the_column_range_are_not_server_errors(path: str, app_http: InProcess) -> None:
+    r = app_http.get(path)
     assert r.status_code in (404, 422), r.text
     assert r.json()["code"] in ("not_found", "invalid")
 
@@ -658,9 +711,9 @@ def test_sdk_survives_a_server_restart_on_idle_connections(sqlite_url: str) -> N
     ],
     ids=["5000 digits", "surrogate key", "20k nesting", "three at once", "malformed"],
 )
-def test_strict_json_edge_cases(raw: str, message: str, http: httpx.Client) -> None:
-    before = http.get("/studies").json()["total"]
-    r = http.post("/studies", content=raw, headers={"Content-Type": "application/json"})
+def test_strict_json_edge_cases(raw: str, message: str, app_http: InProcess) -> None:
+    before = app_http.get("/studies").json()["total"]
+    r = app_http.post("/studies", content=raw, headers={"Content-Type": "application/json"})
     assert r.status_code == 422 and r.json()["code"] == "invalid", r.text
     assert message in r.json()["detail"], r.text
-    assert http.get("/studies").json()["total"] == before
+    assert app_http.get("/studies").json()["total"] == before
