@@ -252,17 +252,22 @@ class Store:
             where = [Trial.study_id == study_id]
             if state is not None:
                 where.append(Trial.state == state)
-            total = s.scalar(select(func.count(Trial.id)).where(*where)) or 0
-            rows = s.scalars(
-                select(Trial).where(*where).order_by(Trial.number).offset(offset).limit(limit)
-            ).all()
-            with_artifact = q.artifact_ids(s, [t.id for t in rows])
-            return wire.TrialPage(
-                trials=[self._trial_out(s, t, has_artifact=t.id in with_artifact) for t in rows],
-                total=total,
-                offset=offset,
-                limit=limit,
-            )
+            return self._trial_page(s, where, offset=offset, limit=limit)
+
+    def _trial_page(
+        self, s: Session, where: list[Any], *, offset: int, limit: int
+    ) -> wire.TrialPage:
+        total = s.scalar(select(func.count(Trial.id)).where(*where)) or 0
+        rows = s.scalars(
+            select(Trial).where(*where).order_by(Trial.number).offset(offset).limit(limit)
+        ).all()
+        with_artifact = q.artifact_ids(s, [t.id for t in rows])
+        return wire.TrialPage(
+            trials=[self._trial_out(s, t, has_artifact=t.id in with_artifact) for t in rows],
+            total=total,
+            offset=offset,
+            limit=limit,
+        )
 
     # --- leases -------------------------------------------------------------------------------
 
@@ -770,17 +775,7 @@ class Store:
                 | (Trial.completed_at >= since)
             )
             where = [Trial.study_id == study_id, changed]
-            total = s.scalar(select(func.count(Trial.id)).where(*where)) or 0
-            rows = s.scalars(
-                select(Trial).where(*where).order_by(Trial.number).offset(offset).limit(limit)
-            ).all()
-            with_artifact = q.artifact_ids(s, [t.id for t in rows])
-            return wire.TrialPage(
-                trials=[self._trial_out(s, t, has_artifact=t.id in with_artifact) for t in rows],
-                total=total,
-                offset=offset,
-                limit=limit,
-            )
+            return self._trial_page(s, where, offset=offset, limit=limit)
 
     def study_measurements(
         self, study_id: int, *, after_id: int = 0, limit: int = 1000
