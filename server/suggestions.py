@@ -136,8 +136,9 @@ class Suggester:
         """Pay the designers' one-time costs (importing scipy's samplers and optimizers, about a
         second) in the background at start, not in a study's first lease."""
         if self._refresher is not None:
-            pool = self._pool
-            self._refresher.call(_warm_up if pool is None else pool.warm_up)
+            self._refresher.call(_warm_up)
+        if self._pool is not None:  # its own thread: the refresher must not wait for the child
+            threading.Thread(target=self._pool.warm_up, name="autorl-warm-up", daemon=True).start()
 
     def close(self) -> None:
         if self._refresher is not None:
@@ -176,7 +177,10 @@ class Suggester:
         start = time.perf_counter()
         designer = self._designer(study)
         try:
-            if self._pool is not None and study.algorithm != "random":
+            feasible = sum(1 for o in snap.completed if o.value is not None)
+            # Below two feasible results a GP designer only continues its quasi-random start:
+            # cheap, so made here, and a fresh server's first leases never wait for the child.
+            if self._pool is not None and study.algorithm != "random" and feasible >= 2:
                 out, stats = self._pool.suggest(snap, count)
                 designer.stats.fits, designer.stats.fit_failures = stats
             else:
@@ -256,7 +260,10 @@ class _DesignerPool:
         return self._executor.submit(_child_suggest, snap, count).result()
 
     def warm_up(self) -> None:
-        self._executor.submit(_warm_up).result()
+        try:
+            self._executor.submit(_warm_up).result()
+        except Exception:  # shut down meanwhile: the next suggestion starts the child again
+            log.debug("designer process warm-up failed", exc_info=True)
 
     def close(self) -> None:
         self._executor.shutdown(wait=False, cancel_futures=True)
