@@ -133,10 +133,11 @@ class Suggester:
             self._refresher.request(store, study_id)
 
     def warm_up(self) -> None:
-        """Pay the designers' one-time costs (importing scipy's samplers and optimizers, about a
-        second) in the background at start, not in a study's first lease."""
-        if self._refresher is not None:
-            self._refresher.call(_warm_up)
+        """Pay the designers' one-time costs at start, not in a study's first lease: scipy's
+        samplers and optimizers are imported here, in this thread, before the server answers
+        (over a second on this machine; a fresh study's quasi-random start is made in this
+        process), and the designer child starts on a thread of its own."""
+        _warm_up()
         if self._pool is not None:  # its own thread: the refresher must not wait for the child
             threading.Thread(target=self._pool.warm_up, name="autorl-warm-up", daemon=True).start()
 
