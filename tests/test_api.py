@@ -16,6 +16,7 @@ from typing import Any
 import httpx
 import pytest
 from anyio.from_thread import start_blocking_portal
+from threadpoolctl import threadpool_limits
 
 from autorl.client import Client, Conflict, Invalid, NotFound, PayloadTooLarge, Unauthorized
 from helpers import ROOT, server_process
@@ -91,7 +92,8 @@ def app_http(
     else:
         url = request.getfixturevalue("postgres").new_database()
     settings = Settings(database_url=url, token=TOKEN, max_body_bytes=65536, suggestion_processes=0)
-    app = create_app(settings)
+    with threadpool_limits(limits=None):  # create_app pins BLAS to one thread for good
+        app = create_app(settings)
     client = InProcess(app)
     yield client
     client.close()
