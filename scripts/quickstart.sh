@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The main job: set up .venv, then run the quick experiment (Walker2d-v5, PPO; HT vs HP vs AutoRL)
+# The main job: set up .venv, then run the quick experiment (Hopper-v5, PPO; HT vs HP vs AutoRL)
 # on this machine with the embedded service and one worker per core, and print the comparison.
 # Arguments go to `autorl run` (e.g. another experiment file, --workers N, --server URL).
 set -euo pipefail
