@@ -313,22 +313,16 @@ class _Refresher:
 
     def __init__(self, suggester: Suggester) -> None:
         self._suggester = suggester
-        self._wanted: OrderedDict[Any, Any] = OrderedDict()  # (store id, study id) -> store
+        self._wanted: OrderedDict[tuple[int, int], Store] = OrderedDict()  # (store id, study id)
         self._cond = threading.Condition()
         self._stopped = False
         self._thread: threading.Thread | None = None
 
     def request(self, store: Store, study_id: int) -> None:
-        self._put((id(store), study_id), store)
-
-    def call(self, fn: Callable[[], None]) -> None:
-        self._put(fn, fn)
-
-    def _put(self, key: Any, value: Any) -> None:
         with self._cond:
             if self._stopped:
                 return
-            self._wanted[key] = value
+            self._wanted[(id(store), study_id)] = store
             if self._thread is None:
                 self._thread = threading.Thread(
                     target=self._run, name="autorl-suggestions", daemon=True
@@ -350,13 +344,10 @@ class _Refresher:
                     self._cond.wait()
                 if self._stopped:
                     return
-                key, value = self._wanted.popitem(last=False)
+                (_, study_id), store = self._wanted.popitem(last=False)
             try:
-                if callable(key):
-                    key()
-                else:
-                    self._suggester.fill(value, key[1])
+                self._suggester.fill(store, study_id)
             except NotFoundError:
                 pass  # deleted meanwhile
             except Exception:  # the database is away, say: the next lease makes its own
-                log.warning("background suggestions failed (%r)", key, exc_info=True)
+                log.warning("background suggestions for study %d failed", study_id, exc_info=True)
