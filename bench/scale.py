@@ -3,14 +3,17 @@
 100 simulated workers (threads, each with its own HTTP client, as `autorl-worker` processes
 would be) pull trials of one 1000-trial gp_bandit study with parallel_trials = 100 through
 POST /work, "train" each for a drawn time while heartbeating every second and posting a
-learning-curve point every other second, then complete it; once on a SQLite file and once on
-PostgreSQL (a throw-away cluster), each against its own `autorl server`.
+learning-curve point every other second, then complete it and lease the next in one round trip
+(`finished`), polling as autorl-worker does when there is no work; once on a SQLite file and
+once on PostgreSQL (a throw-away cluster), each against its own `autorl server`.
 
-Prints, per backend: lease (POST /work) p50/p99, write (heartbeat, measurement, completion)
-p50/p99, the workers' idle fraction (time spent asking for a trial, waiting for one, or waiting
-for a completion to be acknowledged, over all worker time), the wall time against the ideal
-(the same trials list-scheduled on the same workers with no service time at all), and the
-number of trials leased twice at once (duplicates) and of trials lost (not completed).
+Prints, per backend: lease (POST /work that got a trial) p50/p99, write (heartbeat, curve
+point) p50/p99, the workers' idle fraction (time spent waiting for a trial while the study still
+had trials to hand out, over all worker time), the wall time against the ideal (the same trials
+list-scheduled on the same workers with no service time at all), the number of trials leased
+twice at once (duplicates) and of trials lost (not completed); then the batches of suggestions
+made, the leases that had to wait for one (misses), and the CPU seconds of the server process,
+of its designer process and of the simulated workers (this process) over the run.
 
     .venv/bin/python bench/scale.py [--workers 100] [--trials 1000] [--train 2 6] [--backends ...]
 """
@@ -26,7 +29,9 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import httpx
 import numpy as np
+from cpu import own_cpu_s, server_pid, session_cpu_s
 
 from autorl.client import Client
 from autorl.server.process import server_process
@@ -38,14 +43,27 @@ DIM = 4
 
 @dataclass
 class Tally:
-    lease_s: list[float] = field(default_factory=list)
+    lease_s: list[float] = field(default_factory=list)  # POST /work calls that got a trial
     write_s: list[float] = field(default_factory=list)
-    idle_s: float = 0.0
+    # (start, end) of each wait for a trial: the /work calls, and the sleeps after "no work"
+    waits: list[tuple[float, float]] = field(default_factory=list)
     busy_s: float = 0.0
-    leases: list[tuple[int, str]] = field(default_factory=list)
+    leases: list[tuple[int, str, float]] = field(default_factory=list)  # trial, worker, when
     completed: list[int] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def idle_fraction(self) -> float:
+        """Waiting for a trial while the study still had trials to hand out, over all worker
+        time: the waits that end after the last lease do not count (the ideal schedule idles
+        there too, and wall time against the ideal covers the end of the study)."""
+        last = max(t for _, _, t in self.leases)
+        idle = sum(max(0.0, min(end, last) - start) for start, end in self.waits)
+        return idle / (idle + self.busy_s)
+
+
+# How long a simulated worker sleeps after "no work": as autorl-worker polls (1 s, doubling).
+POLL_MIN_S, POLL_MAX_S = 1.0, 30.0
 
 
 def fitness(params: dict) -> float:
@@ -68,22 +86,36 @@ def ideal_wall(train: np.ndarray, workers: int) -> float:
 
 
 def worker(url: str, wid: str, train: np.ndarray, tally: Tally, stop: threading.Event) -> None:
+    """Lease, train (heartbeats and curve points), then complete that trial and lease the next
+    in one round trip (`POST /work` with `finished`), as `autorl-worker` does."""
+    finished: dict | None = None
+    idle = 0
     with Client(url, retries=20, backoff=0.05, max_backoff=1.0) as c:
         while not stop.is_set():
             t0 = time.perf_counter()
-            work = c.work(wid, executors=[EXECUTOR])
+            try:
+                work = c.work(wid, executors=[EXECUTOR], finished=finished)
+            except Exception as exc:
+                with tally.lock:
+                    tally.errors.append(f"{wid} after trial {finished}: {exc!r}")
+                finished, work = None, None
             t1 = time.perf_counter()
             with tally.lock:
-                tally.lease_s.append(t1 - t0)
-                tally.idle_s += t1 - t0
+                tally.waits.append((t0, t1))
+                if finished is not None:
+                    tally.completed.append(finished["trial_id"])
+            finished = None
             if work is None:
-                time.sleep(0.05)
+                idle += 1
+                stop.wait(min(POLL_MAX_S, POLL_MIN_S * 2 ** (idle - 1)))
                 with tally.lock:
-                    tally.idle_s += time.perf_counter() - t1
+                    tally.waits.append((t1, time.perf_counter()))
                 continue
+            idle = 0
             trial = work.trial
             with tally.lock:
-                tally.leases.append((trial.id, wid))
+                tally.lease_s.append(t1 - t0)
+                tally.leases.append((trial.id, wid, t1))
             end = t1 + float(train[trial.number])
             beat = 0
             while (now := time.perf_counter()) < end:
@@ -98,29 +130,30 @@ def worker(url: str, wid: str, train: np.ndarray, tally: Tally, stop: threading.
                     c.add_measurement(trial.id, wid, beat, {"fitness": fitness(trial.parameters)})
                 with tally.lock:
                     tally.write_s.append(time.perf_counter() - w0)
-            w0 = time.perf_counter()
             with tally.lock:
-                tally.busy_s += w0 - t1
-            try:
-                c.complete(trial.id, wid, {"fitness": fitness(trial.parameters)})
-            except Exception as exc:
-                with tally.lock:
-                    tally.errors.append(f"{wid} trial {trial.id}: {exc!r}")
-                continue
-            w1 = time.perf_counter()
-            with tally.lock:
-                tally.write_s.append(w1 - w0)
-                tally.idle_s += w1 - w0
-                tally.completed.append(trial.id)
+                tally.busy_s += time.perf_counter() - t1
+            finished = {"trial_id": trial.id, "metrics": {"fitness": fitness(trial.parameters)}}
 
 
-def measure(db_url: str, workers: int, trials: int, train: np.ndarray) -> dict[str, float]:
+def _metric(url: str, name: str) -> float:
+    """One unlabelled sample of the server's /metrics."""
+    for line in httpx.get(url + "/metrics").text.splitlines():
+        if line.startswith(name + " ") or line.startswith(name + "_total "):
+            return float(line.split()[-1])
+    return float("nan")
+
+
+def measure(
+    db_url: str, workers: int, trials: int, train: np.ndarray, algorithm: str = "gp_bandit"
+) -> dict[str, float]:
     with server_process(db_url) as url:
+        sid = server_pid(int(url.rsplit(":", 1)[1]))
+        cpu0, own0 = session_cpu_s(sid), own_cpu_s()
         with Client(url) as c:
             study = c.create_study(
                 {
                     "name": "scale",
-                    "algorithm": "gp_bandit",
+                    "algorithm": algorithm,
                     "parameters": [
                         {"name": f"w{i}", "type": "float", "min": 0, "max": 2} for i in range(DIM)
                     ],
@@ -141,12 +174,15 @@ def measure(db_url: str, workers: int, trials: int, train: np.ndarray) -> dict[s
             while c.get_study(study.id).state == "running":
                 time.sleep(0.25)
             wall = time.perf_counter() - t0
+            cpu1, bench_cpu = session_cpu_s(sid), own_cpu_s() - own0
+            server_cpu, designer_cpu = cpu1[0] - cpu0[0], cpu1[1] - cpu0[1]
             stop.set()
             for t in threads:
                 t.join(timeout=30)
             final = c.all_trials(study.id)
             figures = c.status()
-    held = Counter(trial_id for trial_id, _ in tally.leases)
+            misses = _metric(url, "autorl_suggestion_misses")
+    held = Counter(trial_id for trial_id, _, _ in tally.leases)
     lease = np.asarray(tally.lease_s) * 1000
     write = np.asarray(tally.write_s) * 1000
     return {
@@ -154,12 +190,17 @@ def measure(db_url: str, workers: int, trials: int, train: np.ndarray) -> dict[s
         "lease_p99": float(np.percentile(lease, 99)),
         "write_p50": float(np.percentile(write, 50)),
         "write_p99": float(np.percentile(write, 99)),
-        "idle": tally.idle_s / (tally.idle_s + tally.busy_s),
+        "idle": tally.idle_fraction(),
         "wall": wall,
         "duplicates": sum(n - 1 for n in held.values() if n > 1),
         "lost": sum(1 for t in final if t.state != "completed"),
         "completed": len(tally.completed),
         "errors": len(tally.errors),
+        "batches": figures.suggestions,
+        "misses": misses,
+        "server_cpu": server_cpu,
+        "designer_cpu": designer_cpu,
+        "bench_cpu": bench_cpu,
         "suggest_p50": figures.suggestion_latency_ms.get("p50") or float("nan"),
         "suggest_p99": figures.suggestion_latency_ms.get("p99") or float("nan"),
     }
@@ -170,6 +211,11 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=100)
     ap.add_argument("--trials", type=int, default=1000)
     ap.add_argument("--train", type=float, nargs=2, default=[2.0, 6.0], metavar=("MIN", "MAX"))
+    ap.add_argument(
+        "--algorithm",
+        default="gp_bandit",
+        help="random: the service's own cost, without the GP's (a control)",
+    )
     ap.add_argument("--backends", nargs="+", default=["sqlite", "postgresql"])
     args = ap.parse_args()
     train = durations(args.trials, *args.train)
@@ -193,7 +239,7 @@ def main() -> None:
             cluster.start()
             url = cluster.new_database()
         try:
-            r = measure(url, args.workers, args.trials, train)
+            r = measure(url, args.workers, args.trials, train, args.algorithm)
         finally:
             if cluster is not None:
                 cluster.stop()
@@ -202,6 +248,11 @@ def main() -> None:
             f"{r['write_p50']:8.1f}ms {r['write_p99']:8.1f}ms {r['idle']:7.2%} "
             f"{r['wall']:6.1f}s {r['wall'] / ideal - 1:+8.1%} {r['duplicates']:6d} "
             f"{r['lost']:5d} {r['errors']:6d} {r['suggest_p50']:7.1f}/{r['suggest_p99']:.1f}ms"
+        )
+        print(
+            f"{'':<11} {r['batches']} batches of suggestions, {r['misses']:.0f} leases waited for"
+            f" one; CPU s: server {r['server_cpu']:.1f}, designer {r['designer_cpu']:.1f},"
+            f" workers {r['bench_cpu']:.1f}"
         )
 
 

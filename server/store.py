@@ -87,14 +87,15 @@ class Snapshot:
 class SuggestionSource(Protocol):
     """Where the lease path gets new trials' parameters (server/suggestions.py): `take` answers
     from suggestions made ahead of demand and never computes, so nothing slow runs inside a
-    write transaction; `fill` computes them from a snapshot, outside any transaction."""
+    write transaction; `fill` has them made from a snapshot, outside any transaction."""
 
     def take(self, store: Store, study: StudyDefinition, count: int) -> list[dict[str, Any]]:
         """Up to `count` ready suggestions for trials numbered from `study.num_trials` on."""
         ...
 
     def fill(self, store: Store, study_id: int) -> None:
-        """Make the study's next suggestions now (blocking), from `store.snapshot(study_id)`."""
+        """None was ready: return once the study's next suggestions are made (from
+        `store.snapshot(study_id)`, here or by whoever makes them), or after a bounded wait."""
         ...
 
 

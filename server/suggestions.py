@@ -5,9 +5,15 @@ The store's lease path is a short write transaction that hands out suggestions m
 measurements and completions never wait for one. Per study this keeps a *batch*: the next few
 suggestions, made together from one snapshot of the study (so each is spread away from the
 ones before it, as GP-UCB-PE's pending points), valid for the trial numbers from the snapshot's
-`num_trials` on. A lease that finds the batch used up or outdated (another server added trials)
-makes a new one itself, outside the transaction (`fill`), and tries again; a background thread
-refreshes batches when results arrive or a batch runs low, so that rarely happens.
+`num_trials` on. One background thread makes the batches: when a batch runs low, and when
+results arrive (then no more than a third of the time, so a large study's GP leaves the cores
+to the requests). A lease that finds no ready suggestion waits for that thread's
+next batch outside the transaction (`fill`) and tries again; it never computes one itself, so a
+hundred workers asking at once cause one computation, not a hundred.
+
+A batch holds enough suggestions to outlast the next one's computation several times over, at
+the rate the study is being asked for them (`ahead_for`): 8 for a study one worker runs, up to
+`parallel_trials` for a hundred workers on a thousand-trial GP study.
 
 The same history gives the same suggestions: a batch is a pure function of its snapshot (the
 designer's random generator is seeded with the study's seed and the snapshot's trial count).
@@ -18,11 +24,12 @@ hyperparameters and factorizations. The figures feed the status endpoint and /me
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import OrderedDict, deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -35,17 +42,53 @@ log = logging.getLogger(__name__)
 
 _MAX_CACHED = 256
 _LATENCY_WINDOW = 1000
-# Suggestions made ahead per study: a quarter of the workers it runs at once, within these
-# bounds. More costs a longer batch computation after each result; fewer makes leases wait for
-# one when many workers ask at once (100 workers finishing 4 s trials ask 25 times a second).
-AHEAD_MIN, AHEAD_MAX = 8, 32
+AHEAD_MIN = 8
+# A batch is made when the one before is half used, so it must last longer than a computation:
+# it holds this many times the suggestions asked for while one batch is computed.
+AHEAD_MARGIN = 4.0
+# The demand a batch is sized for: suggestions handed out over the last minute (at most this many).
+_DEMAND_WINDOW_S, _DEMAND_SAMPLES = 60.0, 256
+# The largest share of its time the designer process spends on batches that results, not a
+# batch running low, asked for (fresher suggestions, at the cost of CPU the server needs).
+REFRESH_DUTY = 1 / 3
+# How long a lease waits for the next batch before it tries again (it tries a few times).
+WAIT_S = 10.0
 
 
-def ahead_for(study: StudyDefinition) -> int:
+def ahead_for(study: StudyDefinition, *, rate: float = 0.0, compute_s: float = 0.0) -> int:
+    """How many suggestions to make at once for a study asked `rate` times a second whose last
+    batch took `compute_s` to make. More costs a longer computation and staler later picks;
+    fewer makes leases wait when many workers ask at once (100 workers finishing 4 s trials ask
+    25 times a second)."""
     if study.num_trials < study.parallel_trials:
         # The quasi-random start: every worker asks at once, and these points cost nothing.
         return max(AHEAD_MIN, study.parallel_trials - study.num_trials)
-    return min(AHEAD_MAX, max(AHEAD_MIN, study.parallel_trials // 4))
+    wanted = math.ceil(AHEAD_MARGIN * rate * compute_s)
+    return min(max(AHEAD_MIN, study.parallel_trials), max(AHEAD_MIN, wanted))
+
+
+@dataclass
+class _Pace:
+    """One study's demand and cost, which size its batches and space its refreshes."""
+
+    taken: deque[float] = field(default_factory=lambda: deque(maxlen=_DEMAND_SAMPLES))
+    compute_s: float = 0.0  # the last batch's computation
+    computed_at: float = -math.inf  # when it ended (monotonic)
+    made: int = 0  # batches attempted: a waiting lease wakes when this moves
+    wanted: int = 0  # the largest lease that found too few suggestions since the last batch
+
+    def rate(self, now: float) -> float:
+        """Suggestions handed out per second over the demand window."""
+        while self.taken and now - self.taken[0] > _DEMAND_WINDOW_S:
+            self.taken.popleft()
+        if not self.taken:
+            return 0.0
+        return len(self.taken) / max(now - self.taken[0], 1.0)
+
+    def next_refresh(self) -> float:
+        """When results may next cause a batch: a large study's GP then takes at most
+        `REFRESH_DUTY` of the designer process, the rest of the cores answering requests."""
+        return self.computed_at + self.compute_s * (1.0 / REFRESH_DUTY - 1.0)
 
 
 _Key = tuple[str, int]  # database URL, study id
@@ -93,8 +136,10 @@ class Suggester:
         self._pool = _DesignerPool() if processes > 0 else None
         self._designers: OrderedDict[tuple[Any, ...], Designer] = OrderedDict()
         self._batches: OrderedDict[_Key, _Batch] = OrderedDict()
+        self._paces: OrderedDict[_Key, _Pace] = OrderedDict()
         self._computing: dict[_Key, threading.Lock] = {}
         self._lock = threading.Lock()
+        self._made = threading.Condition(self._lock)  # notified when a batch was attempted
         self._latencies_ms: deque[float] = deque(maxlen=_LATENCY_WINDOW)
         self.calls = 0
         self.designer_errors = 0
@@ -107,30 +152,70 @@ class Suggester:
 
     def take(self, store: Store, study: StudyDefinition, count: int) -> list[dict[str, Any]]:
         key = (store.db.url, study.id)
+        now = time.monotonic()
         with self._lock:
             batch = self._batches.get(key)
+            pace = self._pace(key)
             got: list[dict[str, Any]] = []
             left = 0
             if batch is not None and batch.design == _design(study):
                 got, left = batch.slice(study.num_trials, count)
+            pace.taken.extend([now] * len(got))
             if len(got) < count:
                 self.misses += 1
-        if left < ahead_for(study) // 2:  # running low: remake it before it runs out
-            self.refresh_later(store, study.id)
+                pace.wanted = max(pace.wanted, count)
+            low = left < ahead_for(study, rate=pace.rate(now), compute_s=pace.compute_s) // 2
+        if low:  # running low: make the next one before it runs out
+            self._request(store, study.id, urgent=True)
         return got
 
     def fill(self, store: Store, study_id: int) -> None:
+        """A lease found no ready suggestion: wait (at most `WAIT_S`) for the background thread
+        to make the next batch; without one, make it here."""
+        if self._refresher is None:
+            self.make(store, study_id)
+            return
+        key = (store.db.url, study_id)
+        with self._lock:
+            made = self._pace(key).made
+        self._request(store, study_id, urgent=True)
+        with self._made:
+            self._made.wait_for(lambda: self._pace(key).made != made, timeout=WAIT_S)
+
+    def make(self, store: Store, study_id: int) -> None:
         """Make the study's next batch now, unless one is being made (then wait for it)."""
         key = (store.db.url, study_id)
         with self._lock:
             computing = self._computing.setdefault(key, threading.Lock())
-        with computing:  # the snapshot inside: whoever waited sees what the other one made
-            self._compute(key, store.snapshot(study_id))
+        try:
+            with computing:  # the snapshot inside: whoever waited sees what the other one made
+                self._compute(key, store.snapshot(study_id))
+        finally:
+            with self._made:
+                self._pace(key).made += 1
+                self._made.notify_all()
 
     def refresh_later(self, store: Store, study_id: int) -> None:
-        """Results arrived or the batch runs low: remake it in the background."""
-        if self._refresher is not None:
-            self._refresher.request(store, study_id)
+        """Results arrived: remake the batch in the background, so the next ones use them."""
+        self._request(store, study_id, urgent=False)
+
+    def _request(self, store: Store, study_id: int, *, urgent: bool) -> None:
+        if self._refresher is None:
+            return
+        now = time.monotonic()
+        with self._lock:
+            due = now if urgent else self._pace((store.db.url, study_id)).next_refresh()
+        self._refresher.request(store, study_id, due)
+
+    def _pace(self, key: _Key) -> _Pace:
+        """The study's pace, made on first use (the caller holds the lock)."""
+        pace = self._paces.get(key)
+        if pace is None:
+            pace = self._paces[key] = _Pace()
+            if len(self._paces) > _MAX_CACHED:
+                self._paces.popitem(last=False)
+        self._paces.move_to_end(key)
+        return pace
 
     def warm_up(self) -> None:
         """Pay the designers' one-time costs at start, not in a study's first lease: scipy's
@@ -160,10 +245,17 @@ class Suggester:
             and old.completed == len(snap.completed)
         ):
             return  # nothing happened since it was made
-        count = min(ahead_for(study), study.max_trials - study.num_trials)
+        with self._lock:
+            pace = self._pace(key)
+            ahead = ahead_for(study, rate=pace.rate(time.monotonic()), compute_s=pace.compute_s)
+            count = min(max(ahead, pace.wanted), study.max_trials - study.num_trials)
+            pace.wanted = 0
+        start = time.monotonic()
         items = self.suggest(snap, count) if count > 0 else []
+        end = time.monotonic()
         batch = _Batch(_design(study), study.num_trials, len(snap.completed), items)
         with self._lock:
+            pace.compute_s, pace.computed_at = end - start, end
             current = self._batches.get(key)
             if current is None or current.base <= batch.base:
                 self._batches[key] = batch
@@ -309,20 +401,26 @@ def _warm_up() -> None:
 
 class _Refresher:
     """One thread that remakes the batches of studies asked for, each once however often it
-    was asked since (a hundred completions in a burst cost one computation, on fresh data)."""
+    was asked since (a hundred completions in a burst cost one computation, on fresh data),
+    the one due first first: a study whose batch runs low at once, one whose results arrived
+    when its last computation has been paid for (`_Pace.next_refresh`)."""
 
     def __init__(self, suggester: Suggester) -> None:
         self._suggester = suggester
-        self._wanted: OrderedDict[tuple[int, int], Store] = OrderedDict()  # (store id, study id)
+        # (store id, study id) -> the store, and when the batch is due (monotonic)
+        self._wanted: dict[tuple[int, int], tuple[Store, float]] = {}
         self._cond = threading.Condition()
         self._stopped = False
         self._thread: threading.Thread | None = None
 
-    def request(self, store: Store, study_id: int) -> None:
+    def request(self, store: Store, study_id: int, due: float) -> None:
         with self._cond:
             if self._stopped:
                 return
-            self._wanted[(id(store), study_id)] = store
+            key = (id(store), study_id)
+            if key in self._wanted:
+                due = min(due, self._wanted[key][1])
+            self._wanted[key] = (store, due)
             if self._thread is None:
                 self._thread = threading.Thread(
                     target=self._run, name="autorl-suggestions", daemon=True
@@ -337,17 +435,28 @@ class _Refresher:
         if self._thread is not None:
             self._thread.join(timeout=10)
 
-    def _run(self) -> None:
-        while True:
-            with self._cond:
-                while not self._wanted and not self._stopped:
+    def _next(self) -> tuple[Store, int] | None:
+        """The study due first, once it is due; None when stopped."""
+        with self._cond:
+            while not self._stopped:
+                if self._wanted:
+                    key = min(self._wanted, key=lambda k: self._wanted[k][1])
+                    store, due = self._wanted[key]
+                    wait = due - time.monotonic()
+                    if wait <= 0:
+                        del self._wanted[key]
+                        return store, key[1]
+                    self._cond.wait(wait)
+                else:
                     self._cond.wait()
-                if self._stopped:
-                    return
-                (_, study_id), store = self._wanted.popitem(last=False)
+            return None
+
+    def _run(self) -> None:
+        while (job := self._next()) is not None:
+            store, study_id = job
             try:
-                self._suggester.fill(store, study_id)
+                self._suggester.make(store, study_id)
             except NotFoundError:
                 pass  # deleted meanwhile
-            except Exception:  # the database is away, say: the next lease makes its own
+            except Exception:  # the database is away, say: waiting leases try again
                 log.warning("background suggestions for study %d failed", study_id, exc_info=True)

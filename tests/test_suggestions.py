@@ -1,0 +1,128 @@
+"""The Suggester on a real store: batch sizing, one computation for many waiting leases, and
+the same suggestions for the same history."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterator
+from datetime import datetime, timezone
+
+import pytest
+
+from autorl.client import models as wire
+from autorl.server.db import Database, ensure_schema
+from autorl.server.designers.space import FloatParam, SearchSpace
+from autorl.server.store import Store, StudyDefinition
+from autorl.server.suggestions import AHEAD_MIN, Suggester, ahead_for
+
+
+@pytest.fixture
+def store(db_url: str) -> Iterator[Store]:
+    db = Database(db_url)
+    ensure_schema(db)
+    yield Store(db, lease_seconds=60)
+    db.dispose()
+
+
+def definition(num_trials: int, parallel: int = 100) -> StudyDefinition:
+    return StudyDefinition(
+        id=1,
+        algorithm="gp_bandit",
+        goal="maximize",
+        parallel_trials=parallel,
+        max_trials=1000,
+        seed=0,
+        space=SearchSpace((FloatParam("x", 0.0, 1.0, "linear"),)),
+        num_trials=num_trials,
+        created_at=datetime(2026, 1, 1, tzinfo=timezone.utc),
+    )
+
+
+def test_batches_are_sized_to_outlast_their_computation() -> None:
+    # The quasi-random start: one point per worker that will ask at once.
+    assert ahead_for(definition(0)) == 100
+    assert ahead_for(definition(95)) == AHEAD_MIN
+    # After it: four times what is asked for while a batch is made, within [8, parallel].
+    assert ahead_for(definition(500), rate=25.0, compute_s=0.5) == 50
+    assert ahead_for(definition(500), rate=25.0, compute_s=5.0) == 100
+    assert ahead_for(definition(500), rate=0.1, compute_s=0.5) == AHEAD_MIN
+    assert ahead_for(definition(500, parallel=1)) == AHEAD_MIN
+
+
+def gp_study(store: Store, name: str = "gp") -> wire.Study:
+    study = store.create_study(
+        wire.StudySpec.model_validate(
+            {
+                "name": name,
+                "algorithm": "gp_bandit",
+                "parameters": [
+                    {"name": "x", "type": "float", "min": 0.0, "max": 1.0},
+                    {"name": "y", "type": "float", "min": 0.0, "max": 1.0},
+                ],
+                "max_trials": 200,
+                "parallel_trials": 40,
+                "seed": 3,
+            }
+        )
+    )
+    return study
+
+
+def complete_some(store: Store, study_id: int, suggester: Suggester, n: int) -> None:
+    for t in store.lease(study_id, worker_id="seed", count=n, source=suggester):
+        x, y = float(t.parameters["x"]), float(t.parameters["y"])
+        store.complete(t.id, worker_id="seed", metrics={"fitness": -((x - 0.3) ** 2) - y})
+
+
+def test_many_waiting_leases_cause_few_computations(store: Store) -> None:
+    """Thirty leases that find no ready GP suggestion at once wait for the background thread's
+    batches instead of each computing one (which made a hundred workers queue behind a
+    hundred GP fits)."""
+    suggester = Suggester(background=True)
+    try:
+        study = gp_study(store)
+        complete_some(store, study.id, suggester, 40)  # past the quasi-random start
+        calls = suggester.calls
+        got: list[wire.Trial] = []
+        errors: list[BaseException] = []
+        barrier = threading.Barrier(30)
+
+        def lease(i: int) -> None:
+            try:
+                barrier.wait()
+                got.extend(store.lease(study.id, worker_id=f"w{i}", count=1, source=suggester))
+            except BaseException as exc:  # reported below
+                errors.append(exc)
+
+        threads = [threading.Thread(target=lease, args=(i,)) for i in range(30)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=60)
+        assert not errors
+        assert len(got) == 30
+        assert len({t.id for t in got}) == 30
+        # Thirty leases, a handful of batches (each as large as the demand asks for).
+        assert suggester.calls - calls <= 6
+    finally:
+        suggester.close()
+
+
+def test_a_batch_is_a_function_of_the_history(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Two servers (here two suggesters on two databases) given the same history make the same
+    suggestions, whatever their pace was."""
+    answers = []
+    for i in range(2):
+        db = Database(f"sqlite:///{tmp_path_factory.mktemp(f'h{i}') / 'a.db'}")
+        ensure_schema(db)
+        store = Store(db)
+        suggester = Suggester(background=False)
+        study = gp_study(store)
+        complete_some(store, study.id, suggester, 40)
+        if i == 1:  # a different pace: many small leases first
+            for _ in range(3):
+                suggester.take(store, store.snapshot(study.id).definition, 1)
+        trials = store.lease(study.id, worker_id="w", count=5, source=suggester)
+        answers.append([t.parameters for t in trials])
+        db.dispose()
+    assert answers[0] == answers[1]
