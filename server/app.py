@@ -13,7 +13,6 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import APIRouter, Depends, FastAPI
-from threadpoolctl import threadpool_limits
 
 from . import __version__
 from .api import errors
@@ -24,7 +23,7 @@ from .config import Settings
 from .db import Database, ensure_schema
 from .metrics import Metrics, MetricsMiddleware
 from .store import Store
-from .suggestions import Suggester
+from .suggestions import Suggester, one_blas_thread
 from .ui import install as install_ui
 
 log = logging.getLogger(__name__)
@@ -33,9 +32,7 @@ API_PREFIX = "/api/v1"
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
-    # The GP's small linear algebra is fastest on one BLAS thread (measured: p50 8.5 ms against
-    # 66 ms with two at 100 trials, bench/suggest.py); requests run in parallel threads anyway.
-    threadpool_limits(limits=1)
+    one_blas_thread()
     db = Database(settings.database_url)
     # Fail at start, not on the first request, when the schema is outdated.
     ensure_schema(db, auto_upgrade=settings.auto_upgrade)

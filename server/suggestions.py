@@ -6,8 +6,8 @@ measurements and completions never wait for one. Per study this keeps a *batch*:
 suggestions, made together from one snapshot of the study (so each is spread away from the
 ones before it, as GP-UCB-PE's pending points), valid for the trial numbers from the snapshot's
 `num_trials` on. One background thread makes the batches: when a batch runs low, and when
-results arrive (then no more than a third of the time, so a large study's GP leaves the cores
-to the requests). A lease that finds no ready suggestion waits for that thread's
+results arrive (then for no more than a fifth of the time, so a large study's GP leaves the
+cores to the requests). A lease that finds no ready suggestion waits for that thread's
 next batch outside the transaction (`fill`) and tries again; it never computes one itself, so a
 hundred workers asking at once cause one computation, not a hundred.
 
@@ -43,14 +43,16 @@ log = logging.getLogger(__name__)
 _MAX_CACHED = 256
 _LATENCY_WINDOW = 1000
 AHEAD_MIN = 8
-# A batch is made when the one before is half used, so it must last longer than a computation:
-# it holds this many times the suggestions asked for while one batch is computed.
-AHEAD_MARGIN = 4.0
+# A batch is made when the one before is half used, so it must last longer than a computation
+# (its read of the study included) with room for bursts of requests: it holds this many times
+# the suggestions asked for while one batch is made. (4 left leases waiting for a batch now and
+# then at 100 workers and 1000 trials, bench/scale.py; 8 none.)
+AHEAD_MARGIN = 8.0
 # The demand a batch is sized for: suggestions handed out over the last minute (at most this many).
 _DEMAND_WINDOW_S, _DEMAND_SAMPLES = 60.0, 256
 # The largest share of its time the designer process spends on batches that results, not a
 # batch running low, asked for (fresher suggestions, at the cost of CPU the server needs).
-REFRESH_DUTY = 1 / 3
+REFRESH_DUTY = 0.2
 # How long a lease waits for the next batch before it tries again (it tries a few times).
 WAIT_S = 10.0
 
@@ -75,6 +77,7 @@ class _Pace:
     compute_s: float = 0.0  # the last batch's computation
     computed_at: float = -math.inf  # when it ended (monotonic)
     made: int = 0  # batches attempted: a waiting lease wakes when this moves
+    exhausted: bool = False  # the study holds max_trials trials: results need no new batch
     wanted: int = 0  # the largest lease that found too few suggestions since the last batch
 
     def rate(self, now: float) -> float:
@@ -189,7 +192,8 @@ class Suggester:
             computing = self._computing.setdefault(key, threading.Lock())
         try:
             with computing:  # the snapshot inside: whoever waited sees what the other one made
-                self._compute(key, store.snapshot(study_id))
+                start = time.monotonic()
+                self._compute(key, store.snapshot(study_id), start)
         finally:
             with self._made:
                 self._pace(key).made += 1
@@ -204,7 +208,10 @@ class Suggester:
             return
         now = time.monotonic()
         with self._lock:
-            due = now if urgent else self._pace((store.db.url, study_id)).next_refresh()
+            pace = self._pace((store.db.url, study_id))
+            if not urgent and pace.exhausted:
+                return  # a lease that finds none (max_trials was raised) asks urgently
+            due = now if urgent else pace.next_refresh()
         self._refresher.request(store, study_id, due)
 
     def _pace(self, key: _Key) -> _Pace:
@@ -234,7 +241,8 @@ class Suggester:
 
     # --- computing -----------------------------------------------------------------------------
 
-    def _compute(self, key: _Key, snap: Snapshot) -> None:
+    def _compute(self, key: _Key, snap: Snapshot, start: float) -> None:
+        """Make the batch from `snap` (read at `start`: a batch's cost includes its read)."""
         study = snap.definition
         with self._lock:
             old = self._batches.get(key)
@@ -250,10 +258,18 @@ class Suggester:
             ahead = ahead_for(study, rate=pace.rate(time.monotonic()), compute_s=pace.compute_s)
             count = min(max(ahead, pace.wanted), study.max_trials - study.num_trials)
             pace.wanted = 0
-        start = time.monotonic()
+            pace.exhausted = count <= 0
         items = self.suggest(snap, count) if count > 0 else []
         end = time.monotonic()
         batch = _Batch(_design(study), study.num_trials, len(snap.completed), items)
+        log.debug(
+            "study %d: %d suggestions from trial %d on, %d results, in %.0f ms",
+            study.id,
+            count,
+            study.num_trials,
+            len(snap.completed),
+            (end - start) * 1000,
+        )
         with self._lock:
             pace.compute_s, pace.computed_at = end - start, end
             current = self._batches.get(key)
@@ -365,11 +381,23 @@ class _DesignerPool:
 _child: Suggester | None = None
 
 
-def _child_init() -> None:
-    global _child
+def one_blas_thread() -> None:
+    """Pin every BLAS this process uses to one thread. The GP's small linear algebra is fastest
+    on one (p50 8.5 ms against 66 ms with two at 100 trials, bench/suggest.py), and requests
+    run in parallel threads anyway. scipy brings an OpenBLAS of its own, loaded on the first
+    import of scipy.linalg: it is imported first, or a limit set before would miss it and its
+    two threads spin on one thread's work (twice the CPU for the same wall time, measured on a
+    batch of 100 suggestions at 1000 trials)."""
+    import scipy.linalg
+    import scipy.optimize  # noqa: F401
     from threadpoolctl import threadpool_limits
 
-    threadpool_limits(limits=1)  # see app.py: small solves are fastest on one BLAS thread
+    threadpool_limits(limits=1)
+
+
+def _child_init() -> None:
+    global _child
+    one_blas_thread()
     _child = Suggester(background=False)
 
 

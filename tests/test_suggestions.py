@@ -42,8 +42,8 @@ def test_batches_are_sized_to_outlast_their_computation() -> None:
     # The quasi-random start: one point per worker that will ask at once.
     assert ahead_for(definition(0)) == 100
     assert ahead_for(definition(95)) == AHEAD_MIN
-    # After it: four times what is asked for while a batch is made, within [8, parallel].
-    assert ahead_for(definition(500), rate=25.0, compute_s=0.5) == 50
+    # After it: eight times what is asked for while a batch is made, within [8, parallel].
+    assert ahead_for(definition(500), rate=25.0, compute_s=0.25) == 50
     assert ahead_for(definition(500), rate=25.0, compute_s=5.0) == 100
     assert ahead_for(definition(500), rate=0.1, compute_s=0.5) == AHEAD_MIN
     assert ahead_for(definition(500, parallel=1)) == AHEAD_MIN
