@@ -110,6 +110,9 @@ class MetricsFigures:
 # Tries of the lease path: make ready suggestions outside the lock, then lease them, when
 # other requests or servers took them first.
 _LEASE_TRIES = 5
+# How stale a worker's last_seen may be (see Store._touch_worker), and how many are remembered.
+WORKER_TOUCH = timedelta(seconds=5)
+_MAX_TOUCHED = 10_000
 
 
 class Store:
@@ -127,6 +130,8 @@ class Store:
         self.clock = clock
         self._histories: dict[tuple[int, datetime | None], q.History] = {}
         self._histories_lock = threading.Lock()
+        self._touched: dict[str, tuple[int | None, datetime]] = {}  # worker -> trial, when
+        self._touched_lock = threading.Lock()
 
     # --- studies ------------------------------------------------------------------------------
 
@@ -718,9 +723,20 @@ class Store:
             return q.candidate_studies(s, executors)
 
     def _touch_worker(self, s: Session, worker_id: str, trial_id: int | None) -> None:
-        q.touch_worker(
-            s, backend=self.db.backend, now=self.clock(), worker_id=worker_id, trial_id=trial_id
-        )
+        """Record that the worker was seen, holding `trial_id`: an upsert, skipped when this
+        process wrote the same trial for it less than `WORKER_TOUCH_S` ago (a hundred workers
+        heartbeating every second would otherwise add a write per request for a time that is
+        shown to the second). A skipped touch of a transaction that then rolled back leaves the
+        row that much older, no more."""
+        now = self.clock()
+        with self._touched_lock:
+            last = self._touched.get(worker_id)
+            if last is not None and last[0] == trial_id and now - last[1] < WORKER_TOUCH:
+                return
+            self._touched[worker_id] = (trial_id, now)
+            if len(self._touched) > _MAX_TOUCHED:
+                self._touched.pop(next(iter(self._touched)))
+        q.touch_worker(s, backend=self.db.backend, now=now, worker_id=worker_id, trial_id=trial_id)
 
     def _study_out(
         self,
