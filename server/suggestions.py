@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import logging
 import math
+import signal
 import threading
 import time
 from collections import OrderedDict, deque
@@ -353,20 +354,40 @@ class Suggester:
 
 class _DesignerPool:
     """Designers in one child process, kept warm there between calls (the same key as in
-    `Suggester._designer`), fed snapshots by pickle."""
+    `Suggester._designer`), fed snapshots by pickle. A child that died (killed for memory,
+    say) is replaced on the next call: the study keeps its GP, not random points from then on."""
 
     def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._closed = False
+        self._executor = self._start()
+
+    @staticmethod
+    def _start() -> Any:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        self._executor = ProcessPoolExecutor(
+        return ProcessPoolExecutor(
             max_workers=1,
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_child_init,
         )
 
     def suggest(self, snap: Snapshot, count: int) -> tuple[list[dict[str, Any]], tuple[int, int]]:
-        return self._executor.submit(_child_suggest, snap, count).result()
+        from concurrent.futures.process import BrokenProcessPool
+
+        executor = self._executor
+        try:
+            return executor.submit(_child_suggest, snap, count).result()
+        except BrokenProcessPool:
+            with self._lock:
+                if self._closed:
+                    raise
+                if self._executor is executor:  # nobody replaced it yet
+                    log.warning("the designer process died; starting a new one")
+                    self._executor = self._start()
+                executor = self._executor
+            return executor.submit(_child_suggest, snap, count).result()
 
     def warm_up(self) -> None:
         try:
@@ -375,7 +396,9 @@ class _DesignerPool:
             log.debug("designer process warm-up failed", exc_info=True)
 
     def close(self) -> None:
-        self._executor.shutdown(wait=False, cancel_futures=True)
+        with self._lock:
+            self._closed = True
+            self._executor.shutdown(wait=False, cancel_futures=True)
 
 
 _child: Suggester | None = None
@@ -397,6 +420,11 @@ def one_blas_thread() -> None:
 
 def _child_init() -> None:
     global _child
+    # Ctrl-C at a terminal, or SIGTERM to the server's process group, reaches this process too:
+    # the server decides when it ends (it shuts the pool down), so that a batch being made then
+    # is not cut off with a traceback in the server's log.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     one_blas_thread()
     _child = Suggester(background=False)
 

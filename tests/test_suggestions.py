@@ -3,7 +3,10 @@ the same suggestions for the same history."""
 
 from __future__ import annotations
 
+import os
+import signal
 import threading
+import time
 from collections.abc import Iterator
 from datetime import datetime, timezone
 
@@ -126,3 +129,25 @@ def test_a_batch_is_a_function_of_the_history(tmp_path_factory: pytest.TempPathF
         answers.append([t.parameters for t in trials])
         db.dispose()
     assert answers[0] == answers[1]
+
+
+def test_a_dead_designer_process_is_replaced(store: Store) -> None:
+    """The GP runs in a child process; one killed (for memory, say) is replaced on the next
+    batch, so the study keeps its GP instead of falling back to random points for good."""
+    suggester = Suggester(background=False, processes=1)
+    try:
+        study = gp_study(store)
+        complete_some(store, study.id, suggester, 40)  # past the start: the GP is the child's
+        pool = suggester._pool
+        assert pool is not None
+        pid = pool._executor.submit(os.getpid).result()
+        os.kill(pid, signal.SIGKILL)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and os.path.exists(f"/proc/{pid}"):
+            time.sleep(0.05)  # a zombie until the pool reaps it: the kill is what matters
+        got = store.lease(study.id, worker_id="after", count=5, source=suggester)
+        assert len(got) == 5
+        assert suggester.designer_errors == 0
+        assert pool._executor.submit(os.getpid).result() != pid
+    finally:
+        suggester.close()
