@@ -42,6 +42,12 @@ from .store import Snapshot, Store, StudyDefinition
 log = logging.getLogger(__name__)
 
 _MAX_CACHED = 256
+
+
+class ServerClosing(Exception):
+    """The designer process was shut down (the server is stopping) while a batch was made."""
+
+
 _LATENCY_WINDOW = 1000
 AHEAD_MIN = 8
 # A batch is made when the one before is half used, so it must last longer than a computation
@@ -235,10 +241,11 @@ class Suggester:
             threading.Thread(target=self._pool.warm_up, name="autorl-warm-up", daemon=True).start()
 
     def close(self) -> None:
-        if self._refresher is not None:
-            self._refresher.stop()
+        # The pool first: a batch being made then ends with ServerClosing, not a new child.
         if self._pool is not None:
             self._pool.close()
+        if self._refresher is not None:
+            self._refresher.stop()
 
     # --- computing -----------------------------------------------------------------------------
 
@@ -295,6 +302,8 @@ class Suggester:
                 designer.stats.fits, designer.stats.fit_failures = stats
             else:
                 out = _run(designer, snap, count)
+        except ServerClosing:
+            raise
         except Exception:
             log.exception(
                 "designer %s failed on study %d; suggesting at random", study.algorithm, study.id
@@ -379,10 +388,10 @@ class _DesignerPool:
         executor = self._executor
         try:
             return executor.submit(_child_suggest, snap, count).result()
-        except BrokenProcessPool:
+        except (BrokenProcessPool, RuntimeError) as exc:  # RuntimeError: shut down
             with self._lock:
                 if self._closed:
-                    raise
+                    raise ServerClosing from exc
                 if self._executor is executor:  # nobody replaced it yet
                     log.warning("the designer process died; starting a new one")
                     self._executor = self._start()
@@ -398,7 +407,10 @@ class _DesignerPool:
     def close(self) -> None:
         with self._lock:
             self._closed = True
-            self._executor.shutdown(wait=False, cancel_futures=True)
+            executor = self._executor
+        # Waits for the batch being made, if any (a second or two): a child left running would
+        # leave its queue's semaphores behind (a warning at exit) and work for nobody.
+        executor.shutdown(wait=True, cancel_futures=True)
 
 
 _child: Suggester | None = None
@@ -512,7 +524,7 @@ class _Refresher:
             store, study_id = job
             try:
                 self._suggester.make(store, study_id)
-            except NotFoundError:
-                pass  # deleted meanwhile
+            except (NotFoundError, ServerClosing):
+                pass  # deleted meanwhile, or the server is shutting down
             except Exception:  # the database is away, say: waiting leases try again
                 log.warning("background suggestions for study %d failed", study_id, exc_info=True)

@@ -17,16 +17,20 @@ from ..errors import UnauthorizedError
 from ..store import Store
 from ..suggestions import Suggester
 
+# The dependencies are `async def` although nothing in them waits: FastAPI runs a plain `def`
+# dependency in the thread pool, a hop per dependency per request (four on most routes) that
+# cost more than the heartbeat's own database work under a hundred workers.
 
-def get_store(request: Request) -> Store:
+
+async def get_store(request: Request) -> Store:
     return request.app.state.store
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_suggester(request: Request) -> Suggester:
+async def get_suggester(request: Request) -> Suggester:
     return request.app.state.suggester
 
 
@@ -52,7 +56,7 @@ SuggesterDep = Annotated[Suggester, Depends(get_suggester)]
 _bearer = HTTPBearer(auto_error=False, description="AUTORL_TOKEN, when the server has one")
 
 
-def require_token(
+async def require_token(
     settings: SettingsDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> None:
