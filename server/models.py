@@ -97,6 +97,8 @@ class Trial(Base):
         UniqueConstraint("study_id", "number", name="uq_trials_study_number"),
         Index("ix_trials_study_state", "study_id", "state"),
         Index("ix_trials_state_lease", "state", "lease_expires_at"),
+        # A snapshot's "finished since its last one" (queries.read_finished).
+        Index("ix_trials_study_completed", "study_id", "completed_at"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)

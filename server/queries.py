@@ -5,7 +5,9 @@ reads its history incrementally (`History`, `read_finished`)."""
 
 from __future__ import annotations
 
+import math
 import threading
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
@@ -34,14 +36,23 @@ class History:
 
     finished: dict[int, Observation] = field(default_factory=dict)
     ordered: list[Observation] = field(default_factory=list)
+    last_number: int = -1  # the largest trial number in `ordered`
     watermark: datetime | None = None
+    checked_at: float = -math.inf  # when the count was last compared (monotonic)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
 
 # A completion's timestamp is taken before its transaction commits; a snapshot re-reads this
 # much before the newest timestamp it has seen, so a late commit (or another server's clock a
 # little behind) is not missed. Anything older is caught by the count check and a full reload.
-HISTORY_MARGIN = timedelta(seconds=10)
+# Every trial finished within it is re-read (as numbers) by each snapshot: at 10 s that was 800
+# rows a snapshot at 80 trials/s, the cost that grew until the window filled (bench/flat.py).
+HISTORY_MARGIN = timedelta(seconds=2)
+# The count check reads the size of the whole history (an index scan, the one cost of a snapshot
+# that grew with the study: 0.72x the cycles/s at the 5000th trial as at the 100th on
+# PostgreSQL, bench/flat.py), so it runs at most this often; a row it catches reaches the
+# designer that much later.
+HISTORY_CHECK_S = 30.0
 
 
 def study(s: Session, study_id: int, *, lock: bool = False) -> Study:
@@ -130,33 +141,50 @@ def read_finished(s: Session, study: Study, history: History) -> list[Observatio
     finished = wire.OUTCOME_STATES
     q = select(Trial.number, Trial.parameters, Trial.state, Trial.value, Trial.completed_at)
     q = q.where(Trial.study_id == study.id, Trial.state.in_(finished))
-    new = _merge(
-        history,
-        s.execute(
-            q
-            if history.watermark is None
-            else q.where(Trial.completed_at >= history.watermark - HISTORY_MARGIN)
-        ).all(),
-    )
-    total = s.scalar(
-        select(func.count(Trial.id)).where(Trial.study_id == study.id, Trial.state.in_(finished))
-    )
-    if total != len(history.finished):  # missed or foreign rows: read everything again
-        history.finished.clear()
-        history.watermark = None
+    if history.watermark is None:
         new = _merge(history, s.execute(q).all())
-    if new:
+    else:
+        # The margin re-reads every trial finished in its last seconds (hundreds at the paper's
+        # pace): their numbers first, the whole rows (parameters to decode) only of new ones.
+        recent = s.execute(
+            select(Trial.number, Trial.completed_at).where(
+                Trial.study_id == study.id,
+                Trial.state.in_(finished),
+                Trial.completed_at >= history.watermark - HISTORY_MARGIN,
+            )
+        ).all()
+        newest = max((at for _, at in recent if at is not None), default=history.watermark)
+        history.watermark = max(newest, history.watermark)
+        unseen = [number for number, _ in recent if number not in history.finished]
+        new = _merge(history, s.execute(q.where(Trial.number.in_(unseen))).all()) if unseen else []
+    now = time.monotonic()
+    if now - history.checked_at >= HISTORY_CHECK_S:
+        history.checked_at = now
+        total = s.scalar(
+            select(func.count(Trial.id)).where(
+                Trial.study_id == study.id, Trial.state.in_(finished)
+            )
+        )
+        if total != len(history.finished):  # missed or foreign rows: read everything again
+            history.finished.clear()
+            history.ordered, history.last_number, history.watermark = [], -1, None
+            new = _merge(history, s.execute(q).all())
+    if new and min(new) > history.last_number:  # the usual case: later trials, appended
+        history.ordered += [history.finished[n] for n in sorted(new)]
+    elif new:
         history.ordered = [history.finished[n] for n in sorted(history.finished)]
+    history.last_number = max(history.finished, default=-1)
     return list(history.ordered)
 
 
-def _merge(history: History, rows: Sequence[Any]) -> bool:
-    added = False
+def _merge(history: History, rows: Sequence[Any]) -> list[int]:
+    """Add the rows not seen yet; the numbers added."""
+    added = []
     for number, params, state, value, completed_at in rows:
         if number not in history.finished:
             completed = state == TrialState.COMPLETED.value
             history.finished[number] = Observation(params, value if completed else None)
-            added = True
+            added.append(number)
         if completed_at is not None and (
             history.watermark is None or completed_at > history.watermark
         ):

@@ -31,6 +31,7 @@ import time
 from collections import OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from itertools import islice
 from typing import Any
 
 import numpy as np
@@ -294,9 +295,10 @@ class Suggester:
         start = time.perf_counter()
         designer = self._designer(study)
         try:
-            feasible = sum(1 for o in snap.completed if o.value is not None)
             # Below two feasible results a GP designer only continues its quasi-random start:
             # cheap, so made here, and a fresh server's first leases never wait for the child.
+            # (Counted up to two: a count of the whole history grew with the study.)
+            feasible = len(list(islice((o for o in snap.completed if o.value is not None), 2)))
             if self._pool is not None and study.algorithm != "random" and feasible >= 2:
                 out, stats = self._pool.suggest(snap, count)
                 designer.stats.fits, designer.stats.fit_failures = stats

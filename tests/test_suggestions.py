@@ -11,10 +11,13 @@ from collections.abc import Iterator
 from datetime import datetime, timezone
 
 import pytest
+from sqlalchemy import update
 
 from autorl.client import models as wire
+from autorl.server import queries
 from autorl.server.db import Database, ensure_schema
 from autorl.server.designers.space import FloatParam, SearchSpace
+from autorl.server.models import Trial
 from autorl.server.store import Store, StudyDefinition
 from autorl.server.suggestions import AHEAD_MIN, Suggester, ahead_for
 
@@ -151,3 +154,41 @@ def test_a_dead_designer_process_is_replaced(store: Store) -> None:
         assert pool._executor.submit(os.getpid).result() != pid
     finally:
         suggester.close()
+
+
+def test_the_history_catches_rows_its_watermark_missed(
+    store: Store, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Snapshots read only trials finished since the last one; a row that appears with an older
+    completion time (another server's late commit) is caught by the count check, which runs
+    every HISTORY_CHECK_S, and the history stays in trial order."""
+    study = store.create_study(
+        wire.StudySpec.model_validate(
+            {
+                "name": "h",
+                "algorithm": "random",
+                "parameters": [{"name": "x", "type": "float", "min": 0.0, "max": 1.0}],
+                "max_trials": 10,
+                "parallel_trials": 3,
+            }
+        )
+    )
+    suggester = Suggester(background=False)
+    a, b, c = store.lease(study.id, worker_id="w", count=3, source=suggester)
+    for t in (a, c):
+        store.complete(t.id, worker_id="w", metrics={"fitness": float(t.number)})
+    assert [o.value for o in store.snapshot(study.id).completed] == [0.0, 2.0]
+    with store.db.transaction(write=True) as s:  # b finished "long ago", behind the watermark
+        s.execute(
+            update(Trial)
+            .where(Trial.id == b.id)
+            .values(
+                state="completed",
+                value=1.0,
+                metrics={"fitness": 1.0},
+                completed_at=datetime(2000, 1, 1, tzinfo=timezone.utc),
+            )
+        )
+    assert len(store.snapshot(study.id).completed) == 2  # not seen until the next check
+    monkeypatch.setattr(queries, "HISTORY_CHECK_S", 0.0)
+    assert [o.value for o in store.snapshot(study.id).completed] == [0.0, 1.0, 2.0]
