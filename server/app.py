@@ -7,6 +7,7 @@ Settings come from AUTORL_* variables (or are passed in by `autorl server`).
 
 from __future__ import annotations
 
+import gc
 import logging
 import time
 from collections.abc import AsyncIterator
@@ -42,6 +43,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         suggester.warm_up()
+        # What start-up made (modules, the app, the designers' imports) lives as long as the
+        # server: out of the collector's sight, a full collection has a tenth of the heap to
+        # walk. Those pauses stop every request: the longest went from 139 ms to 59 ms under
+        # 100 workers (bench/scale.py), the write p99 with it.
+        if gc.get_freeze_count() == 0:  # once per process (tests start many apps in one)
+            gc.collect()
+            gc.freeze()
         yield
         suggester.close()
         db.dispose()

@@ -89,6 +89,7 @@ class Database:
         # gives seconds-long tails under load. Queueing this process's writers on a lock first
         # leaves SQLite's busy timeout only for writers in other processes.
         self._write_lock = threading.Lock() if self.backend == "sqlite" else None
+        self._checkpointer = _Checkpointer(self.engine) if self.backend == "sqlite" else None
 
     @contextmanager
     def transaction(self, *, write: bool) -> Iterator[Session]:
@@ -114,7 +115,46 @@ class Database:
             session.close()
 
     def dispose(self) -> None:
+        if self._checkpointer is not None:
+            self._checkpointer.stop()
         self.engine.dispose()
+
+
+class _Checkpointer:
+    """Moves SQLite's WAL into the database file every `INTERVAL_S`, on a thread of its own.
+
+    SQLite otherwise checkpoints inside the commit that makes the WAL pass 1000 pages: that
+    commit copies and syncs megabytes while holding the write lock, and every writer queued
+    behind it waits (write p99 of hundreds of ms at a hundred workers, bench/scale.py). A
+    PASSIVE checkpoint waits for nobody and blocks no writer; the automatic one stays as the
+    fallback."""
+
+    INTERVAL_S = 1.0
+
+    def __init__(self, engine: Engine) -> None:
+        self._engine = engine
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="autorl-checkpoint", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.INTERVAL_S):
+            try:
+                # The DBAPI connection runs in autocommit (see _configure_sqlite), so the PRAGMA
+                # runs outside any transaction, as a checkpoint must.
+                raw = self._engine.raw_connection()
+                try:
+                    cursor = raw.cursor()
+                    cursor.execute("PRAGMA wal_checkpoint(PASSIVE)")
+                    cursor.close()
+                finally:
+                    raw.close()
+            except Exception:  # a busy or vanished file: the next round, or SQLite's own
+                log.debug("WAL checkpoint failed", exc_info=True)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
 
 
 # --- migrations -------------------------------------------------------------------------------
