@@ -337,14 +337,17 @@ class Store:
             self._sweep_stopped(s)
         return None
 
-    def snapshot(self, study_id: int) -> Snapshot:
+    def snapshot(self, study_id: int, *, history: bool = True) -> Snapshot:
         """The study's history for its designer. Reads the trials finished since the last
-        snapshot of this study in this process, not the whole history."""
+        snapshot of this study in this process, not the whole history. `history=False`: the
+        definition alone, with no trials (for a designer that ignores them)."""
         with self.db.transaction(write=False) as s:
             study = q.study(s, study_id)
-            history = self._history(study)
-            with history.lock:
-                completed = q.read_finished(s, study, history)
+            if not history:
+                return Snapshot(self._definition(s, study), [], [])
+            seen = self._history(study)
+            with seen.lock:
+                completed = q.read_finished(s, study, seen)
                 pending = list(
                     s.scalars(
                         select(Trial.parameters)

@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from .designers.base import Designer
+from .designers.base import USES_HISTORY, Designer
 from .errors import NotFoundError
 from .store import Snapshot, Store, StudyDefinition
 
@@ -86,6 +86,7 @@ class _Pace:
     computed_at: float = -math.inf  # when it ended (monotonic)
     made: int = 0  # batches attempted: a waiting lease wakes when this moves
     exhausted: bool = False  # the study holds max_trials trials: results need no new batch
+    uses_history: bool = True  # its designer reads results (registry.USES_HISTORY)
     wanted: int = 0  # the largest lease that found too few suggestions since the last batch
 
     def rate(self, now: float) -> float:
@@ -172,6 +173,7 @@ class Suggester:
             if batch is not None and batch.design == _design(study):
                 got, left = batch.slice(study.num_trials, count)
             pace.taken.extend([now] * len(got))
+            pace.uses_history = study.algorithm in USES_HISTORY
             if len(got) < count:
                 self.misses += 1
                 pace.wanted = max(pace.wanted, count)
@@ -201,7 +203,12 @@ class Suggester:
         try:
             with computing:  # the snapshot inside: whoever waited sees what the other one made
                 start = time.monotonic()
-                self._compute(key, store.snapshot(study_id), start)
+                with self._lock:
+                    history = self._pace(key).uses_history
+                snap = store.snapshot(study_id, history=history)
+                if snap.definition.algorithm in USES_HISTORY and not history:
+                    snap = store.snapshot(study_id)  # the study was never leased from here
+                self._compute(key, snap, start)
         finally:
             with self._made:
                 self._pace(key).made += 1
@@ -217,7 +224,7 @@ class Suggester:
         now = time.monotonic()
         with self._lock:
             pace = self._pace((store.db.url, study_id))
-            if not urgent and pace.exhausted:
+            if not urgent and (pace.exhausted or not pace.uses_history):
                 return  # a lease that finds none (max_trials was raised) asks urgently
             due = now if urgent else pace.next_refresh()
         self._refresher.request(store, study_id, due)

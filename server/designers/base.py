@@ -14,6 +14,11 @@ import numpy as np
 
 from .space import Value
 
+# The algorithms (registry.py) whose suggestions depend on the study's history; the others'
+# depend only on the seed and the trial count, so results call for no new ones and no history
+# need be read for them. Here, not in registry.py, because that imports scipy.
+USES_HISTORY = frozenset({"gp_bandit"})
+
 
 @dataclass(frozen=True)
 class Observation:

@@ -3,12 +3,13 @@ the interface without an import circle."""
 
 from __future__ import annotations
 
-from .base import Designer
+from .base import USES_HISTORY, Designer
 from .gp_bandit import GPBanditDesigner
 from .random_search import RandomDesigner
 from .space import Goal, SearchSpace
 
 ALGORITHMS = ("gp_bandit", "random")
+assert set(ALGORITHMS) >= USES_HISTORY
 
 
 def make_designer(
