@@ -540,15 +540,12 @@ class Store:
 
     def _held_trial(self, s: Session, trial_id: int, worker_id: str) -> tuple[Trial, Study]:
         """The trial this worker holds, its lease extended (heartbeats and measurements)."""
-        trial = q.trial(s, trial_id, lock=True)
-        study = q.study(s, trial.study_id)
-        self._check_holder(trial, worker_id, allow_requeued=False)
-        extended = transitions.extend(
-            s, transitions.Seen.of(trial), self.clock() + self.lease_duration
-        )
-        if extended is None:
+        extended = transitions.extend(s, trial_id, worker_id, self.clock() + self.lease_duration)
+        if extended is None:  # absent, or not this worker's: read it to say which
+            trial = q.trial(s, trial_id)
+            self._check_holder(trial, worker_id, allow_requeued=False)
             raise self._lost(s, trial_id, worker_id)
-        return extended, study
+        return extended, q.study(s, extended.study_id)
 
     def _lost(self, s: Session, trial_id: int, worker_id: str) -> ConflictError:
         """The error for a compare-and-set that found the row changed under it (SQLite cannot

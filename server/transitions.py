@@ -7,7 +7,8 @@ COMMITTED) an UPDATE that meets a row another transaction is changing waits for 
 re-checks its WHERE against the committed row, so the loser of a race writes nothing instead of
 writing a stale row back; on SQLite writers are serialized anyway. No code path assigns a trial's
 state through the ORM, which would write by primary key alone (the race issue 7 measured: a
-requeue undoing a completion that had been answered 200).
+requeue undoing a completion that had been answered 200). `extend` changes no state and checks
+the holder in its WHERE alone (see there).
 
     queued --lease--> active --complete--> completed | infeasible
       ^                 |  \\--release--> queued (study running) | stopped
@@ -90,10 +91,19 @@ def lease(s: Session, seen: Seen, worker_id: str, now: datetime, expires: dateti
     )
 
 
-def extend(s: Session, seen: Seen, expires: datetime) -> Trial | None:
-    """active -> active with a later lease (a heartbeat or a measurement)."""
-    assert seen.state == ACTIVE
-    return _write(s, seen, None, lease_expires_at=expires)
+def extend(s: Session, trial_id: int, worker_id: str, expires: datetime) -> Trial | None:
+    """active -> active with a later lease (a heartbeat or a measurement), if `worker_id` holds
+    it: the one transition that needs no read first, since any attempt the worker holds may
+    be extended (a worker runs one attempt at a time). One statement where a read and a
+    compare-and-set were two, on the service's most frequent request."""
+    stmt = (
+        update(Trial)
+        .where(Trial.id == trial_id, Trial.state == ACTIVE, Trial.worker_id == worker_id)
+        .values(lease_expires_at=expires)
+        .returning(Trial)
+        .execution_options(synchronize_session=False, populate_existing=True)
+    )
+    return s.scalars(stmt).one_or_none()
 
 
 def expire(
