@@ -6,6 +6,8 @@ from pathlib import Path
 
 import pytest
 
+from autorl.server.db import Database, ensure_schema
+from autorl.server.store import Store
 from helpers import PostgresCluster, server_process
 
 BACKENDS = ["sqlite", "postgresql"]
@@ -36,6 +38,15 @@ def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
 @pytest.fixture
 def sqlite_url(tmp_path: Path) -> str:
     return f"sqlite:///{tmp_path / 'autorl.db'}"
+
+
+@pytest.fixture
+def store(db_url: str) -> Iterator[Store]:
+    """A store on a fresh database of each backend (test_store.py has its own, with a clock)."""
+    db = Database(db_url)
+    ensure_schema(db)
+    yield Store(db, lease_seconds=60)
+    db.dispose()
 
 
 @pytest.fixture

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
@@ -17,7 +16,7 @@ from pydantic import ValidationError
 from autorl.client import Client
 from autorl.client import models as wire
 from autorl.rl.studies import EXECUTOR, build_study_spec
-from autorl.server.db import Database, ensure_schema
+from autorl.server.db import Database
 from autorl.server.designers.stopping import Curve, StoppingRule, rungs, should_stop
 from autorl.server.store import Store
 from autorl.server.suggestions import Suggester
@@ -128,14 +127,6 @@ def test_the_wire_spec_asks_asha_for_its_first_rung() -> None:
 
 
 # --- the store, on every backend --------------------------------------------------------------
-
-
-@pytest.fixture
-def store(db_url: str) -> Iterator[Store]:
-    db = Database(db_url)
-    ensure_schema(db)
-    yield Store(db, lease_seconds=60)
-    db.dispose()
 
 
 def _study(store: Store, goal: str = "maximize", **rule: object) -> wire.Study:

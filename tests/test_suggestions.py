@@ -7,7 +7,6 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Iterator
 from datetime import datetime, timezone
 
 import pytest
@@ -20,14 +19,6 @@ from autorl.server.designers.space import FloatParam, SearchSpace
 from autorl.server.models import Trial
 from autorl.server.store import Store, StudyDefinition
 from autorl.server.suggestions import AHEAD_MIN, Suggester, ahead_for
-
-
-@pytest.fixture
-def store(db_url: str) -> Iterator[Store]:
-    db = Database(db_url)
-    ensure_schema(db)
-    yield Store(db, lease_seconds=60)
-    db.dispose()
 
 
 def definition(num_trials: int, parallel: int = 100) -> StudyDefinition:
