@@ -396,8 +396,8 @@ class _DesignerPool:
 
         executor = self._executor
         try:
-            return executor.submit(_child_suggest, snap, count).result()
-        except (BrokenProcessPool, RuntimeError) as exc:  # RuntimeError: shut down
+            return self._call(executor, snap, count)
+        except BrokenProcessPool as exc:
             with self._lock:
                 if self._closed:
                     raise ServerClosing from exc
@@ -405,7 +405,24 @@ class _DesignerPool:
                     log.warning("the designer process died; starting a new one")
                     self._executor = self._start()
                 executor = self._executor
-            return executor.submit(_child_suggest, snap, count).result()
+            return self._call(executor, snap, count)
+
+    def _call(
+        self, executor: Any, snap: Snapshot, count: int
+    ) -> tuple[list[dict[str, Any]], tuple[int, int]]:
+        """One batch in the child. Errors of the designer itself pass through as they are."""
+        from concurrent.futures import BrokenExecutor, CancelledError
+
+        try:
+            future = executor.submit(_child_suggest, snap, count)
+        except BrokenExecutor:  # a RuntimeError too: the child died, see suggest
+            raise
+        except RuntimeError as exc:  # "cannot schedule new futures after shutdown"
+            raise ServerClosing from exc
+        try:
+            return future.result()
+        except CancelledError as exc:  # cancelled by close()
+            raise ServerClosing from exc
 
     def warm_up(self) -> None:
         try:
