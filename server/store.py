@@ -292,7 +292,8 @@ class Store:
                 study = q.study(s, study_id, lock=True)
                 trials, short = self._lease_locked(s, study, worker_id, count - len(leased), source)
                 self._touch_worker(s, worker_id, trials[-1].id if trials else None)
-                with_artifact = q.artifact_ids(s, [t.id for t in trials])
+                # Only an earlier attempt can have left a policy (its holder uploads it).
+                with_artifact = q.artifact_ids(s, [t.id for t in trials if t.attempt > 1])
                 leased += [
                     self._trial_out(s, t, has_artifact=t.id in with_artifact) for t in trials
                 ]
@@ -322,8 +323,11 @@ class Store:
                         continue
                     if trials:
                         self._touch_worker(s, worker_id, trials[0].id)
+                        first = trials[0]
                         return wire.Work(
-                            trial=self._trial_out(s, trials[0]),
+                            trial=self._trial_out(
+                                s, first, has_artifact=None if first.attempt > 1 else False
+                            ),
                             study=self._study_out(s, study, summary=False),
                         )
                 if missing:
@@ -664,14 +668,11 @@ class Store:
         total = q.next_number(s, study.id)
         fresh = min(capacity - len(chosen), study.max_trials - total)
         short = False
+        params: list[dict[str, Any]] = []
         if fresh > 0:
             params = source.take(self, self._definition(s, study, total), fresh)
             short = len(params) < fresh
-            chosen += [
-                self._new_trial(s, study, p, state=QUEUED, is_seed=False, number=total + i)
-                for i, p in enumerate(params)
-            ]
-        if not chosen and not short:
+        if not chosen and not params and not short:
             # Two last completions that commit together may each see the other still open.
             self._maybe_finish_study(s, study)
         # The lease clock starts now that the suggestions are made, not when the request came.
@@ -688,6 +689,23 @@ class Store:
             if got.attempt > 1:  # a new attempt starts its learning curve afresh
                 s.execute(delete(Measurement).where(Measurement.trial_id == got.id))
             leased.append(got)
+        for i, p in enumerate(params):
+            # A new trial is born leased, its first attempt: no row existed to compare and set.
+            trial = Trial(
+                study_id=study.id,
+                number=total + i,
+                parameters=p,
+                state=ACTIVE,
+                is_seed=False,
+                worker_id=worker_id,
+                attempt=1,
+                lease_expires_at=now + self.lease_duration,
+                started_at=now,
+            )
+            s.add(trial)
+            leased.append(trial)
+        if params:
+            s.flush()  # their ids
         return leased, short
 
     def _definition(

@@ -10,6 +10,8 @@ state through the ORM, which would write by primary key alone (the race issue 7 
 requeue undoing a completion that had been answered 200). `extend` changes no state and checks
 the holder in its WHERE alone (see there).
 
+    (new) ----------+  (a new suggestion is inserted leased: Store._lease_locked)
+                    v
     queued --lease--> active --complete--> completed | infeasible
       ^                 |  \\--release--> queued (study running) | stopped
       |                 |   \\--extend (heartbeat, measurement)--> active
