@@ -14,13 +14,11 @@ bench/suggest.py).
 from __future__ import annotations
 
 import argparse
-import tempfile
 import time
-from pathlib import Path
 
 from autorl.client import Client
 from autorl.server.process import server_process
-from autorl.server.testing import PostgresCluster
+from autorl.server.testing import throwaway_database
 
 EXECUTOR = "bench-flat"
 
@@ -70,18 +68,8 @@ def main() -> None:
     )
     print(f"{'backend':<11} {'early':>9} {'late':>9} {'late/early':>11}")
     for backend in args.backends:
-        cluster = None
-        if backend == "sqlite":
-            url = f"sqlite:///{Path(tempfile.mkdtemp()) / 'flat.db'}"
-        else:
-            cluster = PostgresCluster()
-            cluster.start()
-            url = cluster.new_database()
-        try:
+        with throwaway_database(backend, "flat") as url:
             ends = measure(url, args.trials)
-        finally:
-            if cluster is not None:
-                cluster.stop()
         early, late = rate(ends, args.early, args.window), rate(ends, args.late, args.window)
         print(f"{backend:<11} {early:7.1f}/s {late:7.1f}/s {late / early:10.2f}x")
 

@@ -17,9 +17,7 @@ transaction, in the server's designer process; this measures what a worker waits
 from __future__ import annotations
 
 import argparse
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -27,7 +25,7 @@ from autorl.client import Client
 from autorl.server.db import Database, ensure_schema
 from autorl.server.models import Study, Trial, utcnow
 from autorl.server.process import server_process
-from autorl.server.testing import PostgresCluster
+from autorl.server.testing import throwaway_database
 
 PARAMS = [{"name": f"w{i}", "type": "float", "min": 0.0, "max": 2.0} for i in range(4)]
 
@@ -123,18 +121,8 @@ def main() -> None:
     )
     print(f"{'backend':<11} {'first':>9} {'lease p50':>10} {'lease p99':>10} {'batch p50':>10}")
     for backend in args.backends:
-        cluster = None
-        if backend == "sqlite":
-            url = f"sqlite:///{Path(tempfile.mkdtemp()) / 'latency.db'}"
-        else:
-            cluster = PostgresCluster()
-            cluster.start()
-            url = cluster.new_database()
-        try:
+        with throwaway_database(backend, "latency") as url:
             r = measure(url, args)
-        finally:
-            if cluster is not None:
-                cluster.stop()
         print(
             f"{backend:<11} {r['first_ms']:7.1f}ms {r['p50']:8.1f}ms {r['p99']:8.1f}ms "
             f"{r['batch_p50']:8.1f}ms"

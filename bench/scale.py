@@ -22,12 +22,10 @@ from __future__ import annotations
 
 import argparse
 import heapq
-import tempfile
 import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import httpx
 import numpy as np
@@ -35,7 +33,7 @@ from cpu import own_cpu_s, server_pid, session_cpu_s
 
 from autorl.client import Client
 from autorl.server.process import server_process
-from autorl.server.testing import PostgresCluster
+from autorl.server.testing import throwaway_database
 
 EXECUTOR = "bench-scale"
 DIM = 4
@@ -135,6 +133,11 @@ def worker(url: str, wid: str, train: np.ndarray, tally: Tally, stop: threading.
             finished = {"trial_id": trial.id, "metrics": {"fitness": fitness(trial.parameters)}}
 
 
+def _percentile(values: np.ndarray, q: float) -> float:
+    """NaN for no values (trials shorter than a heartbeat post no writes)."""
+    return float(np.percentile(values, q)) if values.size else float("nan")
+
+
 def _metric(url: str, name: str) -> float:
     """One unlabelled sample of the server's /metrics."""
     for line in httpx.get(url + "/metrics").text.splitlines():
@@ -186,10 +189,10 @@ def measure(
     lease = np.asarray(tally.lease_s) * 1000
     write = np.asarray(tally.write_s) * 1000
     return {
-        "lease_p50": float(np.percentile(lease, 50)),
-        "lease_p99": float(np.percentile(lease, 99)),
-        "write_p50": float(np.percentile(write, 50)),
-        "write_p99": float(np.percentile(write, 99)),
+        "lease_p50": _percentile(lease, 50),
+        "lease_p99": _percentile(lease, 99),
+        "write_p50": _percentile(write, 50),
+        "write_p99": _percentile(write, 99),
         "idle": tally.idle_fraction(),
         "wall": wall,
         "duplicates": sum(n - 1 for n in held.values() if n > 1),
@@ -231,18 +234,8 @@ def main() -> None:
         f" {'suggest p50/p99':>16}"
     )
     for backend in args.backends:
-        cluster = None
-        if backend == "sqlite":
-            url = f"sqlite:///{Path(tempfile.mkdtemp()) / 'scale.db'}"
-        else:
-            cluster = PostgresCluster()
-            cluster.start()
-            url = cluster.new_database()
-        try:
+        with throwaway_database(backend, "scale") as url:
             r = measure(url, args.workers, args.trials, train, args.algorithm)
-        finally:
-            if cluster is not None:
-                cluster.stop()
         print(
             f"{backend:<11} {r['lease_p50']:8.1f}ms {r['lease_p99']:8.1f}ms "
             f"{r['write_p50']:8.1f}ms {r['write_p99']:8.1f}ms {r['idle']:7.2%} "

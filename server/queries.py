@@ -171,9 +171,10 @@ def read_finished(s: Session, study: Study, history: History) -> list[Observatio
             new = _merge(history, s.execute(q).all())
     if new and min(new) > history.last_number:  # the usual case: later trials, appended
         history.ordered += [history.finished[n] for n in sorted(new)]
+        history.last_number = max(new)
     elif new:
         history.ordered = [history.finished[n] for n in sorted(history.finished)]
-    history.last_number = max(history.finished, default=-1)
+        history.last_number = max(history.finished)
     return list(history.ordered)
 
 

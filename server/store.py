@@ -243,7 +243,7 @@ class Store:
                 params = convert.search_space(study.parameters).check(parameters)
             except SpaceError as exc:
                 raise InvalidArgumentError(str(exc)) from exc
-            trial = self._new_trial(s, study, params, state=QUEUED, is_seed=True)
+            trial = self._new_seed_trial(s, study, params)
             return self._trial_out(s, trial)
 
     def get_trial(self, trial_id: int) -> wire.Trial:
@@ -594,21 +594,15 @@ class Store:
         if q.next_number(s, study.id) >= study.max_trials:
             raise ConflictError(f"study {study.id} holds its max_trials={study.max_trials} trials")
 
-    def _new_trial(
-        self,
-        s: Session,
-        study: Study,
-        params: dict[str, Any],
-        *,
-        state: str,
-        is_seed: bool,
-        number: int | None = None,
-    ) -> Trial:
-        """Numbers run 0, 1, 2, ... within a study."""
-        if number is None:
-            number = q.next_number(s, study.id)
+    def _new_seed_trial(self, s: Session, study: Study, params: dict[str, Any]) -> Trial:
+        """A queued trial with given parameters, numbered next (numbers run 0, 1, 2, ... within
+        a study; suggested trials are inserted leased, in _lease_locked)."""
         trial = Trial(
-            study_id=study.id, number=number, parameters=params, state=state, is_seed=is_seed
+            study_id=study.id,
+            number=q.next_number(s, study.id),
+            parameters=params,
+            state=QUEUED,
+            is_seed=True,
         )
         s.add(trial)
         s.flush()
@@ -742,7 +736,7 @@ class Store:
 
     def _touch_worker(self, s: Session, worker_id: str, trial_id: int | None) -> None:
         """Record that the worker was seen, holding `trial_id`: an upsert, skipped when this
-        process wrote the same trial for it less than `WORKER_TOUCH_S` ago (a hundred workers
+        process wrote the same trial for it less than `WORKER_TOUCH` ago (a hundred workers
         heartbeating every second would otherwise add a write per request for a time that is
         shown to the second). A skipped touch of a transaction that then rolled back leaves the
         row that much older, no more."""

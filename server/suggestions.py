@@ -207,7 +207,8 @@ class Suggester:
                     history = self._pace(key).uses_history
                 snap = store.snapshot(study_id, history=history)
                 if snap.definition.algorithm in USES_HISTORY and not history:
-                    snap = store.snapshot(study_id)  # the study was never leased from here
+                    # The pace is of a deleted study whose id a GP study now has.
+                    snap = store.snapshot(study_id)
                 self._compute(key, snap, start)
         finally:
             with self._made:

@@ -10,6 +10,7 @@ The simulated workers run as a script too, for the multi-process tests:
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -18,6 +19,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -96,6 +98,21 @@ class PostgresCluster:
         ) as conn:
             conn.execute(f'CREATE DATABASE "{name}"')
         return f"postgresql+psycopg://postgres@127.0.0.1:{self.port}/{name}"
+
+
+@contextlib.contextmanager
+def throwaway_database(backend: str, name: str = "autorl") -> Iterator[str]:
+    """The URL of an empty database on `backend`: a SQLite file `name`.db in a new temporary
+    folder, or a database in a throw-away PostgreSQL cluster, stopped when the block ends."""
+    if backend == "sqlite":
+        yield f"sqlite:///{Path(tempfile.mkdtemp()) / f'{name}.db'}"
+        return
+    cluster = PostgresCluster()
+    cluster.start()
+    try:
+        yield cluster.new_database()
+    finally:
+        cluster.stop()
 
 
 # --- simulated workers: lease -> measure -> complete, as fast as they can -----------------
