@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from typing import Any
 
-from sqlalchemy import case, func, select
+from sqlalchemy import bindparam, case, func, select
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
@@ -55,17 +55,43 @@ HISTORY_MARGIN = timedelta(seconds=2)
 HISTORY_CHECK_S = 30.0
 
 
+# The statements of the lease, heartbeat and completion paths are built once, with bound
+# parameters: building a statement costs SQLAlchemy about 57 us of expression code, more than
+# SQLite takes to run it, and a cycle of POST /work ran sixteen. (The compiled SQL is cached by
+# SQLAlchemy either way; a statement built once also keeps its cache key.)
+_STUDY = select(Study).where(Study.id == bindparam("id"))
+_STUDY_LOCKED = _STUDY.with_for_update()
+_TRIAL = select(Trial).where(Trial.id == bindparam("id"))
+_TRIAL_LOCKED = _TRIAL.with_for_update()
+_LAST_NUMBER = (
+    select(Trial.number)
+    .where(Trial.study_id == bindparam("study_id"))
+    .order_by(Trial.number.desc())
+    .limit(1)
+)
+_ANY_OPEN = (
+    select(Trial.id)
+    .where(Trial.study_id == bindparam("study_id"), Trial.state.in_(wire.OPEN_STATES))
+    .limit(1)
+)
+_RUNNING = select(Study.id).where(Study.state == StudyState.RUNNING.value).order_by(Study.id)
+_RUNNING_FOR = _RUNNING.where(Study.executor.in_(bindparam("executors", expanding=True)))
+_ACTIVE_BY_STUDY = (
+    select(Trial.study_id, func.count(Trial.id))
+    .where(Trial.state == ACTIVE, Trial.study_id.in_(bindparam("ids", expanding=True)))
+    .group_by(Trial.study_id)
+)
+
+
 def study(s: Session, study_id: int, *, lock: bool = False) -> Study:
-    q = select(Study).where(Study.id == study_id)
-    study = s.scalar(q.with_for_update() if lock else q)
+    study = s.scalar(_STUDY_LOCKED if lock else _STUDY, {"id": study_id})
     if study is None:
         raise NotFoundError(f"study {study_id} not found")
     return study
 
 
 def trial(s: Session, trial_id: int, *, lock: bool = False) -> Trial:
-    q = select(Trial).where(Trial.id == trial_id)
-    trial = s.scalar(q.with_for_update() if lock else q)
+    trial = s.scalar(_TRIAL_LOCKED if lock else _TRIAL, {"id": trial_id})
     if trial is None:
         raise NotFoundError(f"trial {trial_id} not found")
     return trial
@@ -74,12 +100,7 @@ def trial(s: Session, trial_id: int, *, lock: bool = False) -> Trial:
 def next_number(s: Session, study_id: int) -> int:
     """Trials are never renumbered, so the next number is the last one plus one: an index
     lookup (uq_trials_study_number), not a count of the study's history."""
-    last = s.scalar(
-        select(Trial.number)
-        .where(Trial.study_id == study_id)
-        .order_by(Trial.number.desc())
-        .limit(1)
-    )
+    last = s.scalar(_LAST_NUMBER, {"study_id": study_id})
     return 0 if last is None else last + 1
 
 
@@ -87,12 +108,7 @@ def is_done(s: Session, study: Study) -> bool:
     """Every one of the study's `max_trials` trials has finished (two index lookups)."""
     if next_number(s, study.id) < study.max_trials:
         return False
-    open_ = s.scalar(
-        select(Trial.id)
-        .where(Trial.study_id == study.id, Trial.state.in_(wire.OPEN_STATES))
-        .limit(1)
-    )
-    return open_ is None
+    return s.scalar(_ANY_OPEN, {"study_id": study.id}) is None
 
 
 def counts(s: Session, study_ids: Sequence[int] | None) -> dict[int, dict[str, int]]:
@@ -260,29 +276,41 @@ def best_trials(s: Session, studies: Sequence[Study]) -> dict[int, Trial]:
     return {t.study_id: t for t in rows}
 
 
-def candidate_studies(s: Session, executors: list[str] | None) -> list[int]:
-    """Running studies meant for these executors, the least busy (fewest active trials) first."""
-    q = select(Study.id).where(Study.state == StudyState.RUNNING.value)
-    if executors is not None:
-        q = q.where(Study.executor.in_(executors))
-    ids = list(s.scalars(q.order_by(Study.id)))
-    active = dict(
-        s.execute(
-            select(Trial.study_id, func.count(Trial.id))
-            .where(Trial.state == ACTIVE, Trial.study_id.in_(ids))
-            .group_by(Trial.study_id)
-        ).all()
+def running_studies(s: Session, executors: list[str] | None) -> list[int]:
+    """Running studies meant for these executors, by id."""
+    if executors is None:
+        return list(s.scalars(_RUNNING))
+    return list(s.scalars(_RUNNING_FOR, {"executors": executors}))
+
+
+def least_busy_first(s: Session, study_ids: list[int]) -> list[int]:
+    """These studies, the least busy (fewest active trials) first."""
+    if len(study_ids) < 2:
+        return study_ids
+    active = dict(s.execute(_ACTIVE_BY_STUDY, {"ids": study_ids}).all())
+    return sorted(study_ids, key=lambda i: (active.get(i, 0), i))
+
+
+def _worker_upsert(insert: Any) -> Any:
+    stmt = insert(Worker).values(
+        id=bindparam("b_id"),
+        first_seen=bindparam("b_now"),
+        last_seen=bindparam("b_now"),
+        trial_id=bindparam("b_trial"),
     )
-    return sorted(ids, key=lambda i: (active.get(i, 0), i))
+    return stmt.on_conflict_do_update(
+        index_elements=[Worker.id],
+        set_={"last_seen": stmt.excluded.last_seen, "trial_id": stmt.excluded.trial_id},
+    )
+
+
+_WORKER_UPSERT = {"postgresql": _worker_upsert(pg_insert), "sqlite": _worker_upsert(sqlite_insert)}
 
 
 def touch_worker(
     s: Session, *, backend: str, now: datetime, worker_id: str, trial_id: int | None
 ) -> None:
-    insert = pg_insert if backend == "postgresql" else sqlite_insert
-    stmt = insert(Worker).values(id=worker_id, first_seen=now, last_seen=now, trial_id=trial_id)
-    s.execute(
-        stmt.on_conflict_do_update(
-            index_elements=[Worker.id], set_={"last_seen": now, "trial_id": trial_id}
-        )
+    # On the connection: a plain statement, without the ORM's bulk-DML handling around it.
+    s.connection().execute(
+        _WORKER_UPSERT[backend], {"b_id": worker_id, "b_now": now, "b_trial": trial_id}
     )

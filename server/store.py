@@ -20,12 +20,13 @@ from __future__ import annotations
 import hashlib
 import logging
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any, Protocol
 
-from sqlalchemy import delete, func, select
+from sqlalchemy import bindparam, delete, func, insert, select
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.exc import IntegrityError
@@ -107,12 +108,34 @@ class MetricsFigures:
     running: int
 
 
+# The lease path's statements, built once (see queries.py).
+_EXPIRED = select(Trial.id, Trial.state, Trial.attempt, Trial.worker_id, Trial.expirations).where(
+    Trial.study_id == bindparam("study_id"),
+    Trial.state == ACTIVE,
+    Trial.lease_expires_at < bindparam("now"),
+)
+_ACTIVE_COUNT = select(func.count(Trial.id)).where(
+    Trial.study_id == bindparam("study_id"), Trial.state == ACTIVE
+)
+_QUEUED = (
+    select(Trial)
+    .where(Trial.study_id == bindparam("study_id"), Trial.state == QUEUED)
+    .order_by(Trial.number)
+    .limit(bindparam("limit"))
+)
+_INSERT_TRIAL = insert(Trial).returning(Trial.id)
+
 # Tries of the lease path: make ready suggestions outside the lock, then lease them, when
 # other requests or servers took them first.
 _LEASE_TRIES = 5
 # How stale a worker's last_seen may be (see Store._touch_worker), and how many are remembered.
 WORKER_TOUCH = timedelta(seconds=5)
 _MAX_TOUCHED = 10_000
+# Which running studies serve a worker's executors is read by every POST /work, and changes
+# only when a study is created, stopped, completed or deleted: this process keeps the list this
+# long, drops it on its own such changes, and reads it afresh before it answers "no work", so a
+# study another server has just created is not missed (a second's staleness only orders leases).
+RUNNING_TTL_S = 1.0
 
 
 class Store:
@@ -132,6 +155,8 @@ class Store:
         self._histories_lock = threading.Lock()
         self._touched: dict[str, tuple[int | None, datetime]] = {}  # worker -> trial, when
         self._touched_lock = threading.Lock()
+        self._running: dict[tuple[str, ...] | None, tuple[float, list[int]]] = {}
+        self._running_lock = threading.Lock()
 
     # --- studies ------------------------------------------------------------------------------
 
@@ -159,7 +184,9 @@ class Store:
                 s.flush()
             except IntegrityError as exc:  # a concurrent create of the same name
                 raise ConflictError(f"a study named {spec.name!r} exists already") from exc
-            return self._study_out(s, study)
+            out = self._study_out(s, study)
+        self._forget_running()  # once committed: a list read before would lack the study
+        return out
 
     def get_study(self, study_id: int) -> wire.Study:
         with self.db.transaction(write=False) as s:
@@ -201,7 +228,9 @@ class Store:
             if study.state == StudyState.RUNNING.value:
                 study.state = StudyState.STOPPED.value
                 transitions.stop_queued(s, study.id, self.clock())
-            return self._study_out(s, study)
+            out = self._study_out(s, study)
+        self._forget_running()
+        return out
 
     def delete_study(self, study_id: int, *, force: bool = False) -> None:
         """Remove a study with its trials, measurements and artifacts.
@@ -227,6 +256,7 @@ class Store:
             s.execute(delete(Measurement).where(Measurement.trial_id.in_(trial_ids)))
             s.execute(delete(Trial).where(Trial.study_id == study.id))
             s.execute(delete(Study).where(Study.id == study.id))
+        self._forget_running()
 
     # --- trials -------------------------------------------------------------------------------
 
@@ -310,14 +340,34 @@ class Store:
         Each study is tried in its own transaction, so no two study locks are ever held at once.
         The `study` of the answer is its definition: counts and best trial are left out (a
         worker needs neither, and they cost a read of the study's history; GET the study)."""
-        candidates = self._candidate_studies(executors)
+        running, cached = self._running_studies(executors)
+        work = self._lease_first(running, worker_id, source)
+        if work is None and cached:  # a list up to a second old: read it afresh before "none"
+            fresh, _ = self._running_studies(executors, fresh=True)
+            if fresh != running:
+                work = self._lease_first(fresh, worker_id, source)
+        if work is None:
+            with self.db.transaction(write=True) as s:
+                self._touch_worker(s, worker_id, None)
+                self._sweep_stopped(s)
+        return work
+
+    def _lease_first(
+        self, study_ids: list[int], worker_id: str, source: SuggestionSource
+    ) -> wire.Work | None:
+        if len(study_ids) > 1:
+            with self.db.transaction(write=False) as s:
+                study_ids = q.least_busy_first(s, study_ids)
         for _ in range(_LEASE_TRIES):
             short: list[int] = []
-            for study_id in candidates:
+            for study_id in study_ids:
                 with self.db.transaction(write=True) as s:
-                    study = q.study(s, study_id, lock=True)
                     try:
+                        study = q.study(s, study_id, lock=True)
                         trials, missing = self._lease_locked(s, study, worker_id, 1, source)
+                    except NotFoundError:  # deleted since the list was read
+                        self._forget_running()
+                        continue
                     except InvalidArgumentError:  # an unreadable stored study: serve the others
                         log.warning("study %d cannot be leased from", study_id, exc_info=True)
                         continue
@@ -335,10 +385,7 @@ class Store:
             if not short:
                 break
             source.fill(self, short[0])
-            candidates = short
-        with self.db.transaction(write=True) as s:
-            self._touch_worker(s, worker_id, None)
-            self._sweep_stopped(s)
+            study_ids = short
         return None
 
     def snapshot(self, study_id: int, *, history: bool = True) -> Snapshot:
@@ -402,12 +449,40 @@ class Store:
         Repeating the same completion returns the trial unchanged; a different outcome for a
         finished trial, or a completion by a worker that no longer holds it, is a ConflictError.
         """
+        _, out = self._complete(trial_id, worker_id, metrics, infeasible_reason, answer=True)
+        assert out is not None
+        return out
+
+    def finish(
+        self,
+        trial_id: int,
+        *,
+        worker_id: str,
+        metrics: dict[str, float] | None = None,
+        infeasible_reason: str | None = None,
+    ) -> int:
+        """`complete`, answering only the trial's study id: for POST /work, which then leases
+        the worker's next trial and answers with that. It skips what that answer does not need:
+        reading the learning curve and the artifact, and touching the worker (the lease does)."""
+        study_id, _ = self._complete(trial_id, worker_id, metrics, infeasible_reason, answer=False)
+        return study_id
+
+    def _complete(
+        self,
+        trial_id: int,
+        worker_id: str,
+        metrics: dict[str, float] | None,
+        infeasible_reason: str | None,
+        *,
+        answer: bool,
+    ) -> tuple[int, wire.Trial | None]:
         with self.db.transaction(write=True) as s:
             trial = q.trial(s, trial_id, lock=True)
             study = q.study(s, trial.study_id)
             if trial.state in wire.FINISHED_STATES:
                 if self._same_outcome(trial, worker_id, metrics, infeasible_reason):
-                    return self._trial_out(s, trial, measurements=True)
+                    same = self._trial_out(s, trial, measurements=True) if answer else None
+                    return study.id, same
                 raise ConflictError(f"trial {trial.id} is {trial.state} already")
             self._check_holder(trial, worker_id, allow_requeued=True)
             if metrics is not None and study.metric not in metrics:
@@ -425,15 +500,15 @@ class Store:
             )
             if done is None:  # cannot happen while we hold the row lock; refuse rather than guess
                 raise self._lost(s, trial_id, worker_id)
-            trial = done
-            self._touch_worker(s, worker_id, None)
-            s.flush()
+            out = None
+            if answer:
+                self._touch_worker(s, worker_id, None)
+                out = self._trial_out(s, done, measurements=True)
             last = q.is_done(s, study)
-            out = self._trial_out(s, trial, measurements=True)
         if last:  # a separate transaction: take the study lock holding no trial lock
             with self.db.transaction(write=True) as s:
                 self._maybe_finish_study(s, q.study(s, study.id, lock=True))
-        return out
+        return study.id, out
 
     def release(self, trial_id: int, *, worker_id: str) -> wire.Trial:
         """Give a held trial back to the queue now (a worker shutting down)."""
@@ -609,11 +684,7 @@ class Store:
         return trial
 
     def _requeue_expired(self, s: Session, study: Study, now: datetime) -> None:
-        expired = s.execute(
-            select(Trial.id, Trial.state, Trial.attempt, Trial.worker_id, Trial.expirations).where(
-                Trial.study_id == study.id, Trial.state == ACTIVE, Trial.lease_expires_at < now
-            )
-        ).all()
+        expired = s.execute(_EXPIRED, {"study_id": study.id, "now": now}).all()
         running = study.state == StudyState.RUNNING.value
         for trial_id, state, attempt, worker, expirations in expired:
             # worker_id stays when requeued: that worker may still complete it.
@@ -645,20 +716,11 @@ class Store:
         self._requeue_expired(s, study, now)
         if study.state != StudyState.RUNNING.value:
             return [], False
-        active = s.scalar(
-            select(func.count(Trial.id)).where(Trial.study_id == study.id, Trial.state == ACTIVE)
-        )
+        active = s.scalar(_ACTIVE_COUNT, {"study_id": study.id})
         capacity = min(count, study.parallel_trials - (active or 0))
         if capacity <= 0:
             return [], False
-        chosen = list(
-            s.scalars(
-                select(Trial)
-                .where(Trial.study_id == study.id, Trial.state == QUEUED)
-                .order_by(Trial.number)
-                .limit(capacity)
-            )
-        )
+        chosen = list(s.scalars(_QUEUED, {"study_id": study.id, "limit": capacity}))
         total = q.next_number(s, study.id)
         fresh = min(capacity - len(chosen), study.max_trials - total)
         short = False
@@ -685,21 +747,23 @@ class Store:
             leased.append(got)
         for i, p in enumerate(params):
             # A new trial is born leased, its first attempt: no row existed to compare and set.
-            trial = Trial(
-                study_id=study.id,
-                number=total + i,
-                parameters=p,
-                state=ACTIVE,
-                is_seed=False,
-                worker_id=worker_id,
-                attempt=1,
-                lease_expires_at=now + self.lease_duration,
-                started_at=now,
-            )
-            s.add(trial)
-            leased.append(trial)
-        if params:
-            s.flush()  # their ids
+            # Inserted as a plain row (the unit of work cost more than the INSERT), and answered
+            # from an object outside the session, built from the same values.
+            row = {
+                "study_id": study.id,
+                "number": total + i,
+                "parameters": p,
+                "state": ACTIVE,
+                "is_seed": False,
+                "worker_id": worker_id,
+                "attempt": 1,
+                "expirations": 0,
+                "lease_expires_at": now + self.lease_duration,
+                "created_at": now,
+                "started_at": now,
+            }
+            trial_id = s.connection().execute(_INSERT_TRIAL, row).scalar_one()
+            leased.append(Trial(id=trial_id, **row))
         return leased, short
 
     def _definition(
@@ -730,9 +794,28 @@ class Store:
         if study.state == StudyState.RUNNING.value and q.is_done(s, study):
             study.state = StudyState.COMPLETED.value
 
-    def _candidate_studies(self, executors: list[str] | None) -> list[int]:
+    def _running_studies(
+        self, executors: list[str] | None, *, fresh: bool = False
+    ) -> tuple[list[int], bool]:
+        """The running studies for these executors, and whether the list came from the cache
+        (see RUNNING_TTL_S)."""
+        key = None if executors is None else tuple(sorted(set(executors)))
+        now = time.monotonic()
+        with self._running_lock:
+            hit = self._running.get(key)
+            if not fresh and hit is not None and now - hit[0] < RUNNING_TTL_S:
+                return hit[1], True
         with self.db.transaction(write=False) as s:
-            return q.candidate_studies(s, executors)
+            ids = q.running_studies(s, executors)
+        with self._running_lock:
+            if len(self._running) >= _MAX_TOUCHED:
+                self._running.clear()
+            self._running[key] = (now, ids)
+        return ids, False
+
+    def _forget_running(self) -> None:
+        with self._running_lock:
+            self._running.clear()
 
     def _touch_worker(self, s: Session, worker_id: str, trial_id: int | None) -> None:
         """Record that the worker was seen, holding `trial_id`: an upsert, skipped when this

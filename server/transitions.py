@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import ColumnElement, and_, update
+from sqlalchemy import bindparam, update
 from sqlalchemy.orm import Session
 
 from .models import Trial, TrialState
@@ -48,34 +48,51 @@ class Seen:
     def of(cls, trial: Trial) -> Seen:
         return cls(trial.id, trial.state, trial.attempt, trial.worker_id)
 
-    def where(self) -> ColumnElement[bool]:
-        holder = (
-            Trial.worker_id.is_(None)
-            if self.worker_id is None
-            else (Trial.worker_id == self.worker_id)
+
+# A compare-and-set statement depends only on which columns it sets, whether the holder it read
+# was nobody, and whether it requires the lease to have passed: each shape is built once, with
+# bound parameters (building one cost more than running it on the completion path).
+_Shape = tuple[tuple[str, ...], bool, bool]
+_statements: dict[_Shape, Any] = {}
+
+
+def _statement(shape: _Shape) -> Any:
+    stmt = _statements.get(shape)
+    if stmt is None:
+        columns, no_holder, lease_passed = shape
+        cond = [
+            Trial.id == bindparam("seen_id"),
+            Trial.state == bindparam("seen_state"),
+            Trial.attempt == bindparam("seen_attempt"),
+            Trial.worker_id.is_(None) if no_holder else Trial.worker_id == bindparam("seen_worker"),
+        ]
+        if lease_passed:
+            cond.append(Trial.lease_expires_at < bindparam("passed_at"))
+        stmt = _statements[shape] = (
+            update(Trial)
+            .where(*cond)
+            .values({c: bindparam(f"new_{c}") for c in columns})
+            .returning(Trial)
+            .execution_options(synchronize_session=False, populate_existing=True)
         )
-        return and_(
-            Trial.id == self.id,
-            Trial.state == self.state,
-            Trial.attempt == self.attempt,
-            holder,
-        )
+    return stmt
 
 
 def _write(
-    s: Session, seen: Seen, extra: ColumnElement[bool] | None, **values: Any
+    s: Session, seen: Seen, *, lease_passed_at: datetime | None = None, **values: Any
 ) -> Trial | None:
     """The one compare-and-set: the updated trial (refreshed in the session), or None when the
-    row no longer holds what `seen` says."""
-    cond = seen.where() if extra is None else and_(seen.where(), extra)
-    stmt = (
-        update(Trial)
-        .where(cond)
-        .values(**values)
-        .returning(Trial)
-        .execution_options(synchronize_session=False, populate_existing=True)
-    )
-    return s.scalars(stmt).one_or_none()
+    row no longer holds what `seen` says (or, with `lease_passed_at`, its lease has not passed
+    by then)."""
+    columns = tuple(sorted(values))
+    shape = (columns, seen.worker_id is None, lease_passed_at is not None)
+    params = {f"new_{c}": values[c] for c in columns}
+    params.update(seen_id=seen.id, seen_state=seen.state, seen_attempt=seen.attempt)
+    if seen.worker_id is not None:
+        params["seen_worker"] = seen.worker_id
+    if lease_passed_at is not None:
+        params["passed_at"] = lease_passed_at
+    return s.scalars(_statement(shape), params).one_or_none()
 
 
 def lease(s: Session, seen: Seen, worker_id: str, now: datetime, expires: datetime) -> Trial | None:
@@ -84,7 +101,6 @@ def lease(s: Session, seen: Seen, worker_id: str, now: datetime, expires: dateti
     return _write(
         s,
         seen,
-        None,
         state=ACTIVE,
         worker_id=worker_id,
         attempt=seen.attempt + 1,
@@ -93,19 +109,27 @@ def lease(s: Session, seen: Seen, worker_id: str, now: datetime, expires: dateti
     )
 
 
+_EXTEND = (
+    update(Trial)
+    .where(
+        Trial.id == bindparam("b_id"),
+        Trial.state == ACTIVE,
+        Trial.worker_id == bindparam("b_worker"),
+    )
+    .values(lease_expires_at=bindparam("b_expires"))
+    .returning(Trial)
+    .execution_options(synchronize_session=False, populate_existing=True)
+)
+
+
 def extend(s: Session, trial_id: int, worker_id: str, expires: datetime) -> Trial | None:
     """active -> active with a later lease (a heartbeat or a measurement), if `worker_id` holds
     it: the one transition that needs no read first, since any attempt the worker holds may
     be extended (a worker runs one attempt at a time). One statement where a read and a
     compare-and-set were two, on the service's most frequent request."""
-    stmt = (
-        update(Trial)
-        .where(Trial.id == trial_id, Trial.state == ACTIVE, Trial.worker_id == worker_id)
-        .values(lease_expires_at=expires)
-        .returning(Trial)
-        .execution_options(synchronize_session=False, populate_existing=True)
-    )
-    return s.scalars(stmt).one_or_none()
+    return s.scalars(
+        _EXTEND, {"b_id": trial_id, "b_worker": worker_id, "b_expires": expires}
+    ).one_or_none()
 
 
 def expire(
@@ -127,9 +151,7 @@ def expire(
         values = {"state": STOPPED, "completed_at": now}
     else:
         values = {"state": QUEUED}
-    return _write(
-        s, seen, Trial.lease_expires_at < now, lease_expires_at=None, expirations=n, **values
-    )
+    return _write(s, seen, lease_passed_at=now, lease_expires_at=None, expirations=n, **values)
 
 
 def complete(
@@ -148,7 +170,7 @@ def complete(
         if metrics is not None
         else {"state": INFEASIBLE, "reason": infeasible_reason}
     )
-    return _write(s, seen, None, lease_expires_at=None, completed_at=now, **outcome)
+    return _write(s, seen, lease_expires_at=None, completed_at=now, **outcome)
 
 
 def release(s: Session, seen: Seen, now: datetime, *, running: bool) -> Trial | None:
@@ -158,7 +180,7 @@ def release(s: Session, seen: Seen, now: datetime, *, running: bool) -> Trial | 
     values: dict[str, Any] = (
         {"state": QUEUED} if running else {"state": STOPPED, "completed_at": now}
     )
-    return _write(s, seen, None, worker_id=None, lease_expires_at=None, **values)
+    return _write(s, seen, worker_id=None, lease_expires_at=None, **values)
 
 
 def stop_queued(s: Session, study_id: int, now: datetime) -> None:

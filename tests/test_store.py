@@ -325,6 +325,36 @@ def test_lease_any_filters_by_executor_and_spreads(store: Store) -> None:
     )
 
 
+def test_lease_any_sees_studies_another_server_changed(store: Store) -> None:
+    """The running-study list a store keeps for a second (RUNNING_TTL_S) never hides work: a
+    study another server created is found before "no work" is answered, and one it deleted is
+    skipped."""
+    other = Store(store.db, lease_seconds=60)  # another server process on the same database
+    first = store.create_study(spec("first", executor="autorl-worker", max_trials=1))
+    held = store.lease_any(worker_id="w1", executors=["autorl-worker"], source=SUGGEST)
+    assert held is not None and held.study.id == first.id  # the list is cached now
+    second = other.create_study(spec("second", executor="autorl-worker"))
+    work = store.lease_any(worker_id="w2", executors=["autorl-worker"], source=SUGGEST)
+    assert work is not None and work.study.id == second.id
+    other.delete_study(second.id, force=True)
+    store.finish(held.trial.id, worker_id="w1", metrics={"fitness": 1.0})  # `first` is done
+    assert store.lease_any(worker_id="w3", executors=["autorl-worker"], source=SUGGEST) is None
+
+
+def test_finish_completes_as_complete_does(store: Store) -> None:
+    s = store.create_study(spec())
+    a, b = store.lease(s.id, worker_id="w1", count=2, source=SUGGEST)
+    with pytest.raises(InvalidArgumentError, match="objective 'fitness'"):
+        store.finish(a.id, worker_id="w1", metrics={"reward": 1.0})
+    with pytest.raises(ConflictError, match="not to 'w2'"):
+        store.finish(a.id, worker_id="w2", metrics={"fitness": 1.0})
+    assert store.finish(a.id, worker_id="w1", metrics={"fitness": 1.5}) == s.id
+    assert store.finish(a.id, worker_id="w1", metrics={"fitness": 1.5}) == s.id  # a repeat
+    with pytest.raises(ConflictError, match="completed already"):
+        store.finish(a.id, worker_id="w1", metrics={"fitness": 2.0})
+    assert store.get_trial(a.id).value == 1.5 and store.get_trial(b.id).state == "active"
+
+
 def test_status_summary(store: Store) -> None:
     s = store.create_study(spec())
     (t,) = store.lease(s.id, worker_id="w1", count=1, source=SUGGEST)

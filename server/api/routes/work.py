@@ -27,16 +27,16 @@ async def work(
     422 answers the whole request, and nothing is leased)."""
     if body.finished is not None:
         done = body.finished
-        trial = await run_in_threadpool(
+        study_id = await run_in_threadpool(
             partial(
-                store.complete,
+                store.finish,
                 done.trial_id,
                 worker_id=body.worker_id,
                 metrics=done.metrics,
                 infeasible_reason=done.infeasible_reason,
             )
         )
-        suggester.refresh_later(store, trial.study_id)
+        suggester.refresh_later(store, study_id)
     found = await run_lease(
         store.lease_any, worker_id=body.worker_id, executors=body.executors, source=suggester
     )
