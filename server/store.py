@@ -114,8 +114,26 @@ _EXPIRED = select(Trial.id, Trial.state, Trial.attempt, Trial.worker_id, Trial.e
     Trial.state == ACTIVE,
     Trial.lease_expires_at < bindparam("now"),
 )
-_ACTIVE_COUNT = select(func.count(Trial.id)).where(
-    Trial.study_id == bindparam("study_id"), Trial.state == ACTIVE
+
+
+def _count_open(*where: Any) -> Any:
+    return (
+        select(func.count(Trial.id))
+        .where(Trial.study_id == bindparam("study_id"), *where)
+        .scalar_subquery()
+    )
+
+
+_OPEN_TRIALS = select(
+    _count_open(Trial.state == ACTIVE).label("active"),
+    _count_open(Trial.state == ACTIVE, Trial.lease_expires_at < bindparam("now")).label("expired"),
+    _count_open(Trial.state == QUEUED).label("queued"),
+    select(Trial.number)
+    .where(Trial.study_id == bindparam("study_id"))
+    .order_by(Trial.number.desc())
+    .limit(1)
+    .scalar_subquery()
+    .label("last"),
 )
 _QUEUED = (
     select(Trial)
@@ -374,12 +392,13 @@ class Store:
                     if trials:
                         self._touch_worker(s, worker_id, trials[0].id)
                         first = trials[0]
-                        return wire.Work(
-                            trial=self._trial_out(
-                                s, first, has_artifact=None if first.attempt > 1 else False
-                            ),
-                            study=self._study_out(s, study, summary=False),
+                        trial = self._trial_out(
+                            s, first, has_artifact=None if first.attempt > 1 else False
                         )
+                if trials:  # built once the study's lock is released; no counts (see above)
+                    return wire.Work(
+                        trial=trial, study=convert.study_out(study, counts={}, best=None)
+                    )
                 if missing:
                     short.append(study_id)
             if not short:
@@ -713,15 +732,21 @@ class Store:
 
         Reads only the study's open trials and its last trial number, never its history."""
         now = self.clock()
-        self._requeue_expired(s, study, now)
+        # One statement for what four read (the lock is held until commit, and under load each
+        # round trip while holding it costs every other lease of the study its wait as well).
+        open_ = s.execute(_OPEN_TRIALS, {"study_id": study.id, "now": now}).one()
+        if open_.expired:
+            self._requeue_expired(s, study, now)
+            open_ = s.execute(_OPEN_TRIALS, {"study_id": study.id, "now": now}).one()
         if study.state != StudyState.RUNNING.value:
             return [], False
-        active = s.scalar(_ACTIVE_COUNT, {"study_id": study.id})
-        capacity = min(count, study.parallel_trials - (active or 0))
+        capacity = min(count, study.parallel_trials - open_.active)
         if capacity <= 0:
             return [], False
-        chosen = list(s.scalars(_QUEUED, {"study_id": study.id, "limit": capacity}))
-        total = q.next_number(s, study.id)
+        chosen = []
+        if open_.queued:
+            chosen = list(s.scalars(_QUEUED, {"study_id": study.id, "limit": capacity}))
+        total = 0 if open_.last is None else open_.last + 1
         fresh = min(capacity - len(chosen), study.max_trials - total)
         short = False
         params: list[dict[str, Any]] = []
@@ -839,14 +864,10 @@ class Store:
         study: Study,
         counts: dict[int, dict[str, int]] | None = None,
         *,
-        summary: bool = True,
         best: dict[int, Trial] | None = None,
     ) -> wire.Study:
         """`counts` and `best` (for a page of studies, each from one grouped query) save two
-        queries per study; `summary=False` leaves out the counts and the best trial (the lease
-        path, which must not read a study's history)."""
-        if not summary:
-            return convert.study_out(study, counts={}, best=None)
+        queries per study. (The lease path leaves both out: convert.study_out directly.)"""
         if counts is None:
             counts = q.counts(s, [study.id])
         top = q.best_trial(s, study) if best is None else best.get(study.id)
