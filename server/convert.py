@@ -19,6 +19,7 @@ from .designers.space import (
 )
 from .errors import InvalidArgumentError
 from .models import Study, StudyState, Trial, TrialState, Worker
+from .transitions import Extended
 
 ACTIVE = TrialState.ACTIVE.value
 
@@ -47,13 +48,15 @@ def search_space(specs: Sequence[dict[str, Any] | wire.ParameterSpec]) -> Search
     return SearchSpace(tuple(params))
 
 
-def lease_out(trial: Trial, study: Study, *, early_stop: bool = False) -> wire.Lease:
-    stop = study.state != StudyState.RUNNING.value or trial.state != ACTIVE
+def lease_out(held: Extended, *, early_stop: bool = False) -> wire.Lease:
+    """The answer to a heartbeat or a curve point of the trial `held` (whose lease was just
+    extended, so it is active)."""
+    stop = held.study_state != StudyState.RUNNING.value
     reason = "study_stopped" if stop else "early_stopped" if early_stop else None
     return wire.Lease(
         should_stop=stop or early_stop,
         stop_reason=reason,  # type: ignore[arg-type]
-        lease_expires_at=trial.lease_expires_at,
+        lease_expires_at=held.lease_expires_at,
     )
 
 

@@ -209,7 +209,7 @@ def _merge(history: History, rows: Sequence[Any]) -> list[int]:
     return added
 
 
-def early_stop(s: Session, trial: Trial, study: Study, step: int) -> bool:
+def early_stop(s: Session, trial_id: int, study: Study, step: int) -> bool:
     """The study's early-stopping rule on the point just posted at `step`.
 
     One query, bounded by the step: the judged metric of every point up to `step` of this
@@ -231,7 +231,7 @@ def early_stop(s: Session, trial: Trial, study: Study, step: int) -> bool:
         .join(reached, reached.c.trial_id == Measurement.trial_id)
         .where(
             Measurement.step <= step,
-            (reached.c.reached >= step) | (Measurement.trial_id == trial.id),
+            (reached.c.reached >= step) | (Measurement.trial_id == trial_id),
             value.is_not(None),
         )
     ).all()
@@ -240,7 +240,7 @@ def early_stop(s: Session, trial: Trial, study: Study, step: int) -> bool:
     for tid, at, v, last in rows:
         points.setdefault(tid, []).append((at, float(v)))
         last_step[tid] = last
-    own = points.pop(trial.id, [])
+    own = points.pop(trial_id, [])
     others = [Curve(pts, last_step[tid]) for tid, pts in points.items()]
     rule = StoppingRule(
         rule=spec.rule,
@@ -291,20 +291,29 @@ def least_busy_first(s: Session, study_ids: list[int]) -> list[int]:
     return sorted(study_ids, key=lambda i: (active.get(i, 0), i))
 
 
-def _worker_upsert(insert: Any) -> Any:
-    stmt = insert(Worker).values(
-        id=bindparam("b_id"),
-        first_seen=bindparam("b_now"),
-        last_seen=bindparam("b_now"),
-        trial_id=bindparam("b_trial"),
-    )
-    return stmt.on_conflict_do_update(
-        index_elements=[Worker.id],
-        set_={"last_seen": stmt.excluded.last_seen, "trial_id": stmt.excluded.trial_id},
-    )
+def upserts(
+    model: Any, key: Sequence[Any], updated: Sequence[str], **values: Any
+) -> dict[str, Any]:
+    """INSERT ... ON CONFLICT (key) DO UPDATE SET (the `updated` columns, from the new row),
+    built once for each backend (SQLAlchemy has a dialect-specific insert for it)."""
+    out = {}
+    for backend, insert in (("postgresql", pg_insert), ("sqlite", sqlite_insert)):
+        stmt = insert(model).values(**values)
+        out[backend] = stmt.on_conflict_do_update(
+            index_elements=list(key), set_={c: stmt.excluded[c] for c in updated}
+        )
+    return out
 
 
-_WORKER_UPSERT = {"postgresql": _worker_upsert(pg_insert), "sqlite": _worker_upsert(sqlite_insert)}
+_WORKER_UPSERT = upserts(
+    Worker,
+    [Worker.id],
+    ["last_seen", "trial_id"],
+    id=bindparam("b_id"),
+    first_seen=bindparam("b_now"),
+    last_seen=bindparam("b_now"),
+    trial_id=bindparam("b_trial"),
+)
 
 
 def touch_worker(

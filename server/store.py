@@ -27,8 +27,6 @@ from datetime import datetime, timedelta
 from typing import Any, Protocol
 
 from sqlalchemy import bindparam, delete, func, insert, select
-from sqlalchemy.dialects.postgresql import insert as pg_insert
-from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -142,6 +140,17 @@ _QUEUED = (
     .limit(bindparam("limit"))
 )
 _INSERT_TRIAL = insert(Trial).returning(Trial.id)
+
+
+_UPSERT_MEASUREMENT = q.upserts(
+    Measurement,
+    [Measurement.trial_id, Measurement.step],
+    ["metrics", "created_at"],
+    trial_id=bindparam("b_trial"),
+    step=bindparam("b_step"),
+    metrics=bindparam("b_metrics"),
+    created_at=bindparam("b_at"),
+)
 
 # Tries of the lease path: make ready suggestions outside the lock, then lease them, when
 # other requests or servers took them first.
@@ -430,30 +439,25 @@ class Store:
     def heartbeat(self, trial_id: int, *, worker_id: str) -> wire.Lease:
         """Extend the lease. Raises ConflictError when the lease has passed to another worker."""
         with self.db.transaction(write=True) as s:
-            trial, study = self._held_trial(s, trial_id, worker_id)
-            self._touch_worker(s, worker_id, trial.id)
-            return convert.lease_out(trial, study)
+            held = self._held_trial(s, trial_id, worker_id)
+            self._touch_worker(s, worker_id, held.id)
+            return convert.lease_out(held)
 
     def add_measurement(
         self, trial_id: int, *, worker_id: str, step: int, metrics: dict[str, float]
     ) -> wire.Lease:
         """Record a point of the learning curve (a repeat of the same step replaces it)."""
         with self.db.transaction(write=True) as s:
-            trial, study = self._held_trial(s, trial_id, worker_id)
+            held = self._held_trial(s, trial_id, worker_id)
+            study = q.study(s, held.study_id)
             # After the trial's compare-and-set, which holds its row until commit: a curve point
             # is only ever written for the attempt that holds the lease.
-            insert = pg_insert if self.db.backend == "postgresql" else sqlite_insert
-            stmt = insert(Measurement).values(
-                trial_id=trial.id, step=step, metrics=metrics, created_at=self.clock()
+            s.connection().execute(
+                _UPSERT_MEASUREMENT[self.db.backend],
+                {"b_trial": held.id, "b_step": step, "b_metrics": metrics, "b_at": self.clock()},
             )
-            s.execute(
-                stmt.on_conflict_do_update(
-                    index_elements=[Measurement.trial_id, Measurement.step],
-                    set_={"metrics": stmt.excluded.metrics, "created_at": stmt.excluded.created_at},
-                )
-            )
-            self._touch_worker(s, worker_id, trial.id)
-            return convert.lease_out(trial, study, early_stop=q.early_stop(s, trial, study, step))
+            self._touch_worker(s, worker_id, held.id)
+            return convert.lease_out(held, early_stop=q.early_stop(s, held.id, study, step))
 
     def complete(
         self,
@@ -636,14 +640,14 @@ class Store:
 
     # --- internals ----------------------------------------------------------------------------
 
-    def _held_trial(self, s: Session, trial_id: int, worker_id: str) -> tuple[Trial, Study]:
+    def _held_trial(self, s: Session, trial_id: int, worker_id: str) -> transitions.Extended:
         """The trial this worker holds, its lease extended (heartbeats and measurements)."""
         extended = transitions.extend(s, trial_id, worker_id, self.clock() + self.lease_duration)
         if extended is None:  # absent, or not this worker's: read it to say which
             trial = q.trial(s, trial_id)
             self._check_holder(trial, worker_id, allow_requeued=False)
             raise self._lost(s, trial_id, worker_id)
-        return extended, q.study(s, extended.study_id)
+        return extended
 
     def _lost(self, s: Session, trial_id: int, worker_id: str) -> ConflictError:
         """The error for a compare-and-set that found the row changed under it (SQLite cannot

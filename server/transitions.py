@@ -25,10 +25,10 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import bindparam, update
+from sqlalchemy import bindparam, select, update
 from sqlalchemy.orm import Session
 
-from .models import Trial, TrialState
+from .models import Study, Trial, TrialState
 
 ACTIVE, QUEUED = TrialState.ACTIVE.value, TrialState.QUEUED.value
 COMPLETED, INFEASIBLE = TrialState.COMPLETED.value, TrialState.INFEASIBLE.value
@@ -109,6 +109,18 @@ def lease(s: Session, seen: Seen, worker_id: str, now: datetime, expires: dateti
     )
 
 
+@dataclass(frozen=True)
+class Extended:
+    """A lease just extended: what the worker's answer needs."""
+
+    id: int
+    study_id: int
+    lease_expires_at: datetime
+    study_state: str
+
+
+# The study's state comes back with the row (a stopped study tells its workers to stop), so a
+# heartbeat is this one statement: no read of the trial before it, nor of the study after.
 _EXTEND = (
     update(Trial)
     .where(
@@ -117,19 +129,25 @@ _EXTEND = (
         Trial.worker_id == bindparam("b_worker"),
     )
     .values(lease_expires_at=bindparam("b_expires"))
-    .returning(Trial)
-    .execution_options(synchronize_session=False, populate_existing=True)
+    .returning(
+        Trial.id,
+        Trial.study_id,
+        Trial.lease_expires_at,
+        select(Study.state).where(Study.id == Trial.study_id).scalar_subquery(),
+    )
 )
 
 
-def extend(s: Session, trial_id: int, worker_id: str, expires: datetime) -> Trial | None:
+def extend(s: Session, trial_id: int, worker_id: str, expires: datetime) -> Extended | None:
     """active -> active with a later lease (a heartbeat or a measurement), if `worker_id` holds
     it: the one transition that needs no read first, since any attempt the worker holds may
-    be extended (a worker runs one attempt at a time). One statement where a read and a
-    compare-and-set were two, on the service's most frequent request."""
-    return s.scalars(
-        _EXTEND, {"b_id": trial_id, "b_worker": worker_id, "b_expires": expires}
-    ).one_or_none()
+    be extended (a worker runs one attempt at a time). None when it does not hold it."""
+    row = (
+        s.connection()
+        .execute(_EXTEND, {"b_id": trial_id, "b_worker": worker_id, "b_expires": expires})
+        .one_or_none()
+    )
+    return None if row is None else Extended(*row)
 
 
 def expire(
