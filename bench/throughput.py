@@ -10,6 +10,7 @@ Once on a SQLite file and once on PostgreSQL (a throw-away cluster). Prints cycl
 the ratio to Optuna, trials handed out twice (must be 0) and errors.
 
     .venv/bin/python bench/throughput.py [--processes 8] [--seconds 20] [--backends ...]
+        [--server-workers 1 2]
 """
 
 from __future__ import annotations
@@ -107,8 +108,11 @@ def _run(target: Any, args_for: Any, processes: int, seconds: float) -> dict[str
     }
 
 
-def measure_autorl(db_url: str, processes: int, seconds: float, single: bool) -> dict[str, float]:
-    with server_process(db_url) as url:
+def measure_autorl(
+    db_url: str, processes: int, seconds: float, single: bool, server_workers: int = 1
+) -> dict[str, float]:
+    extra = ["--workers", str(server_workers)] if server_workers > 1 else []
+    with server_process(db_url, extra=extra) as url:
         with Client(url) as c:
             study = c.create_study(
                 {
@@ -148,13 +152,21 @@ def main() -> None:
     ap.add_argument("--processes", type=int, default=8)
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--backends", nargs="+", default=["sqlite", "postgresql"])
+    ap.add_argument(
+        "--server-workers",
+        type=int,
+        nargs="+",
+        default=[1],
+        help="uvicorn worker processes of the server (`autorl server --workers N`); one set of "
+        "autorl rows per value",
+    )
     args = ap.parse_args()
     print(
         f"{args.processes} client processes, {args.seconds:g} s each; cycles/s "
         "(a trial handed out and its result stored)"
     )
     print(
-        f"{'backend':<11} {'client':<28} {'cycles/s':>9} {'vs optuna':>10} "
+        f"{'backend':<11} {'client':<36} {'cycles/s':>9} {'vs optuna':>10} "
         f"{'dupes':>6} {'errors':>7}"
     )
     for backend in args.backends:
@@ -166,14 +178,14 @@ def main() -> None:
             rows = {
                 "optuna RDB ask -> tell": measure_optuna(
                     _database(backend, cluster), args.processes, args.seconds
-                ),
-                "autorl suggest -> complete": measure_autorl(
-                    _database(backend, cluster), args.processes, args.seconds, single=False
-                ),
-                "autorl work(finished=...)": measure_autorl(
-                    _database(backend, cluster), args.processes, args.seconds, single=True
-                ),
+                )
             }
+            for n in args.server_workers:
+                tag = "" if n == 1 else f", {n} procs"
+                for single, name in ((False, "suggest -> complete"), (True, "work(finished=)")):
+                    rows[f"autorl {name}{tag}"] = measure_autorl(
+                        _database(backend, cluster), args.processes, args.seconds, single, n
+                    )
         finally:
             if cluster is not None:
                 cluster.stop()
@@ -181,7 +193,7 @@ def main() -> None:
         for name, r in rows.items():
             ratio = r["cycles_per_s"] / base if base else float("nan")
             print(
-                f"{backend:<11} {name:<28} {r['cycles_per_s']:9.1f} {ratio:9.2f}x "
+                f"{backend:<11} {name:<36} {r['cycles_per_s']:9.1f} {ratio:9.2f}x "
                 f"{r['duplicates']:6d} {r['errors']:7d}"
             )
 

@@ -63,6 +63,12 @@ _STUDY = select(Study).where(Study.id == bindparam("id"))
 _STUDY_LOCKED = _STUDY.with_for_update()
 _TRIAL = select(Trial).where(Trial.id == bindparam("id"))
 _TRIAL_LOCKED = _TRIAL.with_for_update()
+_TRIAL_AND_STUDY_LOCKED = (
+    select(Trial, Study)
+    .join(Study, Study.id == Trial.study_id)
+    .where(Trial.id == bindparam("id"))
+    .with_for_update(of=Trial)  # the trial's row only: completions never queue on the study
+)
 _LAST_NUMBER = (
     select(Trial.number)
     .where(Trial.study_id == bindparam("study_id"))
@@ -95,6 +101,14 @@ def trial(s: Session, trial_id: int, *, lock: bool = False) -> Trial:
     if trial is None:
         raise NotFoundError(f"trial {trial_id} not found")
     return trial
+
+
+def locked_trial_and_study(s: Session, trial_id: int) -> tuple[Trial, Study]:
+    """The trial, locked, and its study (not locked), in one statement."""
+    row = s.execute(_TRIAL_AND_STUDY_LOCKED, {"id": trial_id}).one_or_none()
+    if row is None:
+        raise NotFoundError(f"trial {trial_id} not found")
+    return row[0], row[1]
 
 
 def next_number(s: Session, study_id: int) -> int:

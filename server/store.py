@@ -500,8 +500,7 @@ class Store:
         answer: bool,
     ) -> tuple[int, wire.Trial | None]:
         with self.db.transaction(write=True) as s:
-            trial = q.trial(s, trial_id, lock=True)
-            study = q.study(s, trial.study_id)
+            trial, study = q.locked_trial_and_study(s, trial_id)
             if trial.state in wire.FINISHED_STATES:
                 if self._same_outcome(trial, worker_id, metrics, infeasible_reason):
                     same = self._trial_out(s, trial, measurements=True) if answer else None
@@ -536,8 +535,7 @@ class Store:
     def release(self, trial_id: int, *, worker_id: str) -> wire.Trial:
         """Give a held trial back to the queue now (a worker shutting down)."""
         with self.db.transaction(write=True) as s:
-            trial = q.trial(s, trial_id, lock=True)
-            study = q.study(s, trial.study_id)
+            trial, study = q.locked_trial_and_study(s, trial_id)
             self._check_holder(trial, worker_id, allow_requeued=False)
             running = study.state == StudyState.RUNNING.value
             released = transitions.release(
