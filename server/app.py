@@ -86,7 +86,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         dependencies=[Depends(require_token)],
         responses=errors.responses(401, 413, 503),
     )
-    for module in (status, studies, trials, work, activity):
+    # The workers' routes first: a request is matched against the routes in order.
+    for module in (work, trials, studies, status, activity):
         api.include_router(module.router)
     app.include_router(status.health_router)
     app.include_router(status.metrics_router)
