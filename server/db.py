@@ -85,6 +85,13 @@ class Database:
             _configure_sqlite(self.engine)
         self._writer = self.engine.execution_options(autorl_write=True)
         self._reader = self.engine.execution_options(autorl_write=False)
+        # Statements that stand alone skip BEGIN and COMMIT on PostgreSQL: two round trips of
+        # the heartbeat's three. (psycopg sets autocommit on the connection, client-side.)
+        self._autocommit = (
+            self.engine.execution_options(isolation_level="AUTOCOMMIT", autorl_write=True)
+            if self.backend == "postgresql"
+            else None
+        )
         # SQLite admits one writer at a time and makes the others poll with growing sleeps, which
         # gives seconds-long tails under load. Queueing this process's writers on a lock first
         # leaves SQLite's busy timeout only for writers in other processes.
@@ -92,17 +99,23 @@ class Database:
         self._checkpointer = _Checkpointer(self.engine) if self.backend == "sqlite" else None
 
     @contextmanager
-    def transaction(self, *, write: bool) -> Iterator[Session]:
+    def transaction(self, *, write: bool, single: bool = False) -> Iterator[Session]:
+        """`single=True`: each statement of the block is atomic on its own and the block as a
+        whole need not be (PostgreSQL then runs it in autocommit mode; SQLite, in process,
+        gains nothing from that and runs a transaction as usual)."""
+        bind = self._autocommit if single and self._autocommit is not None else None
         if write and self._write_lock is not None:
             with self._write_lock, self._transaction(write=True) as session:
                 yield session
         else:
-            with self._transaction(write=write) as session:
+            with self._transaction(write=write, bind=bind) as session:
                 yield session
 
     @contextmanager
-    def _transaction(self, *, write: bool) -> Iterator[Session]:
-        session = Session(bind=self._writer if write else self._reader, expire_on_commit=False)
+    def _transaction(self, *, write: bool, bind: Engine | None = None) -> Iterator[Session]:
+        if bind is None:
+            bind = self._writer if write else self._reader
+        session = Session(bind=bind, expire_on_commit=False)
         try:
             with session.begin():
                 yield session

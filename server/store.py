@@ -438,7 +438,8 @@ class Store:
 
     def heartbeat(self, trial_id: int, *, worker_id: str) -> wire.Lease:
         """Extend the lease. Raises ConflictError when the lease has passed to another worker."""
-        with self.db.transaction(write=True) as s:
+        # One statement (and a worker touch every WORKER_TOUCH): no transaction around them.
+        with self.db.transaction(write=True, single=True) as s:
             held = self._held_trial(s, trial_id, worker_id)
             self._touch_worker(s, worker_id, held.id)
             return convert.lease_out(held)
