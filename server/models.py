@@ -96,7 +96,9 @@ class Trial(Base):
     __table_args__ = (
         UniqueConstraint("study_id", "number", name="uq_trials_study_number"),
         Index("ix_trials_study_state", "study_id", "state"),
-        Index("ix_trials_state_lease", "state", "lease_expires_at"),
+        # No index may hold lease_expires_at: a heartbeat changes only that column, and on
+        # PostgreSQL it then updates the row in place (HOT) instead of adding an entry to every
+        # index of the table (migration 0005).
         # A snapshot's "finished since its last one" (queries.read_finished).
         Index("ix_trials_study_completed", "study_id", "completed_at"),
     )
