@@ -2,8 +2,8 @@
 
 A heartbeat changes only `lease_expires_at`. With that column in an index, PostgreSQL could not
 update the row in place (a heap-only tuple): every heartbeat added an entry to each of the
-table's six indexes. Measured on 100 active trials, 2000 heartbeats: 0 HOT updates and the
-indexes doubled in size with the index, 1998 HOT and no growth without it. No query needs it:
+table's six indexes. Measured on 100 active trials, 2000 heartbeats: 0 HOT updates with the
+index, 1998 without it (pg_stat_user_tables). No query needs it:
 the expired trials of a study are found through (study_id, state), and the sweep of stopped
 studies' trials goes through the same index.
 
