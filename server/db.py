@@ -103,7 +103,7 @@ class Database:
         """`single=True`: each statement of the block is atomic on its own and the block as a
         whole need not be (PostgreSQL then runs it in autocommit mode; SQLite, in process,
         gains nothing from that and runs a transaction as usual)."""
-        bind = self._autocommit if single and self._autocommit is not None else None
+        bind = self._autocommit if single else None  # None (the usual) on SQLite
         if write and self._write_lock is not None:
             with self._write_lock, self._transaction(write=True) as session:
                 yield session

@@ -75,6 +75,36 @@ _LAST_NUMBER = (
     .order_by(Trial.number.desc())
     .limit(1)
 )
+
+
+# What a lease reads of its study's open trials, in one statement (the study's lock is held
+# until commit, and under load each round trip while holding it costs every other lease of the
+# study its wait as well).
+def _count(*where: Any) -> Any:
+    return (
+        select(func.count(Trial.id))
+        .where(Trial.study_id == bindparam("study_id"), *where)
+        .scalar_subquery()
+    )
+
+
+_OPEN_TRIALS = select(
+    _count(Trial.state == ACTIVE).label("active"),
+    _count(Trial.state == ACTIVE, Trial.lease_expires_at < bindparam("now")).label("expired"),
+    _count(Trial.state == QUEUED).label("queued"),
+    _LAST_NUMBER.scalar_subquery().label("last"),
+)
+_EXPIRED = select(Trial.id, Trial.state, Trial.attempt, Trial.worker_id, Trial.expirations).where(
+    Trial.study_id == bindparam("study_id"),
+    Trial.state == ACTIVE,
+    Trial.lease_expires_at < bindparam("now"),
+)
+_QUEUED = (
+    select(Trial)
+    .where(Trial.study_id == bindparam("study_id"), Trial.state == QUEUED)
+    .order_by(Trial.number)
+    .limit(bindparam("limit"))
+)
 _ANY_OPEN = (
     select(Trial.id)
     .where(Trial.study_id == bindparam("study_id"), Trial.state.in_(wire.OPEN_STATES))
@@ -116,6 +146,23 @@ def next_number(s: Session, study_id: int) -> int:
     lookup (uq_trials_study_number), not a count of the study's history."""
     last = s.scalar(_LAST_NUMBER, {"study_id": study_id})
     return 0 if last is None else last + 1
+
+
+def open_trials(s: Session, study_id: int, now: datetime) -> Any:
+    """The study's active, expired (active with a passed lease) and queued trial counts, and
+    its last trial number (None before the first): a row with those four fields."""
+    return s.execute(_OPEN_TRIALS, {"study_id": study_id, "now": now}).one()
+
+
+def expired_trials(s: Session, study_id: int, now: datetime) -> Sequence[Any]:
+    """(id, state, attempt, worker_id, expirations) of the study's active trials whose lease
+    has passed."""
+    return s.execute(_EXPIRED, {"study_id": study_id, "now": now}).all()
+
+
+def queued_trials(s: Session, study_id: int, limit: int) -> list[Trial]:
+    """The study's first `limit` queued trials, in number order."""
+    return list(s.scalars(_QUEUED, {"study_id": study_id, "limit": limit}))
 
 
 def is_done(s: Session, study: Study) -> bool:
@@ -336,4 +383,25 @@ def touch_worker(
     # On the connection: a plain statement, without the ORM's bulk-DML handling around it.
     s.connection().execute(
         _WORKER_UPSERT[backend], {"b_id": worker_id, "b_now": now, "b_trial": trial_id}
+    )
+
+
+_MEASUREMENT_UPSERT = upserts(
+    Measurement,
+    [Measurement.trial_id, Measurement.step],
+    ["metrics", "created_at"],
+    trial_id=bindparam("b_trial"),
+    step=bindparam("b_step"),
+    metrics=bindparam("b_metrics"),
+    created_at=bindparam("b_at"),
+)
+
+
+def upsert_measurement(
+    s: Session, *, backend: str, trial_id: int, step: int, metrics: dict[str, float], at: datetime
+) -> None:
+    """A learning-curve point (a repeat of the same step replaces it)."""
+    s.connection().execute(
+        _MEASUREMENT_UPSERT[backend],
+        {"b_trial": trial_id, "b_step": step, "b_metrics": metrics, "b_at": at},
     )

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any, Protocol
 
-from sqlalchemy import bindparam, delete, func, insert, select
+from sqlalchemy import delete, func, insert, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -108,51 +108,8 @@ class MetricsFigures:
     running: int
 
 
-# The lease path's statements, built once (see queries.py).
-_EXPIRED = select(Trial.id, Trial.state, Trial.attempt, Trial.worker_id, Trial.expirations).where(
-    Trial.study_id == bindparam("study_id"),
-    Trial.state == ACTIVE,
-    Trial.lease_expires_at < bindparam("now"),
-)
-
-
-def _count_open(*where: Any) -> Any:
-    return (
-        select(func.count(Trial.id))
-        .where(Trial.study_id == bindparam("study_id"), *where)
-        .scalar_subquery()
-    )
-
-
-_OPEN_TRIALS = select(
-    _count_open(Trial.state == ACTIVE).label("active"),
-    _count_open(Trial.state == ACTIVE, Trial.lease_expires_at < bindparam("now")).label("expired"),
-    _count_open(Trial.state == QUEUED).label("queued"),
-    select(Trial.number)
-    .where(Trial.study_id == bindparam("study_id"))
-    .order_by(Trial.number.desc())
-    .limit(1)
-    .scalar_subquery()
-    .label("last"),
-)
-_QUEUED = (
-    select(Trial)
-    .where(Trial.study_id == bindparam("study_id"), Trial.state == QUEUED)
-    .order_by(Trial.number)
-    .limit(bindparam("limit"))
-)
+# A new trial's INSERT, built once (see queries.py).
 _INSERT_TRIAL = insert(Trial).returning(Trial.id)
-
-
-_UPSERT_MEASUREMENT = q.upserts(
-    Measurement,
-    [Measurement.trial_id, Measurement.step],
-    ["metrics", "created_at"],
-    trial_id=bindparam("b_trial"),
-    step=bindparam("b_step"),
-    metrics=bindparam("b_metrics"),
-    created_at=bindparam("b_at"),
-)
 
 # Tries of the lease path: make ready suggestions outside the lock, then lease them, when
 # other requests or servers took them first.
@@ -165,6 +122,7 @@ _MAX_TOUCHED = 10_000
 # long, drops it on its own such changes, and reads it afresh before it answers "no work", so a
 # study another server has just created is not missed (a second's staleness only orders leases).
 RUNNING_TTL_S = 1.0
+_MAX_RUNNING_KEYS = 1000  # executor sets remembered (workers name a few)
 
 
 class Store:
@@ -455,9 +413,13 @@ class Store:
             study = q.study(s, held.study_id)
             # After the trial's compare-and-set, which holds its row until commit: a curve point
             # is only ever written for the attempt that holds the lease.
-            s.connection().execute(
-                _UPSERT_MEASUREMENT[self.db.backend],
-                {"b_trial": held.id, "b_step": step, "b_metrics": metrics, "b_at": self.clock()},
+            q.upsert_measurement(
+                s,
+                backend=self.db.backend,
+                trial_id=held.id,
+                step=step,
+                metrics=metrics,
+                at=self.clock(),
             )
             self._touch_worker(s, worker_id, held.id)
             return convert.lease_out(held, early_stop=q.early_stop(s, held.id, study, step))
@@ -708,7 +670,7 @@ class Store:
         return trial
 
     def _requeue_expired(self, s: Session, study: Study, now: datetime) -> None:
-        expired = s.execute(_EXPIRED, {"study_id": study.id, "now": now}).all()
+        expired = q.expired_trials(s, study.id, now)
         running = study.state == StudyState.RUNNING.value
         for trial_id, state, attempt, worker, expirations in expired:
             # worker_id stays when requeued: that worker may still complete it.
@@ -739,10 +701,10 @@ class Store:
         now = self.clock()
         # One statement for what four read (the lock is held until commit, and under load each
         # round trip while holding it costs every other lease of the study its wait as well).
-        open_ = s.execute(_OPEN_TRIALS, {"study_id": study.id, "now": now}).one()
+        open_ = q.open_trials(s, study.id, now)
         if open_.expired:
             self._requeue_expired(s, study, now)
-            open_ = s.execute(_OPEN_TRIALS, {"study_id": study.id, "now": now}).one()
+            open_ = q.open_trials(s, study.id, now)
         if study.state != StudyState.RUNNING.value:
             return [], False
         capacity = min(count, study.parallel_trials - open_.active)
@@ -750,7 +712,7 @@ class Store:
             return [], False
         chosen = []
         if open_.queued:
-            chosen = list(s.scalars(_QUEUED, {"study_id": study.id, "limit": capacity}))
+            chosen = q.queued_trials(s, study.id, capacity)
         total = 0 if open_.last is None else open_.last + 1
         fresh = min(capacity - len(chosen), study.max_trials - total)
         short = False
@@ -838,7 +800,7 @@ class Store:
         with self.db.transaction(write=False) as s:
             ids = q.running_studies(s, executors)
         with self._running_lock:
-            if len(self._running) >= _MAX_TOUCHED:
+            if len(self._running) >= _MAX_RUNNING_KEYS:
                 self._running.clear()
             self._running[key] = (now, ids)
         return ids, False
