@@ -377,13 +377,12 @@ _WORKER_UPSERT = upserts(
 )
 
 
-def touch_worker(
-    s: Session, *, backend: str, now: datetime, worker_id: str, trial_id: int | None
-) -> None:
+def touch_workers(s: Session, *, backend: str, now: datetime, seen: dict[str, int | None]) -> None:
+    """Each worker seen now, holding its trial (or none): one statement for all (SQLAlchemy
+    sends several rows as one multi-row INSERT, or one pipelined batch)."""
     # On the connection: a plain statement, without the ORM's bulk-DML handling around it.
-    s.connection().execute(
-        _WORKER_UPSERT[backend], {"b_id": worker_id, "b_now": now, "b_trial": trial_id}
-    )
+    rows = [{"b_id": w, "b_now": now, "b_trial": t} for w, t in seen.items()]
+    s.connection().execute(_WORKER_UPSERT[backend], rows[0] if len(rows) == 1 else rows)
 
 
 _MEASUREMENT_UPSERT = upserts(

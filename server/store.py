@@ -23,7 +23,7 @@ import hashlib
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any, Protocol
@@ -36,6 +36,7 @@ from autorl.client import models as wire
 
 from . import convert, transitions
 from . import queries as q
+from .combiner import Combiner
 from .db import Database
 from .designers.base import Observation
 from .designers.space import (
@@ -101,6 +102,22 @@ class SuggestionSource(Protocol):
 
 
 @dataclass(frozen=True)
+class _Ask:
+    """One request's part of a combined lease (see Store._lease_combined)."""
+
+    worker_id: str
+    count: int
+    touch_empty: bool  # record the worker as holding nothing when it gets nothing
+
+
+@dataclass(frozen=True)
+class _Leased:
+    study: Study  # as read under the lock, detached
+    trials: list[wire.Trial]
+    short: bool  # it wanted new suggestions and none was ready
+
+
+@dataclass(frozen=True)
 class MetricsFigures:
     trials_by_state: dict[str, int]
     expired_leases: int
@@ -108,8 +125,9 @@ class MetricsFigures:
     running: int
 
 
-# A new trial's INSERT, built once (see queries.py).
-_INSERT_TRIAL = insert(Trial).returning(Trial.id)
+# New trials' INSERT, built once (see queries.py); one statement for several rows, their ids in
+# the rows' order.
+_INSERT_TRIAL = insert(Trial).returning(Trial.id, sort_by_parameter_order=True)
 
 # Tries of the lease path: make ready suggestions outside the lock, then lease them, when
 # other requests or servers took them first.
@@ -144,6 +162,7 @@ class Store:
         self._touched_lock = threading.Lock()
         self._running: dict[tuple[str, ...] | None, tuple[float, list[int]]] = {}
         self._running_lock = threading.Lock()
+        self._leases: Combiner[_Ask, _Leased] = Combiner()
 
     # --- studies ------------------------------------------------------------------------------
 
@@ -305,16 +324,10 @@ class Store:
         the suggestions are made outside it (`source.fill`), and the lease is tried again."""
         leased: list[wire.Trial] = []
         for _ in range(_LEASE_TRIES):
-            with self.db.transaction(write=True) as s:
-                study = q.study(s, study_id, lock=True)
-                trials, short = self._lease_locked(s, study, worker_id, count - len(leased), source)
-                self._touch_worker(s, worker_id, trials[-1].id if trials else None)
-                # Only an earlier attempt can have left a policy (its holder uploads it).
-                with_artifact = q.artifact_ids(s, [t.id for t in trials if t.attempt > 1])
-                leased += [
-                    self._trial_out(s, t, has_artifact=t.id in with_artifact) for t in trials
-                ]
-            if not short or len(leased) >= count:
+            ask = _Ask(worker_id, count - len(leased), touch_empty=True)
+            got = self._lease_combined(study_id, ask, source)
+            leased += got.trials
+            if not got.short or len(leased) >= count:
                 break
             source.fill(self, study_id)
         return leased
@@ -348,33 +361,59 @@ class Store:
         for _ in range(_LEASE_TRIES):
             short: list[int] = []
             for study_id in study_ids:
-                with self.db.transaction(write=True) as s:
-                    try:
-                        study = q.study(s, study_id, lock=True)
-                        trials, missing = self._lease_locked(s, study, worker_id, 1, source)
-                    except NotFoundError:  # deleted since the list was read
-                        self._forget_running()
-                        continue
-                    except InvalidArgumentError:  # an unreadable stored study: serve the others
-                        log.warning("study %d cannot be leased from", study_id, exc_info=True)
-                        continue
-                    if trials:
-                        self._touch_worker(s, worker_id, trials[0].id)
-                        first = trials[0]
-                        trial = self._trial_out(
-                            s, first, has_artifact=None if first.attempt > 1 else False
-                        )
-                if trials:  # built once the study's lock is released; no counts (see above)
-                    return wire.Work(
-                        trial=trial, study=convert.study_out(study, counts={}, best=None)
-                    )
-                if missing:
+                try:
+                    got = self._lease_combined(study_id, _Ask(worker_id, 1, False), source)
+                except NotFoundError:  # deleted since the list was read
+                    self._forget_running()
+                    continue
+                except InvalidArgumentError:  # an unreadable stored study: serve the others
+                    log.warning("study %d cannot be leased from", study_id, exc_info=True)
+                    continue
+                if got.trials:  # no counts (see above)
+                    study = convert.study_out(got.study, counts={}, best=None)
+                    return wire.Work(trial=got.trials[0], study=study)
+                if got.short:
                     short.append(study_id)
             if not short:
                 break
             source.fill(self, short[0])
             study_ids = short
         return None
+
+    def _lease_combined(self, study_id: int, ask: _Ask, source: SuggestionSource) -> _Leased:
+        """Lease from one study for this request and for every other request of this process
+        that wants to when the study's lock is taken: one transaction, one lock wait, for all of
+        them (server/combiner.py says why)."""
+        return self._leases.submit(
+            (study_id, id(source)), ask, lambda _, asks: self._serve_leases(study_id, asks, source)
+        )
+
+    def _serve_leases(
+        self, study_id: int, asks: Sequence[_Ask], source: SuggestionSource
+    ) -> list[_Leased]:
+        with self.db.transaction(write=True) as s:
+            study = q.study(s, study_id, lock=True)
+            shares, short = self._lease_locked(s, study, asks, source)
+            self._touch_workers(
+                s,
+                [
+                    (ask.worker_id, got[-1].id if got else None)
+                    for ask, got in zip(asks, shares, strict=True)
+                    if got or ask.touch_empty
+                ],
+            )
+            # Only an earlier attempt can have left a policy (its holder uploads it).
+            again = [t.id for got in shares for t in got if t.attempt > 1]
+            with_artifact = q.artifact_ids(s, again)
+        # The answers are built once the study's lock is released.
+        return [
+            _Leased(
+                study,
+                [convert.trial_out(t, has_artifact=t.id in with_artifact) for t in got],
+                short=short and len(got) < ask.count,
+            )
+            for ask, got in zip(asks, shares, strict=True)
+        ]
 
     def snapshot(self, study_id: int, *, history: bool = True) -> Snapshot:
         """The study's history for its designer. Reads the trials finished since the last
@@ -693,11 +732,13 @@ class Store:
         transitions.stop_expired(s, stopped.scalar_subquery(), self.clock())
 
     def _lease_locked(
-        self, s: Session, study: Study, worker_id: str, count: int, source: SuggestionSource
-    ) -> tuple[list[Trial], bool]:
-        """The trials leased, and whether new suggestions were wanted but none was ready.
+        self, s: Session, study: Study, asks: Sequence[_Ask], source: SuggestionSource
+    ) -> tuple[list[list[Trial]], bool]:
+        """The trials leased for each ask, in order (each up to its count, the first asks first,
+        queued trials before new ones), and whether new suggestions were wanted but not ready.
 
         Reads only the study's open trials and its last trial number, never its history."""
+        shares: list[list[Trial]] = [[] for _ in asks]
         now = self.clock()
         # One statement for what four read (the lock is held until commit, and under load each
         # round trip while holding it costs every other lease of the study its wait as well).
@@ -706,10 +747,12 @@ class Store:
             self._requeue_expired(s, study, now)
             open_ = q.open_trials(s, study.id, now)
         if study.state != StudyState.RUNNING.value:
-            return [], False
-        capacity = min(count, study.parallel_trials - open_.active)
+            return shares, False
+        # Who is to get each trial: the asks in order, each for as many as it wants.
+        holders = [i for i, ask in enumerate(asks) for _ in range(ask.count)]
+        capacity = min(len(holders), study.parallel_trials - open_.active)
         if capacity <= 0:
-            return [], False
+            return shares, False
         chosen = []
         if open_.queued:
             chosen = q.queued_trials(s, study.id, capacity)
@@ -725,38 +768,44 @@ class Store:
             self._maybe_finish_study(s, study)
         # The lease clock starts now that the suggestions are made, not when the request came.
         now = self.clock()
-        leased = []
+        given = 0  # holders served
         for t in chosen:
             # A queued trial read above may have been completed since by the worker whose lease
             # had expired: the compare-and-set then leaves it alone.
+            holder = holders[given]
             got = transitions.lease(
-                s, transitions.Seen.of(t), worker_id, now, now + self.lease_duration
+                s, transitions.Seen.of(t), asks[holder].worker_id, now, now + self.lease_duration
             )
             if got is None:
                 continue
             if got.attempt > 1:  # a new attempt starts its learning curve afresh
                 s.execute(delete(Measurement).where(Measurement.trial_id == got.id))
-            leased.append(got)
-        for i, p in enumerate(params):
-            # A new trial is born leased, its first attempt: no row existed to compare and set.
-            # Inserted as a plain row (the unit of work cost more than the INSERT), and answered
-            # from an object outside the session, built from the same values.
-            row = {
+            shares[holder].append(got)
+            given += 1
+        # New trials are born leased, their first attempt: no row existed to compare and set.
+        # Inserted as plain rows, in one statement (the unit of work cost more than the INSERT),
+        # and answered from objects outside the session, built from the same values.
+        rows = [
+            {
                 "study_id": study.id,
                 "number": total + i,
                 "parameters": p,
                 "state": ACTIVE,
                 "is_seed": False,
-                "worker_id": worker_id,
+                "worker_id": asks[holder].worker_id,
                 "attempt": 1,
                 "expirations": 0,
                 "lease_expires_at": now + self.lease_duration,
                 "created_at": now,
                 "started_at": now,
             }
-            trial_id = s.connection().execute(_INSERT_TRIAL, row).scalar_one()
-            leased.append(Trial(id=trial_id, **row))
-        return leased, short
+            for i, (p, holder) in enumerate(zip(params, holders[given:], strict=False))
+        ]
+        if rows:
+            ids = s.connection().execute(_INSERT_TRIAL, rows).scalars().all()
+            for trial_id, row, holder in zip(ids, rows, holders[given:], strict=False):
+                shares[holder].append(Trial(id=trial_id, **row))
+        return shares, short
 
     def _definition(
         self, s: Session, study: Study, num_trials: int | None = None
@@ -810,20 +859,27 @@ class Store:
             self._running.clear()
 
     def _touch_worker(self, s: Session, worker_id: str, trial_id: int | None) -> None:
-        """Record that the worker was seen, holding `trial_id`: an upsert, skipped when this
-        process wrote the same trial for it less than `WORKER_TOUCH` ago (a hundred workers
-        heartbeating every second would otherwise add a write per request for a time that is
-        shown to the second). A skipped touch of a transaction that then rolled back leaves the
-        row that much older, no more."""
+        self._touch_workers(s, [(worker_id, trial_id)])
+
+    def _touch_workers(self, s: Session, seen: list[tuple[str, int | None]]) -> None:
+        """Record that each worker was seen, holding its trial: one upsert for all, leaving out
+        a worker for which this process wrote the same trial less than `WORKER_TOUCH` ago (a
+        hundred workers heartbeating every second would otherwise add a write per request for a
+        time that is shown to the second). A skipped touch of a transaction that then rolled
+        back leaves the row that much older, no more."""
         now = self.clock()
+        rows: dict[str, int | None] = {}  # one row per worker: an upsert may not hit one twice
         with self._touched_lock:
-            last = self._touched.get(worker_id)
-            if last is not None and last[0] == trial_id and now - last[1] < WORKER_TOUCH:
-                return
-            self._touched[worker_id] = (trial_id, now)
-            if len(self._touched) > _MAX_TOUCHED:
+            for worker_id, trial_id in seen:
+                last = self._touched.get(worker_id)
+                if last is not None and last[0] == trial_id and now - last[1] < WORKER_TOUCH:
+                    continue
+                self._touched[worker_id] = (trial_id, now)
+                rows[worker_id] = trial_id
+            while len(self._touched) > _MAX_TOUCHED:
                 self._touched.pop(next(iter(self._touched)))
-        q.touch_worker(s, backend=self.db.backend, now=now, worker_id=worker_id, trial_id=trial_id)
+        if rows:
+            q.touch_workers(s, backend=self.db.backend, now=now, seen=rows)
 
     def _study_out(
         self,

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
 from datetime import datetime, timedelta, timezone
+from typing import Any
 
 import pytest
 from sqlalchemy import text
@@ -10,7 +14,7 @@ from sqlalchemy import text
 from autorl.client import models as wire
 from autorl.server.db import Database, ensure_schema
 from autorl.server.errors import ConflictError, InvalidArgumentError, NotFoundError
-from autorl.server.store import Snapshot, Store
+from autorl.server.store import Snapshot, Store, StudyDefinition
 from autorl.server.suggestions import Suggester
 
 
@@ -339,6 +343,56 @@ def test_lease_any_sees_studies_another_server_changed(store: Store) -> None:
     other.delete_study(second.id, force=True)
     store.finish(held.trial.id, worker_id="w1", metrics={"fitness": 1.0})  # `first` is done
     assert store.lease_any(worker_id="w3", executors=["autorl-worker"], source=SUGGEST) is None
+
+
+class GatedSource:
+    """SUGGEST, except that its first `take` (made inside the first lease's transaction, with
+    the study locked) waits for `release`; it records the count of each take."""
+
+    def __init__(self) -> None:
+        self.counts: list[int] = []
+        self.inside = threading.Event()
+        self.release = threading.Event()
+
+    def take(self, store: Store, study: StudyDefinition, count: int) -> list[dict[str, Any]]:
+        self.counts.append(count)
+        if len(self.counts) == 1:
+            self.inside.set()
+            assert self.release.wait(30)
+        return SUGGEST.take(store, study, count)
+
+    def fill(self, store: Store, study_id: int) -> None:
+        SUGGEST.fill(store, study_id)
+
+
+def test_leases_waiting_for_a_study_are_made_together(store: Store) -> None:
+    """Requests of one process that wait for a study's lock are leased in one transaction
+    when it is free (server/combiner.py): each gets its own trial, numbered in turn, and its
+    worker row says which."""
+    s = store.create_study(spec(executor="autorl-worker", max_trials=20, parallel_trials=8))
+    SUGGEST.fill(store, s.id)  # a batch of 8 ready: no lease below waits for suggestions
+    source = GatedSource()
+
+    def lease(worker: str) -> wire.Work | None:
+        return store.lease_any(worker_id=worker, executors=["autorl-worker"], source=source)
+
+    with ThreadPoolExecutor(6) as pool:
+        first = pool.submit(lease, "w0")
+        assert source.inside.wait(30)
+        rest = [pool.submit(lease, f"w{i}") for i in range(1, 6)]
+        deadline = time.monotonic() + 30
+        while store._leases.pending((s.id, id(source))) < 5:
+            assert time.monotonic() < deadline, "the other leases never queued"
+            time.sleep(0.005)
+        source.release.set()
+        got = [f.result(30) for f in [first, *rest]]
+    assert source.counts == [1, 5]  # one transaction for the five that waited
+    trials = {f"w{i}": w.trial for i, w in enumerate(got) if w is not None}
+    assert len(trials) == 6 and sorted(t.number for t in trials.values()) == list(range(6))
+    assert all(t.worker_id == w and t.state == "active" for w, t in trials.items())
+    runs = {w.id: w.trial_id for w in store.workers_summary(seen_seconds=60).workers}
+    assert runs == {w: t.id for w, t in trials.items()}
+    assert store.get_study(s.id).counts == {"active": 6}
 
 
 def test_finish_completes_as_complete_does(store: Store) -> None:
