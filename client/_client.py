@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import functools
 import logging
 import random
+import ssl
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any, TypeVar
@@ -23,6 +25,16 @@ API = "/api/v1"
 # 503 is the server's "the database was busy, nothing was done": always safe to repeat.
 _RETRY_ALWAYS = {503}
 _RETRY_IF_IDEMPOTENT = {500, 502, 504}
+
+
+@functools.cache
+def tls_context() -> ssl.SSLContext:
+    """httpx's default TLS context (certifi's CAs, or SSL_CERT_FILE / SSL_CERT_DIR), made once
+    per process and shared by its clients. Making it reads the whole CA bundle, about 20 ms of
+    CPU, which every httpx.Client pays when it makes its own, even for an http:// URL: a
+    process that starts a hundred clients (bench/scale.py's workers, a script per trial) spent
+    two seconds on it, holding the GIL from its other threads."""
+    return httpx.create_ssl_context()
 
 
 class Client:
@@ -53,7 +65,11 @@ class Client:
         self.backoff = backoff
         self.max_backoff = max_backoff
         self._http = httpx.Client(
-            base_url=self.url, headers=headers, timeout=timeout, transport=transport
+            base_url=self.url,
+            headers=headers,
+            timeout=timeout,
+            transport=transport,
+            verify=tls_context(),
         )
 
     def close(self) -> None:

@@ -4,6 +4,7 @@ httpx intends) to script server answers; the real server is exercised in test_ap
 from __future__ import annotations
 
 import json
+import ssl
 
 import httpx
 import pytest
@@ -93,3 +94,19 @@ def test_unreachable_server() -> None:
         with pytest.raises(ServerUnavailable, match="cannot reach"):
             c.list_studies()
         assert c.health() is False
+
+
+def test_clients_share_one_verifying_tls_context() -> None:
+    """Made once per process (a client used to read the CA bundle for itself, ~20 ms each), and
+    as strict as httpx's own default: certificates and host names are checked."""
+    from autorl.client._client import tls_context
+
+    a, b = Client("https://example.invalid"), Client("http://127.0.0.1:1")
+    try:
+        assert tls_context() is tls_context()
+        ctx = tls_context()
+        assert ctx.verify_mode == ssl.CERT_REQUIRED and ctx.check_hostname
+        assert ctx.cert_store_stats()["x509_ca"] > 0  # the CA bundle is loaded
+    finally:
+        a.close()
+        b.close()
