@@ -2,8 +2,9 @@
 
 100 simulated workers (threads, each with its own HTTP client, as `autorl-worker` processes
 would be) pull trials of one 1000-trial gp_bandit study with parallel_trials = 100 through
-POST /work, "train" each for a drawn time while heartbeating every second and posting a
-learning-curve point every other second, then complete it and lease the next in one round trip
+POST /work, "train" each for a drawn time while heartbeating every second (the first beat at
+a random point of the first second, as autorl-worker's) and posting a learning-curve point
+every other second, then complete it and lease the next in one round trip
 (`finished`), polling as autorl-worker does when there is no work; once on a SQLite file and
 once on PostgreSQL (a throw-away cluster), each against its own `autorl server`.
 
@@ -34,6 +35,7 @@ from cpu import own_cpu_s, server_pid, session_cpu_s
 from autorl.client import Client
 from autorl.server.process import server_process
 from autorl.server.testing import throwaway_database
+from autorl.worker.loop import first_beat
 
 EXECUTOR = "bench-scale"
 DIM = 4
@@ -62,6 +64,9 @@ class Tally:
 
 # How long a simulated worker sleeps after "no work": as autorl-worker polls (1 s, doubling).
 POLL_MIN_S, POLL_MAX_S = 1.0, 30.0
+# Between heartbeats (the real worker's is a quarter of the lease, up to 30 s: this is harsher);
+# the first comes at a random point of the first interval, as autorl-worker's does.
+HEARTBEAT_S = 1.0
 
 
 def fitness(params: dict) -> float:
@@ -115,11 +120,11 @@ def worker(url: str, wid: str, train: np.ndarray, tally: Tally, stop: threading.
                 tally.lease_s.append(t1 - t0)
                 tally.leases.append((trial.id, wid, t1))
             end = t1 + float(train[trial.number])
+            due = t1 + first_beat(HEARTBEAT_S)  # a random phase, as autorl-worker's
             beat = 0
-            while (now := time.perf_counter()) < end:
-                time.sleep(min(1.0, end - now))
-                if time.perf_counter() >= end:
-                    break
+            while due < end:
+                time.sleep(max(0.0, due - time.perf_counter()))
+                due += HEARTBEAT_S
                 beat += 1
                 w0 = time.perf_counter()
                 if beat % 2:
@@ -128,6 +133,7 @@ def worker(url: str, wid: str, train: np.ndarray, tally: Tally, stop: threading.
                     c.add_measurement(trial.id, wid, beat, {"fitness": fitness(trial.parameters)})
                 with tally.lock:
                     tally.write_s.append(time.perf_counter() - w0)
+            time.sleep(max(0.0, end - time.perf_counter()))
             with tally.lock:
                 tally.busy_s += time.perf_counter() - t1
             finished = {"trial_id": trial.id, "metrics": {"fitness": fitness(trial.parameters)}}

@@ -21,7 +21,7 @@ import pytest
 from autorl.client import Client, Conflict, Invalid, ServerUnavailable, UnexpectedResponse
 from autorl.client.models import Lease, Trial
 from autorl.rl.studies import build_study_spec
-from autorl.worker.loop import Interrupted, _Follower
+from autorl.worker.loop import Interrupted, _Follower, first_beat
 from autorl.worker.outbox import Outbox, OutboxInUse, Point, Result, adopt_orphans
 from autorl.worker.training import train
 from helpers import ROOT, free_port, server_process, stop_process
@@ -454,3 +454,11 @@ def test_a_cuda_worker_without_a_gpu_refuses_to_start(tmp_path: Path) -> None:
         timeout=120,
     )
     assert out.returncode == 2 and "no CUDA GPU" in out.stderr
+
+
+def test_first_heartbeat_comes_at_a_random_point_of_the_interval() -> None:
+    """Workers started together must not beat together for their trials' whole length: the
+    first beat is spread over the interval, and never later than it (the lease margin)."""
+    draws = [first_beat(30.0) for _ in range(400)]
+    assert all(0.0 < d <= 30.0 for d in draws)
+    assert min(draws) < 5.0 and max(draws) > 25.0  # spread over the interval, not at its end

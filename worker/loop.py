@@ -130,7 +130,7 @@ class _Follower(threading.Thread):
 
     def run(self) -> None:
         last_log, last_steps = time.monotonic(), 0
-        next_beat = last_log + self.interval
+        next_beat = last_log + first_beat(self.interval)
         while not self.lost.is_set():
             finishing = self.done.is_set()
             with contextlib.suppress(queue.Empty):
@@ -256,6 +256,15 @@ def _unreadable(trial: Trial, study: Study) -> str | None:
     except Exception as exc:  # untrusted input: whatever it breaks is reported, not raised
         return f"invalid config: cannot read it ({type(exc).__name__}: {exc})"
     return None
+
+
+def first_beat(interval: float) -> float:
+    """When the first heartbeat of a trial is due: at a random point of the first interval, not
+    at its end. Workers started together (a cluster brought up at once: their leases a few
+    milliseconds apart) would otherwise beat together for as long as their trials last, each
+    beat a burst of as many requests as there are workers; a random phase spreads them over
+    the interval. Never later than `interval`, which the lease's margin is sized for."""
+    return interval * (1.0 - random.random())
 
 
 def _heartbeat_interval(expires: datetime | None) -> float:
