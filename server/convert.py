@@ -105,8 +105,9 @@ def study_out(study: Study, *, counts: dict[str, int], best: wire.Trial | None) 
     )
 
 
-def trial_out(t: Trial, *, has_artifact: bool, measurements: bool = False) -> wire.Trial:
-    """`measurements` includes the learning curve (t.measurements, loaded by the ORM)."""
+def trial_out(t: Trial, *, has_artifact: bool, curve: Sequence[Any] = ()) -> wire.Trial:
+    """`curve`: the learning curve's (step, metrics, created_at) rows (queries.curve), when the
+    answer includes it."""
     return wire.Trial(
         id=t.id,
         study_id=t.study_id,
@@ -126,11 +127,9 @@ def trial_out(t: Trial, *, has_artifact: bool, measurements: bool = False) -> wi
         started_at=t.started_at,
         completed_at=t.completed_at,
         measurements=[
-            wire.Measurement(step=m.step, metrics=m.metrics, created_at=m.created_at)
-            for m in t.measurements
-        ]
-        if measurements
-        else [],
+            wire.Measurement(step=step, metrics=metrics, created_at=at)
+            for step, metrics, at in curve
+        ],
     )
 
 

@@ -16,7 +16,7 @@ from typing import Any
 from sqlalchemy import bindparam, case, func, select
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, aliased
 
 from autorl.client import models as wire
 
@@ -63,17 +63,34 @@ _STUDY = select(Study).where(Study.id == bindparam("id"))
 _STUDY_LOCKED = _STUDY.with_for_update()
 _TRIAL = select(Trial).where(Trial.id == bindparam("id"))
 _TRIAL_LOCKED = _TRIAL.with_for_update()
-_TRIAL_AND_STUDY_LOCKED = (
-    select(Trial, Study)
-    .join(Study, Study.id == Trial.study_id)
-    .where(Trial.id == bindparam("id"))
-    .with_for_update(of=Trial)  # the trial's row only: completions never queue on the study
-)
 _LAST_NUMBER = (
     select(Trial.number)
     .where(Trial.study_id == bindparam("study_id"))
     .order_by(Trial.number.desc())
     .limit(1)
+)
+_SIBLING = aliased(Trial)
+_TRIAL_AND_STUDY_LOCKED = (
+    select(
+        Trial,
+        Study,
+        # is_done's first lookup, for the completion that may end the study (see is_done).
+        select(func.max(_SIBLING.number))
+        .where(_SIBLING.study_id == Trial.study_id)
+        .scalar_subquery()
+        .label("last"),
+    )
+    .join(Study, Study.id == Trial.study_id)
+    .where(Trial.id == bindparam("id"))
+    .with_for_update(of=Trial)  # the trial's row only: completions never queue on the study
+)
+_ARTIFACT_IDS = select(Artifact.trial_id).where(
+    Artifact.trial_id.in_(bindparam("ids", expanding=True))
+)
+_CURVE = (
+    select(Measurement.step, Measurement.metrics, Measurement.created_at)
+    .where(Measurement.trial_id == bindparam("trial_id"))
+    .order_by(Measurement.step)
 )
 
 
@@ -133,12 +150,13 @@ def trial(s: Session, trial_id: int, *, lock: bool = False) -> Trial:
     return trial
 
 
-def locked_trial_and_study(s: Session, trial_id: int) -> tuple[Trial, Study]:
-    """The trial, locked, and its study (not locked), in one statement."""
+def locked_trial_and_study(s: Session, trial_id: int) -> tuple[Trial, Study, int]:
+    """The trial, locked, its study (not locked) and the study's next trial number, in one
+    statement."""
     row = s.execute(_TRIAL_AND_STUDY_LOCKED, {"id": trial_id}).one_or_none()
     if row is None:
         raise NotFoundError(f"trial {trial_id} not found")
-    return row[0], row[1]
+    return row[0], row[1], 0 if row[2] is None else row[2] + 1
 
 
 def next_number(s: Session, study_id: int) -> int:
@@ -165,9 +183,14 @@ def queued_trials(s: Session, study_id: int, limit: int) -> list[Trial]:
     return list(s.scalars(_QUEUED, {"study_id": study_id, "limit": limit}))
 
 
-def is_done(s: Session, study: Study) -> bool:
-    """Every one of the study's `max_trials` trials has finished (two index lookups)."""
-    if next_number(s, study.id) < study.max_trials:
+def is_done(s: Session, study: Study, next_number_: int | None = None) -> bool:
+    """Every one of the study's `max_trials` trials has finished (two index lookups; one when
+    the caller read the next number already). A next number read earlier in the transaction
+    can only be lower than the current one if a trial was created since, and that trial is
+    open: either way the answer is no."""
+    if next_number_ is None:
+        next_number_ = next_number(s, study.id)
+    if next_number_ < study.max_trials:
         return False
     return s.scalar(_ANY_OPEN, {"study_id": study.id}) is None
 
@@ -209,7 +232,12 @@ def best_trial(s: Session, study: Study) -> Trial | None:
 def artifact_ids(s: Session, trial_ids: list[int]) -> set[int]:
     if not trial_ids:
         return set()
-    return set(s.scalars(select(Artifact.trial_id).where(Artifact.trial_id.in_(trial_ids))))
+    return set(s.connection().execute(_ARTIFACT_IDS, {"ids": trial_ids}).scalars())
+
+
+def curve(s: Session, trial_id: int) -> list[Any]:
+    """The trial's learning curve, (step, metrics, created_at) rows in step order."""
+    return list(s.connection().execute(_CURVE, {"trial_id": trial_id}))
 
 
 def read_finished(s: Session, study: Study, history: History) -> list[Observation]:

@@ -504,7 +504,7 @@ class Store:
         answer: bool,
     ) -> tuple[int, wire.Trial | None]:
         with self.db.transaction(write=True) as s:
-            trial, study = q.locked_trial_and_study(s, trial_id)
+            trial, study, next_number = q.locked_trial_and_study(s, trial_id)
             if trial.state in wire.FINISHED_STATES:
                 if self._same_outcome(trial, worker_id, metrics, infeasible_reason):
                     same = self._trial_out(s, trial, measurements=True) if answer else None
@@ -530,7 +530,7 @@ class Store:
             if answer:
                 self._touch_worker(s, worker_id, None)
                 out = self._trial_out(s, done, measurements=True)
-            last = q.is_done(s, study)
+            last = q.is_done(s, study, next_number)
         if last:  # a separate transaction: take the study lock holding no trial lock
             with self.db.transaction(write=True) as s:
                 self._maybe_finish_study(s, q.study(s, study.id, lock=True))
@@ -539,7 +539,7 @@ class Store:
     def release(self, trial_id: int, *, worker_id: str) -> wire.Trial:
         """Give a held trial back to the queue now (a worker shutting down)."""
         with self.db.transaction(write=True) as s:
-            trial, study = q.locked_trial_and_study(s, trial_id)
+            trial, study, _ = q.locked_trial_and_study(s, trial_id)
             self._check_holder(trial, worker_id, allow_requeued=False)
             running = study.state == StudyState.RUNNING.value
             released = transitions.release(
@@ -910,7 +910,8 @@ class Store:
     ) -> wire.Trial:
         if has_artifact is None:
             has_artifact = bool(q.artifact_ids(s, [t.id]))
-        return convert.trial_out(t, has_artifact=has_artifact, measurements=measurements)
+        curve = q.curve(s, t.id) if measurements else ()
+        return convert.trial_out(t, has_artifact=has_artifact, curve=curve)
 
     # --- dashboard reads (appended: incremental views for pages that poll) -------------------
 
