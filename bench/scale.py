@@ -13,8 +13,10 @@ point) p50/p99, the workers' idle fraction (time spent waiting for a trial while
 had trials to hand out, over all worker time), the wall time against the ideal (the same trials
 list-scheduled on the same workers with no service time at all), the number of trials leased
 twice at once (duplicates) and of trials lost (not completed); then the batches of suggestions
-made, the leases that had to wait for one (misses), and the CPU seconds of the server process,
-of its designer process and of the simulated workers (this process) over the run.
+made, the leases that had to wait for one (misses), the lease attempts and the transactions
+they took (attempts waiting for the study's lock share one), and the CPU seconds of the
+server process, of its designer process and of the simulated workers (this process) over the
+run.
 
     .venv/bin/python bench/scale.py [--workers 100] [--trials 1000] [--train 2 6] [--backends ...]
 """
@@ -191,6 +193,8 @@ def measure(
             final = c.all_trials(study.id)
             figures = c.status()
             misses = _metric(url, "autorl_suggestion_misses")
+            attempts = _metric(url, "autorl_lease_attempts")
+            transactions = _metric(url, "autorl_lease_transactions")
     held = Counter(trial_id for trial_id, _, _ in tally.leases)
     lease = np.asarray(tally.lease_s) * 1000
     write = np.asarray(tally.write_s) * 1000
@@ -207,6 +211,8 @@ def measure(
         "errors": len(tally.errors),
         "batches": figures.suggestions,
         "misses": misses,
+        "attempts": attempts,
+        "transactions": transactions,
         "server_cpu": server_cpu,
         "designer_cpu": designer_cpu,
         "bench_cpu": bench_cpu,
@@ -250,7 +256,8 @@ def main() -> None:
         )
         print(
             f"{'':<11} {r['batches']} batches of suggestions, {r['misses']:.0f} leases waited for"
-            f" one; CPU s: server {r['server_cpu']:.1f}, designer {r['designer_cpu']:.1f},"
+            f" one; {r['attempts']:.0f} lease attempts in {r['transactions']:.0f} transactions;"
+            f" CPU s: server {r['server_cpu']:.1f}, designer {r['designer_cpu']:.1f},"
             f" workers {r['bench_cpu']:.1f}"
         )
 

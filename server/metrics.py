@@ -1,7 +1,8 @@
 """Prometheus metrics at GET /metrics (prometheus-client, its text exposition format).
 
 Per server process: requests and their latencies by route template and status, suggestion
-(batch) computation times, leases that found no suggestion ready. From the database, at scrape
+(batch) computation times, leases that found no suggestion ready, lease attempts and the
+transactions they took. From the database, at scrape
 time, so they are the same whichever process is scraped: trials by state, leases expired,
 workers seen recently. With `--workers N` each process keeps its own request figures; scrape
 each, or read the database figures from any one.
@@ -102,6 +103,18 @@ class _ServiceCollector(Collector):
             "autorl_suggestion_misses",
             "Leases that found no suggestion ready and waited for one to be made",
             value=s.misses,
+        )
+        transactions, asks = self.store.lease_combining()
+        yield CounterMetricFamily(
+            "autorl_lease_attempts",
+            "Leases tried at one study by this process (a request may try several studies)",
+            value=asks,
+        )
+        yield CounterMetricFamily(
+            "autorl_lease_transactions",
+            "Transactions those attempts took: attempts that waited for the same study's lock "
+            "share one (server/combiner.py)",
+            value=transactions,
         )
         yield CounterMetricFamily(
             "autorl_gp_fits",

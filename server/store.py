@@ -388,6 +388,10 @@ class Store:
             (study_id, id(source)), ask, lambda _, asks: self._serve_leases(study_id, asks, source)
         )
 
+    def lease_combining(self) -> tuple[int, int]:
+        """This process's lease transactions so far, and the lease attempts they served."""
+        return self._leases.batches, self._leases.served
+
     def _serve_leases(
         self, study_id: int, asks: Sequence[_Ask], source: SuggestionSource
     ) -> list[_Leased]:

@@ -56,3 +56,6 @@ def test_metrics_count_requests_trials_and_expired_leases(db_url: str) -> None:
     count = ("autorl_http_request_duration_seconds_count", (("method", "POST"), ("route", route)))
     assert got[count] == 3
     assert got[("autorl_suggestions_total", ())] >= 1
+    # One after the other, no lease waited for another: each took its own transaction.
+    attempts = got[("autorl_lease_attempts_total", ())]
+    assert attempts >= 3 and got[("autorl_lease_transactions_total", ())] == attempts
