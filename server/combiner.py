@@ -16,6 +16,7 @@ served at once, alone. Nothing here knows about studies or databases.
 
 from __future__ import annotations
 
+import copy
 import threading
 from collections import deque
 from collections.abc import Callable, Hashable, Sequence
@@ -36,6 +37,16 @@ class _Slot(Generic[A, R]):
     lead: bool = False  # woken to serve, not with a result
     result: R | None = None
     error: BaseException | None = None
+
+
+def _own_copy(exc: BaseException) -> BaseException:
+    """The error for one waiting thread: a copy (same type, arguments and attributes, no
+    traceback), so that threads raising it at once do not each rewrite one object's traceback;
+    the serving thread raises the original."""
+    try:
+        return copy.copy(exc)
+    except Exception:
+        return exc
 
 
 class Combiner(Generic[A, R]):
@@ -62,7 +73,7 @@ class Combiner(Generic[A, R]):
             slot.done.wait()
             if not slot.lead:
                 if slot.error is not None:
-                    raise slot.error
+                    raise _own_copy(slot.error)
                 return slot.result  # type: ignore[return-value]
         return self._lead(key, slot, serve)
 

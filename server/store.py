@@ -1,9 +1,11 @@
 """The study store: every read and write of studies, trials, measurements, artifacts and workers.
 
 Each public method is one transaction (a completion that ends its study: two; a lease may try
-several studies, one transaction each; a heartbeat's single statement runs in autocommit on
-PostgreSQL) and returns wire models (autorl.client.models), so no ORM object or driver
-exception leaves this module. The hot paths' statements are built once, at import.
+several studies, one transaction each, and shares it with the other requests of this process
+that want the same study at the same time, see server/combiner.py; a heartbeat's single
+statement runs in autocommit on PostgreSQL) and returns wire models (autorl.client.models),
+so no ORM object or driver exception leaves this module. The hot paths' statements are built
+once, at import.
 
 Locking (SELECT ... FOR UPDATE on PostgreSQL; SQLite's BEGIN IMMEDIATE locks the whole file):
 handing out trials locks the study's row, which is what makes leases exclusive across threads,

@@ -71,9 +71,12 @@ def test_a_failed_call_fails_the_asks_it_served_only() -> None:
     with ThreadPoolExecutor(4) as pool:
         first, rest = queue_behind_a_leader(combiner, serve, pool, 3)
         assert first.result(30) == 0
+        errors = []
         for f in rest:
-            with pytest.raises(RuntimeError, match="call 1 failed"):
+            with pytest.raises(RuntimeError, match="call 1 failed") as caught:
                 f.result(30)
+            errors.append(caught.value)
+        assert len({id(e) for e in errors}) == 3  # each thread raised its own copy
     assert combiner.submit("k", 4, serve) == 40  # nothing left waiting or stuck
 
 
