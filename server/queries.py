@@ -410,6 +410,7 @@ def touch_workers(s: Session, *, backend: str, now: datetime, seen: dict[str, in
     sends several rows as one multi-row INSERT, or one pipelined batch)."""
     # On the connection: a plain statement, without the ORM's bulk-DML handling around it.
     rows = [{"b_id": w, "b_now": now, "b_trial": t} for w, t in seen.items()]
+    # One row (every heartbeat's touch) as a plain execute, not the executemany path.
     s.connection().execute(_WORKER_UPSERT[backend], rows[0] if len(rows) == 1 else rows)
 
 
