@@ -224,6 +224,7 @@ def _report_from(client: Any, ref: str, top: int) -> tuple[dict[str, Any], dict[
     name, study = find_experiment(client, ref)
     if name is not None:
         return experiment_report(client, name, top)
+    assert study is not None  # find_experiment names an experiment or returns its study
     arm = _arm_for(study)
     arms = {arm: fetch_study(client, study, arm, curves="all" if arm == "ht" else "best")}
     return build_report(arms, name=name, top=top), arms

@@ -105,8 +105,8 @@ def optimization_history(arms: Mapping[str, ArmData], path: Path) -> Path:
     fig = Figure(figsize=(7, 4), layout="constrained")
     ax = fig.subplots()
     for arm, data in arms.items():
-        done = [t for t in data.trials if t.state == "completed"]
-        points = [(t.number, float(t.value)) for t in done]
+        done = [t for t in data.trials if t.state == "completed" and t.value is not None]
+        points = [(t.number, float(t.value or 0.0)) for t in done]  # None filtered out above
         if not points:
             continue
         color = COLORS.get(arm, "grey")

@@ -10,7 +10,7 @@ if [ ! -x /usr/bin/chromium ]; then
 fi
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
-.venv/bin/mypy  # the package's folders ([tool.mypy] files)
-.venv/bin/mypy tests bench  # apart: bench/worker.py and worker/ would both be module `worker`
+.venv/bin/mypy  # the installed package, autorl.* ([tool.mypy] packages)
+.venv/bin/mypy tests bench  # files, apart: one run takes packages or files, not both
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 .venv/bin/python -m pytest "$@"

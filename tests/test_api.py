@@ -16,6 +16,7 @@ from typing import Any
 import httpx
 import pytest
 from anyio.from_thread import start_blocking_portal
+from pydantic import SecretStr
 from threadpoolctl import threadpool_limits
 
 from autorl.client import Client, Conflict, Invalid, NotFound, PayloadTooLarge, Unauthorized
@@ -91,7 +92,9 @@ def app_http(
         url = f"sqlite:///{tmp_path_factory.mktemp('api-app') / 'autorl.db'}"
     else:
         url = request.getfixturevalue("postgres").new_database()
-    settings = Settings(database_url=url, token=TOKEN, max_body_bytes=65536, suggestion_processes=0)
+    settings = Settings(
+        database_url=url, token=SecretStr(TOKEN), max_body_bytes=65536, suggestion_processes=0
+    )
     with threadpool_limits(limits=None):  # create_app pins BLAS to one thread for good
         app = create_app(settings)
     client = InProcess(app)
@@ -171,7 +174,8 @@ def test_wire_format_round_trip(client: Client, http: httpx.Client) -> None:
     inf = client.complete(trials[0]["id"], "w1", infeasible_reason="NaN in actor loss")
     assert inf.state == "infeasible"
     s = client.get_study(study["id"])
-    assert s.counts == {"completed": 1, "infeasible": 1} and s.best_trial.id == t["id"]
+    assert s.counts == {"completed": 1, "infeasible": 1}
+    assert s.best_trial is not None and s.best_trial.id == t["id"]
     assert client.list_trials(study["id"], state="completed").total == 1
 
 

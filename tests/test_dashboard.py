@@ -380,7 +380,7 @@ def test_a_new_attempt_replaces_the_curve(browser: Any, tmp_path: Path) -> None:
             )
             assert tab.count("chart-curves") == 3
             with Client(url) as c:
-                while c.get_trial(t.id).lease_expires_at > datetime.now(UTC):
+                while (expiry := c.get_trial(t.id).lease_expires_at) and expiry > datetime.now(UTC):
                     time.sleep(0.2)  # worker-a stopped beating: wait out its lease
                 (again,) = c.suggest(sid, "worker-b", 1)
                 assert again.id == t.id and again.attempt == 2

@@ -33,6 +33,7 @@ from autorl.server.designers.space import (
     FloatParam,
     IntParam,
     SearchSpace,
+    Value,
 )
 
 
@@ -152,7 +153,9 @@ def test_decode_encode_round_trip(space: SearchSpace, seed: int) -> None:
         back = space.decode(space.encode(a))
         for p in space.parameters:
             if isinstance(p, FloatParam):
-                assert math.isclose(back[p.name], a[p.name], rel_tol=1e-9, abs_tol=1e-9)
+                assert math.isclose(
+                    float(back[p.name]), float(a[p.name]), rel_tol=1e-9, abs_tol=1e-9
+                )
             else:
                 assert back[p.name] == a[p.name]
 
@@ -287,8 +290,8 @@ def test_minimize_and_maximize_go_opposite_ways() -> None:
     high = GPBanditDesigner(space, goal="maximize", num_seed_trials=0, seed=0)
     (best_low,) = low.suggest(done, [], 1, np.random.default_rng(0))
     (best_high,) = high.suggest(done, [], 1, np.random.default_rng(0))
-    assert abs(best_low["x0"] - 0.3) < 0.1
-    assert best_high["x0"] > 0.8
+    assert abs(float(best_low["x0"]) - 0.3) < 0.1
+    assert float(best_high["x0"]) > 0.8
 
 
 def test_gp_bandit_beats_random_on_a_smooth_function() -> None:
@@ -298,7 +301,7 @@ def test_gp_bandit_beats_random_on_a_smooth_function() -> None:
         rng, done = np.random.default_rng(seed), list[Observation]()
         while len(done) < 24:
             done += [Observation(p, smooth(p)) for p in designer.suggest(done, [], 4, rng)]
-        return max(o.value for o in done)
+        return max(o.value for o in done if o.value is not None)
 
     gp_best = [run(GPBanditDesigner(space, num_seed_trials=4, seed=s), s) for s in range(3)]
     random_best = [run(RandomDesigner(space, seed=s), s) for s in range(3)]
@@ -340,7 +343,7 @@ def test_constant_values_are_a_counted_fit_failure_with_a_fallback() -> None:
 
 def test_duplicated_points_do_not_break_the_fit() -> None:
     space = float_space(2)
-    point = {"x0": 0.25, "x1": 0.75}
+    point: dict[str, Value] = {"x0": 0.25, "x1": 0.75}
     done = [Observation(point, v) for v in (0.0, 0.1, -0.1, 0.05)] + history(space, 4, seed=3)
     designer = GPBanditDesigner(space, num_seed_trials=0, seed=0)
     out = designer.suggest(done * 3, [point] * 3, 3, np.random.default_rng(0))
@@ -383,15 +386,18 @@ def test_batches_spread_out_however_they_are_asked_for() -> None:
 # --- reproducibility with caches -----------------------------------------------------------
 
 
+def mixed(p: dict[str, Value]) -> float:
+    """An objective over a float, a log-scaled float and an integer."""
+    return float(p["a"]) - abs(math.log10(float(p["b"])) + 1) + 0.1 * float(p["c"])
+
+
 def test_long_lived_and_fresh_designers_agree() -> None:
     """Caches are keyed on data, so call history does not change the answers."""
     space = SearchSpace(
         (FloatParam("a", 0.0, 1.0), FloatParam("b", 1e-3, 1.0, "log"), IntParam("c", 0, 4))
     )
     long_lived = GPBanditDesigner(space, num_seed_trials=4, seed=3)
-    done = history(
-        space, 4, seed=0, f=lambda p: p["a"] - abs(math.log10(p["b"]) + 1) + 0.1 * p["c"]
-    )
+    done = history(space, 4, seed=0, f=mixed)
     for step in range(30):
         rng_seed = 100 + step
         ours = long_lived.suggest(done, [], 1, np.random.default_rng(rng_seed))
@@ -400,7 +406,7 @@ def test_long_lived_and_fresh_designers_agree() -> None:
         )
         np.testing.assert_allclose(encoded(space, ours), encoded(space, fresh), atol=1e-6)
         p = ours[0]
-        done.append(Observation(p, p["a"] - abs(math.log10(p["b"]) + 1) + 0.1 * p["c"]))
+        done.append(Observation(p, mixed(p)))
     assert long_lived.stats.extra["factor_rows_reused"] > 0
     assert long_lived.stats.fits < 30
 

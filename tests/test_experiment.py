@@ -329,7 +329,7 @@ def test_run_against_a_separately_started_server(tmp_path: Path, sqlite_url: str
             for arm in ARMS:
                 study = c.find_study(f"remote-{arm}")
                 assert study is not None and study.state == "completed"
-                values = [t.value for t in c.all_trials(study.id)]
+                values = [t.value for t in c.all_trials(study.id) if t.value is not None]
                 assert report["arms"][arm]["best_fitness"] == pytest.approx(max(values))
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from datetime import datetime, timedelta, timezone
 from typing import Any
@@ -35,7 +36,7 @@ def clock() -> Clock:
 
 
 @pytest.fixture
-def store(db_url: str, clock: Clock) -> Store:
+def store(db_url: str, clock: Clock) -> Iterator[Store]:
     db = Database(db_url)
     ensure_schema(db)
     yield Store(db, lease_seconds=60, max_attempts=2, clock=clock)
@@ -233,7 +234,8 @@ def test_complete_is_idempotent_and_validated(store: Store) -> None:
         store.complete(a.id, worker_id="w1", metrics={"fitness": 2.0})
     inf = store.complete(b.id, worker_id="w1", infeasible_reason="NaN in actor loss")
     assert inf.state == "infeasible" and inf.infeasible_reason == "NaN in actor loss"
-    assert store.get_study(s.id).best_trial.id == a.id
+    best = store.get_study(s.id).best_trial
+    assert best is not None and best.id == a.id
 
 
 def test_measurements_upsert_by_step(store: Store) -> None:
@@ -324,9 +326,8 @@ def test_lease_any_filters_by_executor_and_spreads(store: Store) -> None:
         store.lease_any(worker_id="w9", executors=["autorl-worker"], source=SUGGEST) is None
     )  # both full
     assert store.get_study(client_driven.id).counts == {}
-    assert (
-        store.lease_any(worker_id="w9", executors=None, source=SUGGEST).study.id == client_driven.id
-    )
+    work = store.lease_any(worker_id="w9", executors=None, source=SUGGEST)
+    assert work is not None and work.study.id == client_driven.id
 
 
 def test_lease_any_sees_studies_another_server_changed(store: Store) -> None:

@@ -9,6 +9,7 @@ from typing import Any
 
 import pytest
 import torch
+from stable_baselines3 import SAC
 
 from autorl.rl.studies import (
     build_study_spec,
@@ -159,6 +160,7 @@ def test_hyperparameter_trials_train_with_their_hyperparameters() -> None:
     params = {"learning_rate": 1e-4, "gamma": 0.97, "tau": 0.02, "batch_size": 64}
     result = train(config, params, seed=3)
     model = load_policy(result.artifact).model
+    assert isinstance(model, SAC)
     assert (model.gamma, model.tau, model.batch_size) == (0.97, 0.02, 64)
     assert model.learning_rate == pytest.approx(1e-4)
     assert result.weights == standard_weights("Walker2d-v5")
@@ -293,7 +295,7 @@ def test_reward_study_spec_seeds_the_standard_reward() -> None:
 
 
 def test_hp_and_baseline_study_specs() -> None:
-    common = {"task": "Walker2d-v5", "objective": "standard", "train_steps": 1000}
+    common: dict[str, Any] = {"task": "Walker2d-v5", "objective": "standard", "train_steps": 1000}
     common |= {"eval_episodes": 5, "trials": 10, "parallel": 2}
     hp, hp_seeds = build_study_spec(algorithm="ppo", search="hyperparameters", **common)
     assert hp["parameters"] == hyperparameter_space("ppo")
@@ -328,7 +330,8 @@ def test_the_paper_preset_trains_with_the_kl_penalty_and_full_batches() -> None:
     result = train(config, standard_weights("Walker2d-v5"), seed=2)
     hp = result.hyperparameters
     assert (hp["kl_penalty"], hp["gae_lambda"], hp["batch_size"]) == (True, 1.0, None)
-    model = load_policy(result.artifact).model
+    # PPO.load gives a PPO carrying KLPenaltyPPO's saved attributes (kl_target, kl_beta).
+    model: Any = load_policy(result.artifact).model
     assert model.batch_size == 4 * 32  # one full-batch gradient step per epoch
     assert model.n_epochs == 25 and model.gae_lambda == 1.0
     assert model.policy_kwargs["net_arch"] == [200, 100]

@@ -231,7 +231,8 @@ def test_stop_study_stops_training_early(sqlite_url: str, tmp_path: Path) -> Non
         c.stop_study(study)
         assert w.wait(timeout=120) == 0
         (trial,) = c.all_trials(study)
-        assert trial.state == "completed" and trial.metrics["study_stopped"] == 1.0
+        assert trial.state == "completed" and trial.metrics is not None
+        assert trial.metrics["study_stopped"] == 1.0
         assert trial.metrics["stopped_early"] == 0.0  # the study's stop, not a rule's
         assert trial.metrics["train_steps"] < 200_000
     stop_process(w)
