@@ -34,16 +34,16 @@ from pathlib import Path
 from typing import Any
 
 from autorl.client import Client
+from autorl.rl.algorithms import ALGORITHMS
 from autorl.rl.studies import build_study_spec, trial_seed
 from autorl.server.process import server_process
-from autorl.worker.training import SB3_KEYS
 
 ROOT = Path(__file__).resolve().parents[1]
 LEASE_S = 20.0
 
 # What signature() reads off a model besides the common attributes.
-SAC_SIGNATURE = (*SB3_KEYS["sac"], "buffer_size", "target_entropy", "target_update_interval")
-PPO_SIGNATURE = (*SB3_KEYS["ppo"], "clip_range_vf", "normalize_advantage")
+SAC_SIGNATURE = (*ALGORITHMS["sac"].constructor, "target_entropy", "target_update_interval")
+PPO_SIGNATURE = (*ALGORITHMS["ppo"].constructor, "clip_range_vf", "normalize_advantage")
 
 # --- bare SB3 (run in a child process: `bench/worker.py --bare-child JSON`) --------------------
 

@@ -22,6 +22,7 @@ from rich.console import Console
 from rich.table import Table
 
 from autorl.client import formatting as fmt
+from autorl.rl.algorithms import ALGORITHMS
 
 console = Console()
 
@@ -100,7 +101,9 @@ def add_experiment_options(p: argparse.ArgumentParser) -> None:
     """The flags of `autorl study create`, defining (or overriding) the experiment."""
     p.add_argument("--name", default=None, help="experiment name (names the studies and folder)")
     p.add_argument("--task", default=None, help="default Walker2d-v5")
-    p.add_argument("--algorithm", choices=["sac", "ppo"], default=None, help="default ppo")
+    p.add_argument(
+        "--algorithm", choices=list(ALGORITHMS), default=None, help="default ppo (docs/rl.md)"
+    )
     p.add_argument("--objective", choices=["task", "standard"], default=None, help="default task")
     p.add_argument("--train-steps", type=int, default=None, help="per trial (default 30000)")
     p.add_argument("--eval-episodes", type=int, default=None, help="per policy (default 5)")

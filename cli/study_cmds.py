@@ -22,6 +22,7 @@ from autorl.client.models import (
     Trial,
     TrialPage,
 )
+from autorl.rl.algorithms import ALGORITHMS
 
 console = Console()
 M = TypeVar("M", bound=BaseModel)
@@ -61,7 +62,12 @@ def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], No
 
 def add_create_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", default="Walker2d-v5")
-    p.add_argument("--algorithm", choices=["sac", "ppo"], default="ppo")
+    p.add_argument(
+        "--algorithm",
+        choices=list(ALGORITHMS),
+        default="ppo",
+        help="the learner (docs/rl.md#algorithms: SB3 and sb3-contrib, Box actions)",
+    )
     p.add_argument("--search", choices=["reward", "hyperparameters", "none"], default="reward")
     p.add_argument("--objective", choices=["task", "standard"], default="task")
     p.add_argument("--train-steps", type=int, default=20_000)

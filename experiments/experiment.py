@@ -16,7 +16,7 @@ The file format (TOML; every key but `name` is optional, defaults are the quick 
     name = "walker2d-ppo-quick"
     description = "..."
     task = "Walker2d-v5"
-    algorithm = "ppo"          # "ppo" | "sac"
+    algorithm = "ppo"          # any of rl/algorithms.py: "ppo", "sac", "td3", "tqc", ...
     objective = "task"         # the fitness: "task" (distance, height) | "standard" (return)
     seed = 0
 
@@ -62,6 +62,7 @@ from pydantic import (
     model_validator,
 )
 
+from autorl.rl.algorithms import hyperparameter_space
 from autorl.rl.spec import (
     AlgorithmName,
     FixedHyperparameters,
@@ -72,9 +73,6 @@ from autorl.rl.spec import (
     error_lines,
 )
 from autorl.rl.studies import build_study_spec
-from autorl.rl.tasks import (
-    hyperparameter_space,
-)
 
 __all__ = [
     "ARMS",

@@ -72,6 +72,7 @@ def record(
     steps, total = 0, 0.0
     try:
         obs, _ = env.reset(seed=seed)
+        policy.reset()
         shot.append(env.render())
         while len(shot) < frames:
             obs, reward, terminated, truncated, _ = env.step(policy.act(obs))

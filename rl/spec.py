@@ -1,10 +1,11 @@
 """The study configuration, one pydantic model: what a study's trials train, checked once.
 
-`StudyConfig` is the `config` object of a wire-format study, and `SACHyperparameters` /
-`PPOHyperparameters` its fixed hyperparameter overrides (and an HP trial's parameters). The CLI
-(`autorl study create`), `autorl run`'s experiment files, the SDK (`build_study_spec`) and the
-worker all check a config through them, so what one accepts the others accept too, including the
-cross-field rule that PPO's batch size divides its rollout.
+`StudyConfig` is the `config` object of a wire-format study; its `hyperparameters` (and an HP
+trial's parameters) are checked by the algorithm's own model (rl/hyperparameters.py, through the
+registry in rl/algorithms.py). The CLI (`autorl study create`), `autorl run`'s experiment files,
+the SDK (`build_study_spec`) and the worker all check a config through them, so what one accepts
+the others accept too, including the algorithms' cross-field rules (PPO's batch size divides its
+rollout).
 
 Torch-free (pydantic only), like tasks.py: the CLI imports it on client-only installs.
 """
@@ -12,7 +13,7 @@ Torch-free (pydantic only), like tasks.py: the CLI imports it on client-only ins
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import (
     AfterValidator,
@@ -20,21 +21,22 @@ from pydantic import (
     BeforeValidator,
     ConfigDict,
     Field,
-    StrictBool,
     ValidationError,
     ValidationInfo,
-    field_validator,
     model_validator,
 )
 from pydantic_core import PydanticCustomError
 
-from .tasks import InvalidConfig, check_algorithm, check_preset, defaults, get_task
+from .algorithms import ALGORITHMS, check_algorithm, check_preset, check_rules, defaults
+from .hyperparameters import Int, PositiveInt, rollout_batch_size
+from .tasks import InvalidConfig, get_task
 
 __all__ = [
     "HYPERPARAMETERS",
-    "PPOHyperparameters",
-    "SACHyperparameters",
+    "Int",
+    "PositiveInt",
     "StudyConfig",
+    "TrackerConfig",
     "check_hyperparameters",
     "check_parameters",
     "error_lines",
@@ -45,124 +47,19 @@ __all__ = [
 ]
 
 
-def _plain_number(value: Any) -> Any:
-    # JSON's true and "3" are not numbers here (pydantic's lax mode would take them).
-    if isinstance(value, (bool, str)):
-        raise PydanticCustomError("number_type", "must be a number")
-    return value
-
-
-def _ent_coef(value: Any) -> Any:
-    return value if value == "auto" else _plain_number(value)
-
-
-# Field types, also for the models built on this one (experiments/experiment.py).
-Int = Annotated[int, BeforeValidator(_plain_number)]
-Number = Annotated[float, BeforeValidator(_plain_number), Field(allow_inf_nan=False)]
-PositiveInt = Annotated[Int, Field(ge=1)]
-Positive = Annotated[Number, Field(gt=0)]
-NonNegative = Annotated[Number, Field(ge=0)]
-Fraction = Annotated[Number, Field(gt=0, le=1)]
-NetArch = Annotated[list[PositiveInt], Field(min_length=1)]
-
-# Every field defaults to None, "not set": overrides are dumped with exclude_unset, so only the
-# keys a user gave reach `tasks.defaults`. Only the fields in `_nullable` take None as a value.
-
-
-class _Overrides(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    _nullable: ClassVar[frozenset[str]] = frozenset()
-
-    @model_validator(mode="before")
-    @classmethod
-    def _no_nulls(cls, data: Any) -> Any:
-        if isinstance(data, Mapping):
-            null = [k for k, v in data.items() if v is None and k not in cls._nullable]
-            if null:
-                raise PydanticCustomError(
-                    "rule", "{keys} must be a value, not null", {"keys": ", ".join(null)}
-                )
-        return data
-
-
-class SACHyperparameters(_Overrides):
-    learning_rate: Positive | None = None
-    gamma: Fraction | None = None
-    tau: Fraction | None = None
-    batch_size: PositiveInt | None = None
-    buffer_size: PositiveInt | None = None
-    learning_starts: Annotated[Int, Field(ge=0)] | None = None
-    train_freq: PositiveInt | None = None
-    gradient_steps: PositiveInt | None = None
-    ent_coef: Annotated[float | Literal["auto"], BeforeValidator(_ent_coef)] | None = None
-    net_arch: NetArch | None = None
-
-    @field_validator("ent_coef")
-    @classmethod
-    def _ent_coef_range(cls, value: Any) -> Any:
-        if value != "auto" and not 0 <= value < float("inf"):
-            raise ValueError("must be 'auto' or a finite number >= 0")
-        return value
-
-
-class PPOHyperparameters(_Overrides):
-    _nullable = frozenset({"target_kl", "batch_size", "max_grad_norm"})
-    learning_rate: Positive | None = None
-    gamma: Fraction | None = None
-    ent_coef: NonNegative | None = None
-    clip_range: Positive | None = None
-    target_kl: Positive | None = None  # None: no KL early stop
-    gae_lambda: Annotated[Number, Field(ge=0, le=1)] | None = None
-    n_epochs: PositiveInt | None = None
-    n_envs: Annotated[Int, Field(ge=1, le=256)] | None = None
-    n_steps: Annotated[Int, Field(ge=2)] | None = None
-    batch_size: PositiveInt | None = None  # None: the whole rollout (full-batch epochs)
-    normalize: StrictBool | None = None
-    vf_coef: NonNegative | None = None
-    max_grad_norm: Positive | None = None  # None: no gradient clipping
-    net_arch: NetArch | None = None
-    kl_penalty: StrictBool | None = None  # the adaptive KL penalty instead of clipping
-    kl_beta: Positive | None = None
-    kl_tolerance: Annotated[Number, Field(gt=0, lt=1)] | None = None
-    kl_cutoff_factor: NonNegative | None = None
-    kl_cutoff_coef: NonNegative | None = None
-
-
-HYPERPARAMETERS: dict[str, type[_Overrides]] = {
-    "sac": SACHyperparameters,
-    "ppo": PPOHyperparameters,
+HYPERPARAMETERS: dict[str, type[BaseModel]] = {
+    name: algo.hyperparameters for name, algo in ALGORITHMS.items()
 }
-
-
-def ppo_batch_size(hp: Mapping[str, Any]) -> int:
-    """PPO's minibatch size for complete hyperparameters (batch_size None: the whole rollout).
-
-    SB3 needs it > 1 and a divisor of the rollout, n_steps * n_envs; else InvalidConfig saying
-    which values would do."""
-    rollout = hp["n_steps"] * hp["n_envs"]
-    batch = rollout if hp["batch_size"] is None else hp["batch_size"]
-    if batch >= 2 and rollout % batch == 0:
-        return int(batch)
-    near = sorted(_divisors(rollout), key=lambda d: abs(d - batch))[:3]
-    raise InvalidConfig(
-        f"PPO batch_size={batch} must be > 1 and divide the rollout n_steps * n_envs = "
-        f"{hp['n_steps']} * {hp['n_envs']} = {rollout}: set batch_size to a divisor such as "
-        f"{', '.join(map(str, sorted(near)))}, or to {rollout} (one full batch per epoch, as "
-        "the paper), or change n_steps or n_envs"
-    )
-
-
-def _divisors(n: int) -> list[int]:
-    small = [d for d in range(2, int(n**0.5) + 1) if n % d == 0]
-    return sorted({*small, *(n // d for d in small), n} - {1})
+# PPO's rule, by its old name (the minibatch must divide the rollout).
+ppo_batch_size = rollout_batch_size
 
 
 def _fixed(value: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
     # After `algorithm` and `preset` (declared first); when either is itself invalid, that
     # error is reported on its own.
     algorithm, preset = info.data.get("algorithm"), info.data.get("preset")
-    if algorithm is None or preset is None:
-        return value
+    if algorithm is None or preset is None or preset not in _presets(algorithm):
+        return value  # StudyConfig._preset_exists says so
     return hyperparameter_overrides(algorithm, value, preset, nested=True)
 
 
@@ -174,6 +71,18 @@ PresetName = Annotated[str, BeforeValidator(check_preset)]
 FixedHyperparameters = Annotated[
     dict[str, Any], BeforeValidator(lambda v: {} if v is None else v), AfterValidator(_fixed)
 ]
+
+
+class TrackerConfig(BaseModel):
+    """An experiment tracker a trial is also written to (worker/trackers.py). `target`: a folder
+    for tensorboard (default runs/), a tracking URI or folder for mlflow (default
+    MLFLOW_TRACKING_URI, else mlruns/), a project for wandb (default: the study's name). Paths
+    are the worker's."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kind: Literal["tensorboard", "mlflow", "wandb"]
+    target: Annotated[str, Field(min_length=1, max_length=1000)] | None = None
 
 
 class StudyConfig(BaseModel):
@@ -196,6 +105,9 @@ class StudyConfig(BaseModel):
     # A tag `autorl run` puts on its studies ({"name", "arm"}) so reports find the arms;
     # training ignores it.
     experiment: dict[str, Any] | None = None
+    # Trackers every worker writes this study's trials to (besides its own --tracker ones);
+    # training ignores them.
+    trackers: list[TrackerConfig] = Field(default_factory=list, max_length=10)
 
     @model_validator(mode="before")
     @classmethod
@@ -208,17 +120,36 @@ class StudyConfig(BaseModel):
         return data
 
     @model_validator(mode="after")
+    def _preset_exists(self) -> StudyConfig:
+        if self.preset not in _presets(self.algorithm):
+            raise PydanticCustomError(
+                "rule",
+                "{reason}",
+                {
+                    "reason": f"preset: {self.algorithm} has no {self.preset!r} preset "
+                    "(the paper trained SAC and PPO only); use preset 'default'"
+                },
+            )
+        return self
+
+    @model_validator(mode="after")
     def _no_curve(self) -> StudyConfig:
         if self.eval_interval == 0:
             self.eval_interval = None
         return self
 
     def to_dict(self) -> dict[str, Any]:
-        # The preset and the tag only when set: earlier configs compare equal on resume.
-        out = self.model_dump(exclude={"experiment"} if self.experiment is None else set())
+        # The preset, the tag and the trackers only when set: earlier configs compare equal on
+        # resume.
+        unset = {"experiment"} if self.experiment is None else set()
+        out = self.model_dump(exclude=unset | ({"trackers"} if not self.trackers else set()))
         if self.preset == "default":
             out.pop("preset")
         return out
+
+
+def _presets(algorithm: str) -> set[str]:
+    return {"default", *ALGORITHMS[algorithm].presets}
 
 
 def hyperparameter_overrides(
@@ -240,9 +171,9 @@ def hyperparameter_overrides(
         if nested:
             raise PydanticCustomError("nested", "{detail}", {"detail": lines}) from None
         raise InvalidConfig(_join(lines, "hyperparameters")) from None
-    if preset is not None and algorithm == "ppo":
+    if preset is not None:
         try:
-            ppo_batch_size(defaults("ppo", out, preset))
+            check_rules(algorithm, defaults(algorithm, out, preset))
         except InvalidConfig as exc:
             if nested:
                 raise PydanticCustomError("rule", "{reason}", {"reason": exc.reason}) from None

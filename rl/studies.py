@@ -10,20 +10,19 @@ import hashlib
 from collections.abc import Mapping
 from typing import Any
 
+from .algorithms import (
+    defaults,
+    get_algorithm,
+    hand_tuned_hyperparameters,
+    hyperparameter_space,
+)
 from .spec import (
     StudyConfig,
     check_hyperparameters,
     check_parameters,
     validate_config,
 )
-from .tasks import (
-    InvalidConfig,
-    defaults,
-    hand_tuned_hyperparameters,
-    hyperparameter_space,
-    reward_space,
-    standard_weights,
-)
+from .tasks import InvalidConfig, reward_space, standard_weights
 
 # Re-exported: callers import the config model from here too.
 __all__ = [
@@ -155,10 +154,10 @@ def build_study_spec(
         parameters = reward_space(task, box)
         seeds = [standard_weights(task)]
     elif search == "hyperparameters":
-        parameters = hyperparameter_space(algorithm)
-        if defaults(algorithm, config.hyperparameters, config.preset).get("kl_penalty"):
-            # No ratio clipping under the KL penalty: clip_range would be a dead dimension.
-            parameters = [p for p in parameters if p["name"] != "clip_range"]
+        unused = get_algorithm(algorithm).unused(
+            defaults(algorithm, config.hyperparameters, config.preset)
+        )
+        parameters = [p for p in hyperparameter_space(algorithm) if p["name"] not in unused]
         fixed = sorted(set(config.hyperparameters) & {p["name"] for p in parameters})
         if fixed:
             raise InvalidConfig(f"hyperparameters {fixed} are searched; they cannot be fixed too")

@@ -16,16 +16,12 @@ hand-tuned weight, not the weight itself.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
 ObjectiveKind = Literal["distance", "height"]
-Algorithm = Literal["sac", "ppo"]
 Box = Literal["default", "paper"]
 
-ALGORITHMS: tuple[str, ...] = ("sac", "ppo")
-PRESETS: tuple[str, ...] = ("default", "paper")
 BOXES: tuple[str, ...] = ("default", "paper")
 COMPONENT_NAMES: tuple[str, ...] = ("achievement", "cost", "impact", "survival")
 
@@ -191,126 +187,4 @@ def reward_space(env_id: str, box: str = "default") -> list[dict[str, Any]]:
         if b.scale == "log":
             spec["scale"] = "log"
         out.append(spec)
-    return out
-
-
-# --- learning hyperparameters ---------------------------------------------------------------
-
-# The hand-tuned (HT) defaults, paper Table 5 mapped onto SB3 (docs/rl.md has the table and the
-# reasons). Plain values so that the CLI can seed an HP study without torch.
-SAC_DEFAULTS: dict[str, Any] = {
-    "learning_rate": 3e-4,  # critic, actor and alpha learning rates are all 3e-4 in Table 5
-    "gamma": 0.99,
-    "tau": 0.005,
-    "batch_size": 256,  # Table 5's "replay buffer size 256" is the batch size
-    "buffer_size": 1_000_000,
-    "learning_starts": 10_000,  # capped at a tenth of the training steps (training.py)
-    "train_freq": 1,  # target update period 1
-    "gradient_steps": 1,
-    "ent_coef": "auto",
-    "net_arch": [256, 256],
-}
-
-PPO_DEFAULTS: dict[str, Any] = {
-    "learning_rate": 1e-4,
-    "gamma": 0.995,
-    "ent_coef": 0.0,
-    # SB3's PPO always clips; the paper's adaptive-KL PPO has no clipping (0.0). 0.2 is SB3's and
-    # the PPO paper's default; target_kl stands in for the adaptive KL target (the `paper`
-    # preset below has the KL penalty itself).
-    "clip_range": 0.2,
-    "target_kl": 0.01,
-    # SB3's default. Not the paper's: TF-Agents' PPOAgent has use_gae=False (advantage = return -
-    # value, i.e. lambda = 1; its lambda_value=0.95 is read only with use_gae=True).
-    "gae_lambda": 0.95,
-    "n_epochs": 25,
-    "n_envs": 8,
-    "n_steps": 256,  # per env: 8 x 256 = 2048 steps per iteration
-    "batch_size": 64,
-    "normalize": True,  # VecNormalize: observations and rewards
-    "vf_coef": 0.5,
-    "max_grad_norm": 0.5,  # None: no gradient clipping
-    "net_arch": [64, 64],
-    # The adaptive KL penalty (training.KLPenaltyPPO), off here: see PPO_PAPER.
-    "kl_penalty": False,
-    "kl_beta": 1.0,  # initial beta
-    "kl_tolerance": 0.3,  # beta changes when the mean KL leaves target_kl * (1 +- tolerance)
-    "kl_cutoff_factor": 2.0,
-    "kl_cutoff_coef": 100.0,
-}
-
-# The paper's PPO (Table 5, TF-Agents' PPOAgent and its MuJoCo example) as closely as SB3 allows;
-# docs/rl.md has the mapping. batch_size None: one full-batch gradient step per epoch.
-PPO_PAPER: dict[str, Any] = {
-    **PPO_DEFAULTS,
-    "kl_penalty": True,  # adaptive KL penalty, no ratio clipping (clip_range is not used)
-    "target_kl": 0.01,  # the adaptive KL target
-    "gae_lambda": 1.0,  # use_gae=False: advantage = discounted return - value
-    "n_envs": 30,  # 30 episodes' worth of steps per iteration (Ant, Walker)
-    "n_steps": 1000,  # = the episode length
-    "batch_size": None,
-    "n_epochs": 25,
-    "max_grad_norm": None,  # TF-Agents' gradient_clipping=None
-    "net_arch": [200, 100],  # TF-Agents' example: actor and value fc layers (200, 100)
-}
-
-DEFAULTS: dict[str, dict[str, Any]] = {"sac": SAC_DEFAULTS, "ppo": PPO_DEFAULTS}
-# SAC's defaults already are the paper's (docs/rl.md): its `paper` preset is the same.
-PRESET_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
-    "default": DEFAULTS,
-    "paper": {"sac": SAC_DEFAULTS, "ppo": PPO_PAPER},
-}
-
-# The HP baseline's search spaces. Names are SB3's keyword arguments. Each box contains the
-# hand-tuned value; ranges are the usual ones of rl-baselines3-zoo's tuner, narrowed where a value
-# would make a trial far slower (SAC batch size) or is known to fail (gamma < 0.95 on 1000-step
-# locomotion tasks: the effective horizon drops below 20 steps).
-SAC_SPACE: list[dict[str, Any]] = [
-    {"name": "learning_rate", "type": "float", "min": 1e-5, "max": 1e-3, "scale": "log"},
-    {"name": "gamma", "type": "float", "min": 0.95, "max": 0.999},
-    {"name": "tau", "type": "float", "min": 5e-4, "max": 5e-2, "scale": "log"},
-    {"name": "batch_size", "type": "int", "min": 32, "max": 512, "scale": "log"},
-]
-
-PPO_SPACE: list[dict[str, Any]] = [
-    {"name": "learning_rate", "type": "float", "min": 1e-5, "max": 1e-3, "scale": "log"},
-    {"name": "gamma", "type": "float", "min": 0.95, "max": 0.999},
-    {"name": "ent_coef", "type": "float", "min": 0.0, "max": 0.01},
-    {"name": "clip_range", "type": "float", "min": 0.1, "max": 0.4},
-    {"name": "gae_lambda", "type": "float", "min": 0.8, "max": 1.0},
-    {"name": "n_epochs", "type": "int", "min": 5, "max": 30},
-]
-
-SPACES: dict[str, list[dict[str, Any]]] = {"sac": SAC_SPACE, "ppo": PPO_SPACE}
-
-
-def check_algorithm(algorithm: str) -> str:
-    if algorithm not in ALGORITHMS:
-        raise InvalidConfig(f"unknown algorithm {algorithm!r}; use one of {list(ALGORITHMS)}")
-    return algorithm
-
-
-def hyperparameter_space(algorithm: str) -> list[dict[str, Any]]:
-    """The HP baseline's search space for `algorithm`, in the wire format (a fresh copy)."""
-    return [dict(p) for p in SPACES[check_algorithm(algorithm)]]
-
-
-def check_preset(preset: str) -> str:
-    if preset not in PRESETS:
-        raise InvalidConfig(f"unknown preset {preset!r}; use one of {list(PRESETS)}")
-    return preset
-
-
-def hand_tuned_hyperparameters(algorithm: str, preset: str = "default") -> dict[str, Any]:
-    """The hand-tuned values of the HP search space's parameters (the HP study's seed trial)."""
-    defaults = PRESET_DEFAULTS[check_preset(preset)][check_algorithm(algorithm)]
-    return {p["name"]: defaults[p["name"]] for p in SPACES[algorithm]}
-
-
-def defaults(
-    algorithm: str, overrides: Mapping[str, Any] | None = None, preset: str = "default"
-) -> dict[str, Any]:
-    """The hand-tuned hyperparameters of `preset` with `overrides` applied (a fresh dict)."""
-    out = dict(PRESET_DEFAULTS[check_preset(preset)][check_algorithm(algorithm)])
-    out.update(overrides or {})
     return out

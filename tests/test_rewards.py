@@ -8,14 +8,13 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from autorl.rl.algorithms import ALGORITHMS, hand_tuned_hyperparameters, hyperparameter_space
 from autorl.rl.rewards import ReweightedReward, make_env
 from autorl.rl.tasks import (
     TASKS,
     Diverged,
     InvalidConfig,
     get_task,
-    hand_tuned_hyperparameters,
-    hyperparameter_space,
     reward_space,
     standard_weights,
 )
@@ -164,7 +163,7 @@ def test_reward_boxes_contain_the_hand_tuned_reward(env_id: str) -> None:
     assert all(p["min"] == 0.0 and p["max"] == 1.0 for p in reward_space(env_id, "paper"))
 
 
-@pytest.mark.parametrize("algorithm", ["sac", "ppo"])
+@pytest.mark.parametrize("algorithm", sorted(ALGORITHMS))
 def test_hyperparameter_spaces_contain_the_hand_tuned_values(algorithm: str) -> None:
     hand = hand_tuned_hyperparameters(algorithm)
     for p in hyperparameter_space(algorithm):

@@ -14,9 +14,10 @@ import pytest
 
 from autorl.client import Client
 from autorl.experiments.experiment import Experiment, ExperimentError
+from autorl.rl.algorithms import PPO_PAPER, defaults
 from autorl.rl.spec import StudyConfig, ppo_batch_size, validate_config
 from autorl.rl.studies import build_study_spec
-from autorl.rl.tasks import PPO_PAPER, InvalidConfig, defaults
+from autorl.rl.tasks import InvalidConfig
 from helpers import server_process
 
 COMMON: dict[str, Any] = {

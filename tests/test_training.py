@@ -10,6 +10,7 @@ from typing import Any
 import pytest
 import torch
 
+from autorl.rl.algorithms import hand_tuned_hyperparameters, hyperparameter_space
 from autorl.rl.studies import (
     build_study_spec,
     eval_seed,
@@ -18,8 +19,6 @@ from autorl.rl.studies import (
 )
 from autorl.rl.tasks import (
     TASKS,
-    hand_tuned_hyperparameters,
-    hyperparameter_space,
     reward_space,
     standard_weights,
 )

@@ -23,13 +23,14 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecNormalize
 
 from autorl.rl.objectives import EpisodeOutcome, EpisodeRecorder, summarize, torso_height
 from autorl.rl.studies import StudyConfig, eval_seed, validate_config
-from autorl.rl.tasks import Diverged, ObjectiveKind, get_task
+from autorl.rl.tasks import Diverged, InvalidConfig, ObjectiveKind, get_task
+
+from .algorithms import model_class
 
 __all__ = [
     "ARTIFACT_FORMAT",
@@ -42,7 +43,6 @@ __all__ = [
 ]
 
 ARTIFACT_FORMAT = "autorl-policy/1"
-_ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"sac": SAC, "ppo": PPO}
 
 
 @dataclass
@@ -52,12 +52,26 @@ class Policy:
     model: BaseAlgorithm
     normalizer: VecNormalize | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    # A recurrent policy's memory (RecurrentPPO's LSTM state) within the current episode; the
+    # other policies ignore it (SB3's predict takes and returns it for all).
+    _state: Any = field(default=None, repr=False)
+    _episode_start: bool = field(default=True, repr=False)
+
+    def reset(self) -> None:
+        """A new episode begins: forget the recurrent state."""
+        self._state, self._episode_start = None, True
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """The deterministic action for one observation."""
+        """The deterministic action for one observation (the next of the current episode)."""
         if self.normalizer is not None:
             obs = self.normalizer.normalize_obs(obs)  # type: ignore[assignment]
-        action, _ = self.model.predict(obs, deterministic=True)
+        action, self._state = self.model.predict(
+            obs,
+            state=self._state,
+            episode_start=np.array([self._episode_start]),
+            deterministic=True,
+        )
+        self._episode_start = False
         return action
 
 
@@ -83,13 +97,13 @@ def load_policy(blob: bytes, *, device: str = "cpu") -> Policy:
             meta = json.loads(zf.read("meta.json"))
             if meta.get("format") != ARTIFACT_FORMAT:
                 raise ValueError(f"unknown artifact format {meta.get('format')!r}")
-            cls = _ALGORITHMS[meta["algorithm"]]
+            cls = model_class(meta["algorithm"])
             model = cls.load(io.BytesIO(zf.read("model.zip")), device=device)
             normalizer = None
             if "vecnormalize.pkl" in zf.namelist():
                 normalizer = pickle.loads(zf.read("vecnormalize.pkl"))
                 normalizer.training = False
-    except (zipfile.BadZipFile, KeyError) as e:
+    except (zipfile.BadZipFile, KeyError, InvalidConfig) as e:
         raise ValueError(f"not an autorl policy artifact: {e}") from e
     return Policy(model, normalizer, meta)
 
@@ -114,6 +128,7 @@ def run_episodes(
         if before_episode is not None:
             before_episode()
         obs, info = env.reset(seed=seed + k)
+        policy.reset()
         recorder.reset(info, height(env))
         done = False
         while not done:

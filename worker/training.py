@@ -1,4 +1,5 @@
-"""pi(theta) = RL(R(theta)): train one trial's SAC or PPO agent and score it.
+"""pi(theta) = RL(R(theta)): train one trial's agent (any algorithm of rl/algorithms.py) and
+score it.
 
 `train(config, parameters, seed=..., hooks=...)` knows nothing of HTTP: the worker loop passes
 TrainingHooks, called from an SB3 callback, to hear of progress and to stop a trial early.
@@ -10,7 +11,7 @@ from __future__ import annotations
 import math
 import platform
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -18,18 +19,20 @@ import gymnasium as gym
 import numpy as np
 import stable_baselines3
 import torch
-from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import KVWriter, Logger
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecNormalize
 
+from autorl.rl import algorithms
+from autorl.rl.algorithms import get_algorithm, recipe
 from autorl.rl.rewards import make_env
-from autorl.rl.spec import StudyConfig, check_parameters, ppo_batch_size, validate_config
+from autorl.rl.spec import StudyConfig, check_parameters, validate_config
 from autorl.rl.studies import eval_seed
-from autorl.rl.tasks import Diverged, InvalidConfig, Task, defaults, get_task, standard_weights
+from autorl.rl.tasks import Diverged, InvalidConfig, Task, get_task, standard_weights
 
+from .algorithms import construct
 from .evaluation import Policy, evaluate, load_policy, pack_artifact, trial_metrics
-from .ppo_kl import KLPenaltyPPO
 
 __all__ = [
     "Diverged",
@@ -176,10 +179,12 @@ def check_parameters_finite(model: BaseAlgorithm) -> None:
 
 
 def resolve_device(device: str, algorithm: str) -> str:
-    """auto: CUDA for SAC when there is a GPU; CPU for PPO, whose small MLP policy runs faster on
-    the CPU (SB3's own advice: it warns when PPO with an MLP is put on a GPU)."""
+    """auto: CUDA for the replay learners (SAC, TD3, ...) when there is a GPU; the CPU for the
+    others, whose small MLP policies run faster there (SB3's own advice: it warns when PPO with
+    an MLP is put on a GPU)."""
     if device == "auto":
-        return "cuda" if algorithm == "sac" and torch.cuda.is_available() else "cpu"
+        gpu = get_algorithm(algorithm).family.prefers_gpu
+        return "cuda" if gpu and torch.cuda.is_available() else "cpu"
     if device == "cpu":
         return device
     if device == "cuda" or device.startswith("cuda:"):
@@ -196,84 +201,21 @@ def _make_vec_env(task: Task, weights: Mapping[str, float], n_envs: int) -> VecE
     return _CheckFinite(DummyVecEnv([factory] * n_envs))
 
 
-# The hyperparameters each SB3 constructor takes straight from `effective_hyperparameters`.
-SB3_KEYS: dict[str, tuple[str, ...]] = {
-    "sac": (
-        "learning_rate",
-        "learning_starts",
-        "batch_size",
-        "tau",
-        "gamma",
-        "train_freq",
-        "gradient_steps",
-        "ent_coef",
-    ),
-    "ppo": (
-        "learning_rate",
-        "n_steps",
-        "batch_size",
-        "n_epochs",
-        "gamma",
-        "gae_lambda",
-        "clip_range",
-        "ent_coef",
-        "vf_coef",
-        "max_grad_norm",
-        "target_kl",
-    ),
-}
-
-
-# The adaptive KL penalty's settings (KLPenaltyPPO), from the hyperparameters of that name.
-_KL_KEYS = {
-    "kl_beta": "kl_beta",
-    "kl_tolerance": "kl_tolerance",
-    "kl_cutoff_factor": "kl_cutoff_factor",
-    "kl_cutoff_coef": "kl_cutoff_coef",
-    "target_kl": "kl_target",
-}
-
-
 def sb3_kwargs(cfg: StudyConfig, hp: Mapping[str, Any]) -> dict[str, Any]:
     """The SB3 constructor's keyword arguments for these hyperparameters (bench/worker.py builds
     its bare-SB3 baseline from the same)."""
-    kwargs = {k: hp[k] for k in SB3_KEYS[cfg.algorithm]}
-    kwargs["policy_kwargs"] = {"net_arch": list(hp["net_arch"])}
-    if cfg.algorithm == "sac":
-        # The buffer never holds more than the run's steps; a smaller one is the same run with
-        # less memory (Humanoid's 1M x 348 observations would be 2.8 GB).
-        kwargs["buffer_size"] = min(hp["buffer_size"], cfg.train_steps)
-        return kwargs
-    kwargs["batch_size"] = ppo_batch_size(hp)  # None: the whole rollout
-    if hp["max_grad_norm"] is None:  # clip_grad_norm_ with an infinite norm leaves them be
-        kwargs["max_grad_norm"] = math.inf
-    if hp["kl_penalty"]:
-        kwargs.update({sb3: hp[ours] for ours, sb3 in _KL_KEYS.items()})
-        kwargs.pop("target_kl")
-    return kwargs
-
-
-def _build(cfg: StudyConfig, hp: dict[str, Any], venv: VecEnv, seed: int, device: str) -> Any:
-    cls: type[BaseAlgorithm] = SAC
-    if cfg.algorithm == "ppo":
-        cls = KLPenaltyPPO if hp["kl_penalty"] else PPO
-    return cls("MlpPolicy", venv, seed=seed, device=device, verbose=0, **sb3_kwargs(cfg, hp))
+    return recipe(cfg.algorithm, hp, cfg.train_steps).kwargs
 
 
 def effective_hyperparameters(cfg: StudyConfig, parameters: Mapping[str, Any]) -> dict[str, Any]:
     """The preset's hand-tuned values, then the study's fixed overrides, then the trial's HP
-    parameters."""
+    parameters (rl.algorithms.effective_hyperparameters)."""
     overrides = dict(cfg.hyperparameters)
     if cfg.search == "hyperparameters":
         overrides.update(parameters)
-    hp = defaults(cfg.algorithm, overrides, cfg.preset)
-    if cfg.algorithm == "sac" and "learning_starts" not in overrides:
-        # 10k random steps (rl-zoo, TF-Agents' examples) are 0.5% of the paper's 2M-step runs but
-        # would be all of a short one; never spend more than a tenth of the run on them.
-        hp["learning_starts"] = min(hp["learning_starts"], cfg.train_steps // 10)
-    if cfg.algorithm == "ppo":
-        ppo_batch_size(hp)  # the study's check (rl/spec.py), again with the trial's parameters
-    return hp
+    return algorithms.effective_hyperparameters(
+        cfg.algorithm, cfg.preset, overrides, cfg.train_steps
+    )
 
 
 def train(
@@ -284,6 +226,7 @@ def train(
     hooks: TrainingHooks | None = None,
     device: str = "auto",
     torch_threads: int | None = 1,
+    log_outputs: Sequence[KVWriter] = (),
 ) -> TrainResult:
     """Train one trial and evaluate it.
 
@@ -291,7 +234,9 @@ def train(
     (search=hyperparameters) or nothing (search=none). `seed` is the trial seed
     (studies.trial_seed). `torch_threads` None leaves torch's thread count alone; the default 1
     keeps N workers on N cores from fighting. Raises InvalidConfig before training starts, and
-    Diverged when training or evaluation meets NaN/inf.
+    Diverged when training or evaluation meets NaN/inf. `log_outputs` are SB3 logger outputs
+    the run's logger writes to (a tracker's TensorBoard files); SB3's logger records and dumps
+    the same with or without them, so they change nothing in training.
     """
     t_start = time.perf_counter()
     cfg = validate_config(config)
@@ -305,12 +250,15 @@ def train(
     if torch_threads is not None:
         torch.set_num_threads(torch_threads)
 
-    venv = _make_vec_env(task, weights, hp.get("n_envs", 1))
+    how = recipe(cfg.algorithm, hp, cfg.train_steps)
+    venv = _make_vec_env(task, weights, how.n_envs)
     normalizer: VecNormalize | None = None
-    if cfg.algorithm == "ppo" and hp["normalize"]:
-        normalizer = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=hp["gamma"])
+    if how.normalize:
+        normalizer = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=how.gamma)
         venv = normalizer
-    model = _build(cfg, hp, venv, seed, device)
+    model = construct(how, venv, seed=seed, device=device)
+    if log_outputs:
+        model.set_logger(Logger(folder=None, output_formats=list(log_outputs)))
     meta = {
         "task": task.env_id,
         "algorithm": cfg.algorithm,
