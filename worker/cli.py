@@ -18,6 +18,7 @@ from autorl.client import Client
 
 from .loop import Worker, WorkerOptions, default_worker_id
 from .outbox import OutboxInUse
+from .trackers import parse_tracker
 
 # The worker's own loops wait and try again (polling backoff, heartbeats every few seconds, the
 # outbox on every poll), so each call retries only briefly and a shutdown is never kept waiting.
@@ -29,6 +30,14 @@ def _positive(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"{value} is not a positive integer")
     return value
+
+
+def _first_error(exc: ValueError) -> str:
+    errors = getattr(exc, "errors", None)
+    if callable(errors):
+        err = errors()[0]
+        return f"{'.'.join(map(str, err['loc']))}: {err['msg']}; use tensorboard, mlflow or wandb"
+    return str(exc)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -84,6 +93,15 @@ def build_parser() -> argparse.ArgumentParser:
         default=30.0,
         help="longest wait in seconds between asks for work while there is none (default 30)",
     )
+    p.add_argument(
+        "--tracker",
+        action="append",
+        default=[],
+        metavar="KIND[:TARGET]",
+        help="also write every trial to a tracker: tensorboard[:DIR] (default runs/), "
+        "mlflow[:URI_OR_DIR] (default MLFLOW_TRACKING_URI, else mlruns/), wandb[:PROJECT] "
+        "(WANDB_MODE=offline works with no network); repeatable (README: Trackers)",
+    )
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     return p
 
@@ -105,6 +123,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         if not torch.cuda.is_available():  # not the trials' fault: refuse to start
             parser.error("--device cuda, but torch sees no CUDA GPU here")
+    try:
+        trackers = tuple(parse_tracker(t) for t in args.tracker)
+    except ValueError as exc:  # pydantic's ValidationError is a ValueError
+        parser.error(f"--tracker: {_first_error(exc)}")
     options = WorkerOptions(
         worker_id=args.worker_id or default_worker_id(),
         device=args.device,
@@ -113,6 +135,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         outbox_root=args.outbox,
         torch_threads=args.torch_threads or None,
         poll_max_s=args.poll_max,
+        trackers=trackers,
     )
     with Client(args.server, token=args.token, retries=CLIENT_RETRIES) as client:
         try:

@@ -44,6 +44,7 @@ from autorl.client import (
 )
 from autorl.client import formatting as fmt
 from autorl.client.models import Lease, Study, Trial, Work
+from autorl.rl.spec import TrackerConfig
 from autorl.rl.studies import EXECUTOR, check_parameters, trial_seed, validate_config
 from autorl.rl.tasks import Diverged, InvalidConfig
 
@@ -89,6 +90,8 @@ class WorkerOptions:
     poll_min_s: float = 1.0
     poll_max_s: float = 30.0
     progress_every_s: float = 30.0
+    # Trackers every trial of this worker is written to, besides its study's (worker/trackers.py).
+    trackers: tuple[TrackerConfig, ...] = ()
 
 
 class _Follower(threading.Thread):
@@ -127,6 +130,7 @@ class _Follower(threading.Thread):
         self._pending: list[tuple[Point, Path | None]] = []
         self._failing = False
         self._unreadable = False
+        self.trackers: Any = None  # the trial's Trackers, when it has any (set before training)
 
     def run(self) -> None:
         last_log, last_steps = time.monotonic(), 0
@@ -239,6 +243,15 @@ class _Follower(threading.Thread):
             )
             path = None
         self.measurements.put((point, path))
+        if self.trackers is not None:
+            self.trackers.log(num_timesteps, metrics)  # queued: the trackers' own thread writes
+
+
+def _finish_trackers(
+    trackers: Any, *, metrics: dict[str, float] | None = None, reason: str | None = None
+) -> None:
+    if trackers is not None:
+        trackers.finish(metrics, reason)
 
 
 def _object(value: object) -> dict[str, Any]:
@@ -442,6 +455,8 @@ class Worker:
         if unreadable is not None:
             log.error("trial %d is infeasible: %s", trial.id, unreadable)
             return Result(trial.id, wid, infeasible_reason=unreadable), None
+        trackers = self._trackers(trial, study)
+        follower.trackers = trackers
         try:
             out = train(
                 study.config,
@@ -450,14 +465,18 @@ class Worker:
                 hooks=follower,
                 device=self.opts.device,
                 torch_threads=self.opts.torch_threads,
+                log_outputs=trackers.sb3_outputs if trackers is not None else (),
             )
         except InvalidConfig as exc:
             log.error("trial %d is infeasible: invalid config: %s", trial.id, exc)
+            _finish_trackers(trackers, reason=f"invalid config: {exc}")
             return Result(trial.id, wid, infeasible_reason=f"invalid config: {exc}"), None
         except Diverged as exc:
             log.warning("trial %d diverged: %s", trial.id, exc)
+            _finish_trackers(trackers, reason=f"diverged: {exc}")
             return Result(trial.id, wid, infeasible_reason=f"diverged: {exc}"), None
-        except Interrupted:
+        except Interrupted as exc:
+            _finish_trackers(trackers, reason=f"interrupted: {exc}")
             raise
         except Exception:
             # Not the trial's fault as far as we know (a bug, out of memory, a broken install):
@@ -472,6 +491,7 @@ class Worker:
         metrics["stopped_early"] = 1.0 if early else 0.0
         if out.stopped_early and not early:
             metrics["study_stopped"] = 1.0
+        _finish_trackers(trackers, metrics=metrics)
         log.info(
             "trial %d done: fitness=%.4g in %d steps (%.0f steps/s, %.0fs)%s",
             trial.id,
@@ -482,6 +502,44 @@ class Worker:
             " (stopped early)" if out.stopped_early else "",
         )
         return Result(trial.id, wid, metrics=metrics), out.artifact
+
+    def _trackers(self, trial: Trial, study: Study) -> Any:
+        """The trial's Trackers (its study's and this worker's), or None when it has none. The
+        config was read by _unreadable already; what it says of trackers cannot fail a trial."""
+        cfg = validate_config(study.config)
+        configs = [*cfg.trackers, *self.opts.trackers]
+        if not configs:
+            return None
+        from autorl.rl.algorithms import effective_hyperparameters
+
+        from .trackers import RunInfo, Trackers
+
+        params = check_parameters(cfg, trial.parameters)
+        overrides = {**cfg.hyperparameters, **(params if cfg.search == "hyperparameters" else {})}
+        try:
+            hp = effective_hyperparameters(cfg.algorithm, cfg.preset, overrides, cfg.train_steps)
+        except InvalidConfig:
+            hp = overrides  # train() says why; the run still shows what was asked for
+        run = RunInfo(
+            study=study.name,
+            study_id=study.id,
+            trial_id=trial.id,
+            trial_number=trial.number,
+            attempt=trial.attempt,
+            worker_id=self.opts.worker_id,
+            algorithm=cfg.algorithm,
+            task=cfg.task,
+            search=cfg.search,
+            weights=params if cfg.search == "reward" else {},
+            hyperparameters=hp,
+        )
+        try:
+            return Trackers(configs, run)
+        except Exception:  # a tracker never fails a trial
+            log.exception(
+                "trial %d: trackers could not be set up; it trains without them", trial.id
+            )
+            return None
 
     def _finished(self) -> bool:
         """Nothing left for this worker: no result waits on disk and no running study meant for
