@@ -179,6 +179,26 @@ class Client:
     def all_trials(self, study_id: int, *, state: m.TrialStateName | None = None) -> list[m.Trial]:
         return list(self.iter_trials(study_id, state=state))
 
+    def trials_dataframe(self, study_id: int) -> Any:
+        """The study's trials as a pandas DataFrame, one row per trial in number order, like
+        Optuna's `Study.trials_dataframe()`: `number`, `value`, `state`, `datetime_start`,
+        `datetime_complete`, `duration` (a Timedelta), `params_<name>` for each parameter,
+        `metrics_<name>` for each reported metric (Optuna's user attributes), and `id`,
+        `attempt`, `worker_id`, `is_seed`, `datetime_created`, `infeasible_reason`,
+        `failure_reason`. Needs pandas (`autorl[dataframe]`)."""
+        try:
+            import pandas as pd
+        except ImportError as exc:
+            raise ImportError(
+                "trials_dataframe needs pandas: pip install 'autorl[dataframe]'"
+            ) from exc
+        rows = [_trial_row(t) for t in self.iter_trials(study_id)]
+        frame = pd.DataFrame(rows, columns=_frame_columns(rows))
+        for column in ("datetime_created", "datetime_start", "datetime_complete"):
+            frame[column] = pd.to_datetime(frame[column], utc=True)
+        frame["duration"] = frame["datetime_complete"] - frame["datetime_start"]
+        return frame
+
     def suggest(self, study_id: int, worker_id: str, count: int = 1) -> list[m.Trial]:
         body = {"worker_id": worker_id, "count": count}
         resp = self._call(
@@ -330,6 +350,45 @@ def walk_pages(fetch: Callable[[int], tuple[Sequence[X], int]]) -> Iterator[X]:
         offset += len(items)
         if not items or offset >= total:
             return
+
+
+_FRAME_HEAD = ["number", "value", "state", "datetime_start", "datetime_complete", "duration"]
+_FRAME_TAIL = [
+    "id",
+    "attempt",
+    "worker_id",
+    "is_seed",
+    "datetime_created",
+    "infeasible_reason",
+    "failure_reason",
+]
+
+
+def _trial_row(t: m.Trial) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "number": t.number,
+        "value": t.value,
+        "state": t.state,
+        "datetime_start": t.started_at,
+        "datetime_complete": t.completed_at,
+        "duration": None,
+        "id": t.id,
+        "attempt": t.attempt,
+        "worker_id": t.worker_id,
+        "is_seed": t.is_seed,
+        "datetime_created": t.created_at,
+        "infeasible_reason": t.infeasible_reason,
+        "failure_reason": t.failure_reason,
+    }
+    row.update({f"params_{k}": v for k, v in t.parameters.items()})
+    row.update({f"metrics_{k}": v for k, v in (t.metrics or {}).items()})
+    return row
+
+
+def _frame_columns(rows: list[dict[str, Any]]) -> list[str]:
+    names = sorted({k for row in rows for k in row} - {*_FRAME_HEAD, *_FRAME_TAIL})
+    params = [n for n in names if n.startswith("params_")]
+    return [*_FRAME_HEAD, *params, *(n for n in names if n not in params), *_FRAME_TAIL]
 
 
 def _body(spec: BaseModel | Mapping[str, Any]) -> Any:
