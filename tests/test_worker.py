@@ -132,6 +132,27 @@ def test_two_workers_complete_a_study(sqlite_url: str, tmp_path: Path) -> None:
             assert t.has_artifact and t.attempt == 1
         assert c.get_trial(trials[0].id).measurements  # the learning curve
         assert c.get_study(untouched.id).counts == {}
+        # One round trip per trial: each result rode on the request for the next trial, but
+        # the last of each worker (it found no work after it, and exited).
+        completes = _requests(url, "/api/v1/trials/{trial_id}/complete")
+        works = _requests(url, "/api/v1/work")
+        assert completes == 0 and works >= 6
+
+
+def _requests(url: str, route: str) -> float:
+    """How many POSTs to `route` the server answered, from its /metrics."""
+    import httpx
+    from prometheus_client.parser import text_string_to_metric_families
+
+    text = httpx.get(url + "/metrics").text
+    return sum(
+        sample.value
+        for family in text_string_to_metric_families(text)
+        for sample in family.samples
+        if sample.name == "autorl_http_requests_total"
+        and sample.labels.get("route") == route
+        and sample.labels.get("method") == "POST"
+    )
 
 
 def test_sigkilled_worker_trial_is_finished_by_another(sqlite_url: str, tmp_path: Path) -> None:
@@ -251,6 +272,7 @@ class FakeClient:
         # 200s whose answer does not fit, one per completion: "html", or the JSON object.
         self.odd_answer: list[object] = []
         self.artifact_needs_completion = False  # the lease expired and went back to the queue
+        self.conflict_on_complete = False  # another worker took the trial over
         self.calls: list[tuple[str, int]] = []
         self.completed: set[int] = set()
 
@@ -263,6 +285,20 @@ class FakeClient:
         self.calls.append((name, trial_id))
         expires = datetime.now(timezone.utc) + timedelta(seconds=2)
         return Lease(should_stop=self.stop, lease_expires_at=expires)
+
+    def work(self, worker_id: str, executors: Any, *, finished: Any = None) -> str | None:
+        """Completes `finished` as `complete` would, then answers "next trial"."""
+        if finished is not None:
+            self.complete(
+                finished["trial_id"],
+                worker_id,
+                finished.get("metrics"),
+                infeasible_reason=finished.get("infeasible_reason"),
+            )
+            self.calls[-1] = ("work+complete", finished["trial_id"])
+        else:
+            self._call("work", 0)
+        return "next trial"
 
     def heartbeat(self, trial_id: int, worker_id: str) -> Lease:
         return self._call("heartbeat", trial_id)
@@ -278,6 +314,8 @@ class FakeClient:
     def complete(self, trial_id: int, worker_id: str, metrics: Any, **kw: Any) -> None:
         if self.invalid:
             raise Invalid(422, "metrics lack the study's objective")
+        if self.conflict_on_complete:
+            raise Conflict(409, "trial 4 is leased to another worker")
         odd = self.odd_answer.pop(0) if self.odd_answer else None
         if odd == "html":  # a proxy's page: the server never saw the call
             raise UnexpectedResponse("POST .../complete: not JSON", "body", None)
@@ -314,6 +352,58 @@ def test_the_outbox_keeps_results_until_the_server_takes_them(tmp_path: Path) ->
         box.deliver(odd)  # type: ignore[arg-type]
     assert box.pending() and not odd.completed
     assert box.deliver(odd) == 1 and odd.completed == {4} and not box.pending()  # type: ignore[arg-type]
+
+
+def test_a_result_rides_on_the_next_lease_and_stays_until_acknowledged(tmp_path: Path) -> None:
+    box = Outbox(tmp_path / "box")
+    box.put_point(Point(1, "w", 100, {"fitness": 0.5}))
+    first = box.put(Result(1, "w", metrics={"fitness": 1.0}), b"policy")
+
+    def lease(client: FakeClient) -> Callable[[Any], Any]:
+        return lambda done: client.work("w", ["autorl-worker"], finished=done)
+
+    away = FakeClient(down=99)
+    with pytest.raises(ServerUnavailable):  # the server is away: nothing leaves the disk
+        box.deliver_then_lease(away, first, lease(away))  # type: ignore[arg-type]
+    assert first.exists() and first.with_suffix(".artifact").exists() and box.pending_points()
+    back = FakeClient()
+    assert box.deliver_then_lease(back, first, lease(back)) == "next trial"  # type: ignore[arg-type]
+    # The curve, then the policy, then the completion and the next lease in one request.
+    assert back.calls == [("measurement 100", 1), ("upload", 1), ("work+complete", 1)]
+    assert [p.name for p in box.dir.iterdir()] == [".lock"]
+
+    # The lease expired and the trial is back in the queue: the completion alone (the policy
+    # after it), then a plain lease.
+    late = FakeClient()
+    late.artifact_needs_completion = True
+    second = box.put(Result(2, "w", metrics={"fitness": 2.0}), b"policy")
+    assert box.deliver_then_lease(late, second, lease(late)) == "next trial"  # type: ignore[arg-type]
+    assert late.calls == [("complete", 2), ("upload", 2), ("work", 0)]
+
+    # Refused as malformed: kept aside, and the next trial asked for without it.
+    third = box.put(Result(3, "w", metrics={"nope": 1.0}), None)
+    rejecting = FakeClient()
+    rejecting.invalid = True
+    assert box.deliver_then_lease(rejecting, third, lease(rejecting)) == "next trial"  # type: ignore[arg-type]
+    assert rejecting.calls == [("work", 0)] and (box.dir / "trial-3-w.rejected").exists()
+
+    # Another worker has it (a 409): dropped, and the next trial asked for.
+    fourth = box.put(Result(4, "w", infeasible_reason="diverged: NaN"), None)
+    taken = FakeClient()
+    taken.conflict_on_complete = True
+    assert box.deliver_then_lease(taken, fourth, lease(taken)) == "next trial"  # type: ignore[arg-type]
+    assert taken.calls == [("work", 0)] and not box.pending()
+
+    # A 200 that does not fit: taken (the file goes) if it is a JSON object, kept if not.
+    fifth = box.put(Result(5, "w", metrics={"fitness": 1.0}), None)
+    odd = FakeClient()
+    odd.odd_answer = ["html", {"trial": {"id": 9}}]
+    with pytest.raises(ServerUnavailable):
+        box.deliver_then_lease(odd, fifth, lease(odd))  # type: ignore[arg-type]
+    assert fifth.exists()
+    with pytest.raises(UnexpectedResponse):
+        box.deliver_then_lease(odd, fifth, lease(odd))  # type: ignore[arg-type]
+    assert not fifth.exists() and odd.completed == {5}
 
 
 def _trial() -> Trial:
@@ -454,6 +544,35 @@ def test_a_cuda_worker_without_a_gpu_refuses_to_start(tmp_path: Path) -> None:
         timeout=120,
     )
     assert out.returncode == 2 and "no CUDA GPU" in out.stderr
+
+
+def test_a_worker_reads_its_token_from_a_file_or_refuses_to_start(tmp_path: Path) -> None:
+    """--token-file (AUTORL_TOKEN_FILE): the token on no command line and in no environment."""
+    token = "s3cret-token-from-a-file-0123456789"
+    (tmp_path / "token").write_text(token + "\n")
+    worker = [sys.executable, "-m", "autorl.worker.cli", "--outbox", str(tmp_path / "box")]
+    with server_process(f"sqlite:///{tmp_path / 'db'}", token=token) as url:
+        env = {**os.environ, "AUTORL_TOKEN": "", "AUTORL_TOKEN_FILE": str(tmp_path / "token")}
+        ok = subprocess.run(
+            [*worker, "--server", url, "--max-trials", "1", "--exit-when-idle"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+            env=env,
+        )
+        assert ok.returncode == 0, ok.stderr  # a wrong token would exit 2 (refused)
+        assert "no work left" in ok.stderr
+    env["AUTORL_TOKEN_FILE"] = str(tmp_path / "missing")
+    out = subprocess.run(
+        [*worker, "--server", "http://127.0.0.1:9"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
+    assert out.returncode == 2 and "cannot read the token file" in out.stderr
 
 
 def test_first_heartbeat_comes_at_a_random_point_of_the_interval() -> None:

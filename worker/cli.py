@@ -48,6 +48,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="the server's bearer token, if it has one (AUTORL_TOKEN)",
     )
     p.add_argument(
+        "--token-file",
+        type=Path,
+        default=os.environ.get("AUTORL_TOKEN_FILE"),
+        metavar="FILE",
+        help="read the token from FILE instead (AUTORL_TOKEN_FILE): it then shows on no "
+        "command line and in no environment, e.g. in a Slurm job",
+    )
+    p.add_argument(
         "--worker-id",
         default=os.environ.get("AUTORL_WORKER_ID"),
         help="this worker's name on the server and in its outbox (AUTORL_WORKER_ID; default: "
@@ -105,6 +113,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         if not torch.cuda.is_available():  # not the trials' fault: refuse to start
             parser.error("--device cuda, but torch sees no CUDA GPU here")
+    token = args.token
+    if args.token_file is not None:
+        try:
+            token = Path(args.token_file).read_text().strip()
+        except OSError as exc:
+            parser.error(f"cannot read the token file: {exc}")
     options = WorkerOptions(
         worker_id=args.worker_id or default_worker_id(),
         device=args.device,
@@ -114,7 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         torch_threads=args.torch_threads or None,
         poll_max_s=args.poll_max,
     )
-    with Client(args.server, token=args.token, retries=CLIENT_RETRIES) as client:
+    with Client(args.server, token=token, retries=CLIENT_RETRIES) as client:
         try:
             worker = Worker(client, options)
         except OutboxInUse as exc:

@@ -285,6 +285,8 @@ class Worker:
         self.outbox = Outbox(outbox_dir(self.outbox_root, options.worker_id))
         self.shutdown = threading.Event()
         self.trials_done = 0
+        # The result of the trial just trained, on disk: it rides on the next request for work.
+        self._just_done: Path | None = None
 
     def install_signal_handlers(self) -> None:
         def handler(signum: int, _frame: FrameType | None) -> None:
@@ -323,7 +325,7 @@ class Worker:
                 break
             try:
                 self._deliver_everything()
-                work = self.client.work(self.opts.worker_id, [EXECUTOR])
+                work = self._ask_for_work()
             except UnexpectedResponse as exc:
                 work = None
                 if self._refuse_unreadable(exc):
@@ -348,9 +350,23 @@ class Worker:
             self.run_trial(work)
 
     def _deliver_everything(self) -> None:
-        """This worker's outbox, then what workers that stopped left beside it."""
-        self.outbox.deliver(self.client)
+        """This worker's outbox (but the result that goes with the next lease), then what
+        workers that stopped left beside it."""
+        self.outbox.deliver(self.client, skip=self._just_done)
         adopt_orphans(self.outbox_root, self.outbox.dir, self._deliver_orphan)
+
+    def _ask_for_work(self) -> Work | None:
+        """One POST /work that completes the trial just trained, if any, and leases the next:
+        one round trip per trial. After a failure the result is delivered alone (complete),
+        with the rest of the outbox."""
+        finished, self._just_done = self._just_done, None
+
+        def lease(done: dict[str, Any] | None) -> Work | None:
+            return self.client.work(self.opts.worker_id, [EXECUTOR], finished=done)
+
+        if finished is None:
+            return lease(None)
+        return self.outbox.deliver_then_lease(self.client, finished, lease)
 
     def _deliver_orphan(self, box: Outbox) -> None:
         if box.pending():
@@ -405,11 +421,12 @@ class Worker:
         )
         follower.start()
         interrupted: Interrupted | None = None
+        kept: Path | None = None
         try:
             result, artifact = self._train(trial, study, follower)
             if not follower.lost.is_set():
                 # On disk first, before anything else can go wrong: the server may be down.
-                self.outbox.put(result, artifact)
+                kept = self.outbox.put(result, artifact)
         except Interrupted as exc:
             interrupted = exc
         finally:
@@ -424,12 +441,8 @@ class Worker:
             self.outbox.drop_points(trial.id)  # its next attempt draws its own curve
             self._release(trial)
             return
-        try:
-            self.outbox.deliver(self.client)
-        except (ServerUnavailable, APIError) as exc:
-            log.warning(
-                "result of trial %d kept on disk until the server is back (%s)", trial.id, exc
-            )
+        # Posted with the next request for work (or by _drain_outbox if there is none).
+        self._just_done = kept
         self.trials_done += 1
 
     def _train(

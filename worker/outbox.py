@@ -25,7 +25,7 @@ import re
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, TypeVar
 
 from autorl.client import (
     Client,
@@ -37,6 +37,8 @@ from autorl.client import (
 )
 
 log = logging.getLogger(__name__)
+
+T = TypeVar("T")
 
 
 @dataclass
@@ -76,11 +78,14 @@ class Outbox:
 
     # --- writing --------------------------------------------------------------------------
 
-    def put(self, result: Result, artifact: bytes | None) -> None:
+    def put(self, result: Result, artifact: bytes | None) -> Path:
+        """Keep a result (and its policy); returns the result's file."""
         stem = _stem(result.trial_id, result.worker_id)
         if artifact is not None:
             _atomic_write(self.dir / f"{stem}.artifact", artifact)
-        _atomic_write(self.dir / f"{stem}.json", json.dumps(asdict(result)).encode())
+        path = self.dir / f"{stem}.json"
+        _atomic_write(path, json.dumps(asdict(result)).encode())
+        return path
 
     def put_point(self, point: Point) -> Path:
         path = self.dir / f"curve-{point.trial_id}-{_safe(point.worker_id)}-{point.step:015d}.json"
@@ -114,41 +119,103 @@ class Outbox:
 
     # --- delivering -----------------------------------------------------------------------
 
-    def deliver(self, client: Client) -> int:
-        """Post every pending result, each after its trial's curve points. ServerUnavailable and
-        ServerError propagate (the server is away: try again later; the files stay), as does
-        Unauthorized. Returns how many results were delivered, or dropped because the server no
-        longer wants them (another worker has the trial, or it was deleted)."""
+    def deliver(self, client: Client, *, skip: Path | None = None) -> int:
+        """Post every pending result (but `skip`), each after its trial's curve points.
+        ServerUnavailable and ServerError propagate (the server is away: try again later; the
+        files stay), as does Unauthorized. Returns how many results were delivered, or dropped
+        because the server no longer wants them (another worker has the trial, or it was
+        deleted)."""
         done = 0
         for path in self.pending():
-            try:
-                result = Result(**json.loads(path.read_text()))
-            except FileNotFoundError:  # delivered meanwhile (by the follower thread's retry)
+            if path == skip:
                 continue
-            except (ValueError, TypeError) as exc:  # not ours, or damaged: keep it aside
-                log.error("%s is not a result (%s); renamed .rejected", path, exc)
-                path.rename(path.with_suffix(".rejected"))
+            result = self._read(path)
+            if result is None:
                 continue
             self._deliver_points(client, result.trial_id)
             artifact = path.with_suffix(".artifact")
             try:
                 self._post(client, result, artifact)
-            except (Conflict, NotFound) as exc:
-                log.warning("the server refused the result of trial %d: %s", result.trial_id, exc)
-            except Invalid as exc:
-                log.error(
-                    "the server rejects the result of trial %d (%s); kept as %s",
-                    result.trial_id,
-                    exc,
-                    path.with_suffix(".rejected"),
-                )
-                path.rename(path.with_suffix(".rejected"))
-                done += 1
-                continue
-            for p in (artifact, path):
-                p.unlink(missing_ok=True)
+            except (Conflict, NotFound, Invalid) as exc:
+                self._refused(path, result, exc)
+            else:
+                self._acknowledged(path)
             done += 1
         return done
+
+    def deliver_then_lease(
+        self, client: Client, path: Path, lease: Callable[[dict[str, Any] | None], T]
+    ) -> T:
+        """Hand over the result at `path` in the request that asks for the next trial:
+        `lease(finished)` is one POST /work that completes the trial and leases another. Its
+        curve points and its policy go first (the server takes them only while the trial is
+        open). A result the server refuses is dealt with as `deliver` does, and the next trial
+        is asked for without it; what `lease` raises otherwise propagates with the file kept
+        (a result is removed only once the server acknowledged it)."""
+        result = self._read(path)
+        if result is None:
+            return lease(None)
+        self._deliver_points(client, result.trial_id)
+        artifact = path.with_suffix(".artifact")
+        try:
+            if artifact.exists() and not self._upload_first(client, result, artifact):
+                # The lease expired and the trial went back to the queue: the completion is
+                # still welcome, the policy only after it (deliver's path), then a lease alone.
+                self._post(client, result, artifact)
+                self._acknowledged(path)
+                return lease(None)
+            finished: dict[str, Any] = {"trial_id": result.trial_id}
+            if result.infeasible_reason is not None:
+                finished["infeasible_reason"] = result.infeasible_reason
+            else:
+                finished["metrics"] = result.metrics
+            try:
+                work = lease(finished)
+            except UnexpectedResponse as exc:
+                if not isinstance(exc.payload, dict):  # no sign the server saw it: kept
+                    raise ServerUnavailable(f"{exc}; taken as the server being away") from exc
+                self._acknowledged(path)  # completed; only the leased trial is unreadable
+                raise
+        except (Conflict, NotFound, Invalid) as exc:
+            # The lease itself cannot be what was refused: this worker's id and executors were
+            # taken by the lease that gave it the trial, so the refusal is the completion's.
+            self._refused(path, result, exc)
+            return lease(None)
+        self._acknowledged(path)
+        log.info("delivered the result of trial %d", result.trial_id)
+        return work
+
+    def _read(self, path: Path) -> Result | None:
+        """The result kept at `path`; None if it is gone or is not one (renamed .rejected)."""
+        try:
+            return Result(**json.loads(path.read_text()))
+        except FileNotFoundError:  # delivered meanwhile (by the follower thread's retry)
+            return None
+        except (ValueError, TypeError) as exc:  # not ours, or damaged: keep it aside
+            log.error("%s is not a result (%s); renamed .rejected", path, exc)
+            path.rename(path.with_suffix(".rejected"))
+            return None
+
+    @staticmethod
+    def _refused(path: Path, result: Result, exc: Exception) -> None:
+        """The server will not take this result: a conflict or a deleted trial drops it (another
+        worker has the trial, or nobody wants it); a malformed one is kept for a human."""
+        if not isinstance(exc, Invalid):
+            log.warning("the server refused the result of trial %d: %s", result.trial_id, exc)
+            Outbox._acknowledged(path)
+            return
+        log.error(
+            "the server rejects the result of trial %d (%s); kept as %s",
+            result.trial_id,
+            exc,
+            path.with_suffix(".rejected"),
+        )
+        path.rename(path.with_suffix(".rejected"))
+
+    @staticmethod
+    def _acknowledged(path: Path) -> None:
+        for p in (path.with_suffix(".artifact"), path):
+            p.unlink(missing_ok=True)
 
     def _deliver_points(self, client: Client, trial_id: int) -> None:
         for path in self._points(trial_id):
@@ -177,20 +244,20 @@ class Outbox:
             path.unlink(missing_ok=True)
 
     @staticmethod
+    def _upload_first(client: Client, result: Result, artifact: Path) -> bool:
+        """The policy before the completion, so that a finished trial has its policy at once;
+        but the server takes it only from the lease holder, and a lease that expired while the
+        server was away may already be back in the queue, where the completion is still
+        welcome: False then (the policy goes up after the completion)."""
+        try:
+            _send(client.upload_artifact, result.trial_id, result.worker_id, artifact.read_bytes())
+        except Conflict:
+            return False
+        return True
+
+    @staticmethod
     def _post(client: Client, result: Result, artifact: Path) -> None:
-        uploaded = not artifact.exists()
-        if not uploaded:
-            # The policy first, so that a finished trial has its policy at once; but the server
-            # takes it only from the lease holder, and a lease that expired while the server was
-            # away may already be back in the queue, where the completion is still welcome: then
-            # the policy goes up after the completion.
-            try:
-                _send(
-                    client.upload_artifact, result.trial_id, result.worker_id, artifact.read_bytes()
-                )
-                uploaded = True
-            except Conflict:
-                pass
+        uploaded = not artifact.exists() or Outbox._upload_first(client, result, artifact)
         _send(
             client.complete,
             result.trial_id,
