@@ -12,7 +12,7 @@ from pydantic import BaseModel, ValidationError
 from rich.console import Console
 from rich.table import Table
 
-from autorl.client import Client, UnexpectedResponse, walk_pages
+from autorl.client import Client, Conflict, UnexpectedResponse, walk_pages
 from autorl.client import formatting as fmt
 from autorl.client.models import (
     FINISHED_STATES,
@@ -223,7 +223,16 @@ def stop_study(args: argparse.Namespace) -> int:
 def delete_study(args: argparse.Namespace) -> int:
     with client_from(args) as c:
         study = c.lookup_study(args.study)
-        c.delete_study(study.id, force=args.force)
+        try:
+            c.delete_study(study.id, force=args.force)
+        except Conflict:  # the server's message names its query parameter, not the flag
+            print(
+                f"autorl: study {study.id} ({study.name}) has active trials: stop it (autorl "
+                "study stop) and let them finish, or delete it anyway with --force (their "
+                "workers then stop)",
+                file=sys.stderr,
+            )
+            return 1
     out = {"id": study.id, "name": study.name, "deleted": True}
     print(json.dumps(out) if args.json else f"study {study.id} ({study.name}) deleted")
     return 0

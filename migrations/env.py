@@ -1,10 +1,11 @@
-"""Alembic environment. The engine comes from autorl (`autorl db upgrade`, the server's start),
-or from `sqlalchemy.url` when alembic's own CLI is pointed at an alembic.ini."""
+"""Alembic environment. The engine comes from autorl (`autorl db upgrade`, the server's start;
+on SQLite a connection with foreign keys off, see autorl.server.db.upgrade), or from
+`sqlalchemy.url` when alembic's own CLI is pointed at an alembic.ini."""
 
 from __future__ import annotations
 
 from alembic import context
-from sqlalchemy import engine_from_config, pool
+from sqlalchemy import Connection, engine_from_config, pool
 
 from autorl.server.models import Base
 
@@ -13,6 +14,10 @@ target_metadata = Base.metadata
 
 
 def run_migrations_online() -> None:
+    connection = config.attributes.get("connection")  # autorl.server.db.upgrade on SQLite
+    if connection is not None:
+        _run(connection)
+        return
     engine = config.attributes.get("engine")
     if engine is None:
         engine = engine_from_config(
@@ -21,14 +26,18 @@ def run_migrations_online() -> None:
             poolclass=pool.NullPool,
         )
     with engine.connect() as connection:
-        context.configure(
-            connection=connection,
-            target_metadata=target_metadata,
-            render_as_batch=connection.dialect.name == "sqlite",
-            compare_type=True,
-        )
-        with context.begin_transaction():
-            context.run_migrations()
+        _run(connection)
+
+
+def _run(connection: Connection) -> None:
+    context.configure(
+        connection=connection,
+        target_metadata=target_metadata,
+        render_as_batch=connection.dialect.name == "sqlite",
+        compare_type=True,
+    )
+    with context.begin_transaction():
+        context.run_migrations()
 
 
 if context.is_offline_mode():

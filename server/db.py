@@ -192,7 +192,7 @@ def current_revision(db: Database) -> str | None:
 
 
 def upgrade(db: Database, revision: str = "head") -> None:
-    """Apply migrations, serialized across processes (PostgreSQL advisory lock; on SQLite the
+    """Apply migrations, serialized across processes (PostgreSQL advisory lock; on SQLite each
     migration's own BEGIN IMMEDIATE does it)."""
     if db.backend == "postgresql":
         with db.engine.connect() as conn:
@@ -204,7 +204,28 @@ def upgrade(db: Database, revision: str = "head") -> None:
                 conn.execute(text("SELECT pg_advisory_unlock(:k)"), {"k": _PG_MIGRATION_LOCK})
                 conn.commit()
     else:
-        command.upgrade(alembic_config(db), revision)
+        _upgrade_sqlite(db, revision)
+
+
+def _upgrade_sqlite(db: Database, revision: str) -> None:
+    """A migration that rebuilds a table (Alembic's batch mode: copy, drop, rename) must not run
+    with foreign keys on: SQLite would empty the dropped table first, and its ON DELETE CASCADE
+    would empty the tables that refer to it. They are off for the upgrade (a pragma that acts
+    only outside a transaction: the connection is in autocommit, see _configure_sqlite), checked
+    after it, and on again."""
+    with db.engine.connect() as conn:
+        raw = conn.connection.driver_connection
+        assert raw is not None
+        raw.execute("PRAGMA foreign_keys=OFF")
+        try:
+            cfg = alembic_config(db)
+            cfg.attributes["connection"] = conn
+            command.upgrade(cfg, revision)
+            broken = raw.execute("PRAGMA foreign_key_check").fetchall()
+            if broken:
+                raise SchemaOutdatedError(f"the upgrade left rows without their parent: {broken}")
+        finally:
+            raw.execute("PRAGMA foreign_keys=ON")
 
 
 def ensure_schema(db: Database, *, auto_upgrade: bool = True) -> None:

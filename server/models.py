@@ -67,8 +67,15 @@ class Base(DeclarativeBase):
     type_annotation_map = {datetime: UTCDateTime, dict[str, Any]: JSON, list[Any]: JSON}
 
 
+# Ids the service hands out (studies, trials, measurements' `last_id`) are never reused: on
+# SQLite a deleted row's id would otherwise go to the next insert, and a cache keyed on it, a
+# client's or another server's, would take the new row for the old (migration 0006).
+_NEVER_REUSED = {"sqlite_autoincrement": True}
+
+
 class Study(Base):
     __tablename__ = "studies"
+    __table_args__ = _NEVER_REUSED
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str] = mapped_column(String(200), unique=True)
@@ -101,6 +108,7 @@ class Trial(Base):
         # index of the table (migration 0005).
         # A snapshot's "finished since its last one" (queries.read_finished).
         Index("ix_trials_study_completed", "study_id", "completed_at"),
+        _NEVER_REUSED,
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
@@ -131,7 +139,10 @@ class Trial(Base):
 
 class Measurement(Base):
     __tablename__ = "measurements"
-    __table_args__ = (UniqueConstraint("trial_id", "step", name="uq_measurements_trial_step"),)
+    __table_args__ = (
+        UniqueConstraint("trial_id", "step", name="uq_measurements_trial_step"),
+        _NEVER_REUSED,
+    )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     trial_id: Mapped[int] = mapped_column(ForeignKey("trials.id", ondelete="CASCADE"))

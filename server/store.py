@@ -265,6 +265,9 @@ class Store:
             s.execute(delete(Trial).where(Trial.study_id == study.id))
             s.execute(delete(Study).where(Study.id == study.id))
         self._forget_running()
+        with self._histories_lock:  # nothing kept for a study outlives it
+            for key in [k for k in self._histories if k[0] == study_id]:
+                del self._histories[key]
 
     # --- trials -------------------------------------------------------------------------------
 

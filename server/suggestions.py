@@ -23,6 +23,7 @@ hyperparameters and factorizations. The figures feed the status endpoint and /me
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import signal
@@ -219,6 +220,22 @@ class Suggester:
         """Results arrived: remake the batch in the background, so the next ones use them."""
         self._request(store, study_id, urgent=False)
 
+    def forget(self, store: Store, study_id: int) -> None:
+        """The study was deleted: drop everything kept for it (its batch, pace and designer,
+        here and in the designer process, and a pending refresh), so nothing outlives it. (Ids
+        are never reused, migration 0006; a batch or designer is also checked against the
+        study's creation time, for a server that shares its database with others.)"""
+        key = (store.db.url, study_id)
+        with self._lock:
+            self._batches.pop(key, None)
+            self._paces.pop(key, None)
+            self._computing.pop(key, None)
+        self.forget_designers(study_id)
+        if self._refresher is not None:
+            self._refresher.forget(store, study_id)
+        if self._pool is not None:
+            self._pool.forget(study_id)
+
     def _request(self, store: Store, study_id: int, *, urgent: bool) -> None:
         if self._refresher is None:
             return
@@ -290,7 +307,9 @@ class Suggester:
         with self._lock:
             pace.compute_s, pace.computed_at = end - start, end
             current = self._batches.get(key)
-            if current is None or current.base <= batch.base:
+            # A batch made from an older snapshot never replaces a newer one of the same study;
+            # one of another study (an id a deleted study had) always goes.
+            if current is None or current.design != batch.design or current.base <= batch.base:
                 self._batches[key] = batch
                 self._batches.move_to_end(key)
                 if len(self._batches) > _MAX_CACHED:
@@ -353,6 +372,11 @@ class Suggester:
                     self._designers.popitem(last=False)
             self._designers.move_to_end(key)
             return designer
+
+    def forget_designers(self, study_id: int) -> None:
+        with self._lock:
+            for key in [k for k in self._designers if k[0] == study_id]:
+                del self._designers[key]
 
     def figures(self) -> dict[str, Any]:
         with self._lock:
@@ -425,6 +449,11 @@ class _DesignerPool:
         except CancelledError as exc:  # cancelled by close()
             raise ServerClosing from exc
 
+    def forget(self, study_id: int) -> None:
+        """Drop the study's designer in the child (not waited for: it only frees memory)."""
+        with contextlib.suppress(RuntimeError):  # shut down, or broken: nothing is kept there
+            self._executor.submit(_child_forget, study_id)
+
     def warm_up(self) -> None:
         try:
             self._executor.submit(_warm_up).result()
@@ -475,6 +504,11 @@ def _child_suggest(snap: Snapshot, count: int) -> tuple[list[dict[str, Any]], tu
     return out, (designer.stats.fits, designer.stats.fit_failures)
 
 
+def _child_forget(study_id: int) -> None:
+    if _child is not None:
+        _child.forget_designers(study_id)
+
+
 def _run(designer: Designer, snap: Snapshot, count: int) -> list[dict[str, Any]]:
     # The generator is a function of the study's seed and of how many trials it holds, so the
     # same history gives the same suggestions, in this process or any other.
@@ -522,6 +556,10 @@ class _Refresher:
                 )
                 self._thread.start()
             self._cond.notify()
+
+    def forget(self, store: Store, study_id: int) -> None:
+        with self._cond:
+            self._wanted.pop((id(store), study_id), None)
 
     def stop(self) -> None:
         with self._cond:

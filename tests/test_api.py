@@ -190,6 +190,30 @@ def test_work_endpoint_and_stop(client: Client, http: httpx.Client) -> None:
     assert client.suggest(study.id, "w3", 1) == []
 
 
+def test_a_study_created_after_a_delete_is_handed_out(client: Client) -> None:
+    """The server keeps suggestions, designers and histories per study id: deleting a study
+    drops them, and ids are never reused (on SQLite the new study used to get the deleted one's
+    id, and the server its old batch: it was never handed out, by /work or by /suggest)."""
+    body = partial(study_body, executor="recreate", max_trials=1, algorithm="random")
+
+    def run_one() -> tuple[int, int]:
+        study = client.create_study(body())
+        work = client.work("w", ["recreate"])
+        assert work is not None and work.study.id == study.id
+        client.complete(work.trial.id, "w", {"fitness": 1.0})
+        assert client.get_study(study.id).state == "completed"
+        client.delete_study(study.id)
+        return study.id, work.trial.id
+
+    old_study, old_trial = run_one()
+    new_study, new_trial = run_one()
+    assert new_study > old_study and new_trial > old_trial
+    again = client.create_study(body())
+    (trial,) = client.suggest(again.id, "w", 1)
+    assert again.id > new_study and trial.id > new_trial
+    client.delete_study(again.id, force=True)
+
+
 def test_artifact_round_trip(client: Client) -> None:
     study = client.create_study(study_body())
     (t,) = client.suggest(study.id, "w1", 1)
@@ -626,7 +650,8 @@ def test_delete_study(server: str, db_url: str, capsys: pytest.CaptureFixture[st
         with pytest.raises(Conflict, match="1 active trial"):
             c.delete_study(study.id)
         assert main(["study", "delete", study.name, "--server", server]) == 1
-        assert "force" in capsys.readouterr().err
+        err = capsys.readouterr().err
+        assert "--force" in err and "force=true" not in err and err.count("\n") == 1
         assert _rows(db_url, ids) == {"trials": 2, "measurements": 2, "artifacts": 1}
 
         assert main(["study", "delete", study.name, "--force", "--server", server]) == 0

@@ -50,3 +50,53 @@ def test_foreign_database_is_refused(sqlite_url: str) -> None:
     with pytest.raises(SchemaOutdatedError, match="no autorl schema"):
         ensure_schema(db)
     db.dispose()
+
+
+def test_ids_are_never_reused_and_the_upgrade_keeps_every_row(db_url: str) -> None:
+    """Migration 0006 (AUTOINCREMENT on SQLite) rebuilds tables that others refer to: every row
+    survives it, and from then on a deleted study's id (and its trials') is not given again."""
+    from autorl.client import models as wire
+    from autorl.server.store import Store
+    from autorl.server.suggestions import Suggester
+
+    db = Database(db_url)
+    upgrade(db, "0005")
+    store, source = Store(db), Suggester(background=False)
+
+    def spec(name: str) -> wire.StudySpec:
+        return wire.StudySpec.model_validate(
+            {
+                "name": name,
+                "algorithm": "random",
+                "max_trials": 3,
+                "parameters": [{"name": "x", "type": "float", "min": 0, "max": 1}],
+            }
+        )
+
+    kept = store.create_study(spec("kept"))
+    done, active = store.lease(kept.id, worker_id="w", count=2, source=source)
+    store.add_measurement(done.id, worker_id="w", step=1, metrics={"fitness": 0.5})
+    store.complete(done.id, worker_id="w", metrics={"fitness": 1.0})
+    store.put_artifact(done.id, worker_id="w", content=b"policy")
+    rows = ("studies", "trials", "measurements", "artifacts")
+
+    def counts() -> dict[str, int]:
+        with db.engine.connect() as conn:
+            return {t: conn.execute(text(f"SELECT count(*) FROM {t}")).scalar_one() for t in rows}
+
+    before = counts()
+    upgrade(db)
+    assert counts() == before == {"studies": 1, "trials": 2, "measurements": 1, "artifacts": 1}
+    assert store.get_trial(done.id).has_artifact and store.get_trial(active.id).state == "active"
+
+    newest = store.create_study(spec("newest"))
+    (trial,) = store.lease(newest.id, worker_id="w", count=1, source=source)
+    store.complete(trial.id, worker_id="w", metrics={"fitness": 1.0})
+    store.delete_study(newest.id)
+    again = store.create_study(spec("again"))
+    (second,) = store.lease(again.id, worker_id="w", count=1, source=source)
+    assert again.id > newest.id and second.id > trial.id
+    with db.engine.connect() as conn:  # and the foreign keys are on again where they were
+        fk = conn.exec_driver_sql("PRAGMA foreign_keys").scalar() if db.backend == "sqlite" else 1
+    assert fk == 1
+    db.dispose()

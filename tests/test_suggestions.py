@@ -8,13 +8,14 @@ import signal
 import threading
 import time
 from datetime import datetime, timezone
+from pathlib import Path
 
 import pytest
 from sqlalchemy import update
 
 from autorl.client import models as wire
 from autorl.server import queries
-from autorl.server.db import Database, ensure_schema
+from autorl.server.db import Database, ensure_schema, upgrade
 from autorl.server.designers.space import FloatParam, SearchSpace
 from autorl.server.models import Trial
 from autorl.server.store import Store, StudyDefinition
@@ -123,6 +124,40 @@ def test_a_batch_is_a_function_of_the_history(tmp_path_factory: pytest.TempPathF
         answers.append([t.parameters for t in trials])
         db.dispose()
     assert answers[0] == answers[1]
+
+
+def test_nothing_kept_for_a_deleted_study_reaches_its_successor(tmp_path: Path) -> None:
+    """A database whose ids are reused (SQLite before migration 0006, whose AUTOINCREMENT now
+    prevents it): the new study with the deleted one's id gets suggestions of its own, whether
+    or not the suggester was told of the delete (`forget`), and `forget` keeps nothing."""
+    db = Database(f"sqlite:///{tmp_path / 'reused.db'}")
+    upgrade(db, "0005")
+    store, suggester = Store(db), Suggester(background=False)
+    spec = wire.StudySpec.model_validate(
+        {
+            "name": "reused",
+            "algorithm": "gp_bandit",
+            "parameters": [{"name": "x", "type": "float", "min": 0.0, "max": 1.0}],
+            "max_trials": 1,
+        }
+    )
+    ids = []
+    for told in (False, True):
+        study = store.create_study(spec)
+        (trial,) = store.lease(study.id, worker_id="w", count=1, source=suggester)
+        store.complete(trial.id, worker_id="w", metrics={"fitness": 1.0})
+        store.delete_study(study.id)
+        if told:
+            suggester.forget(store, study.id)
+            kept = [*suggester._batches, *suggester._paces, *suggester._computing]
+            assert [k for k in kept if k[1] == study.id] == []
+            assert [k for k in suggester._designers if k[0] == study.id] == []
+        again = store.create_study(spec)
+        assert store.lease(again.id, worker_id="w", count=1, source=suggester)
+        store.delete_study(again.id, force=True)
+        ids += [study.id, again.id]
+    assert len(set(ids)) == 1  # the same id every time: the case the caches must survive
+    db.dispose()
 
 
 def test_a_dead_designer_process_is_replaced(store: Store) -> None:

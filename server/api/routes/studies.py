@@ -53,10 +53,13 @@ def get_study(study_id: StudyId, store: StoreDep) -> wire.Study:
     response_class=Response,
     responses={204: {"description": "deleted"}, **responses(404, 409, 422)},
 )
-def delete_study(study_id: StudyId, store: StoreDep, force: bool = False) -> Response:
+def delete_study(
+    study_id: StudyId, store: StoreDep, suggester: SuggesterDep, force: bool = False
+) -> Response:
     """Remove a study with its trials, measurements and artifacts. 409 while trials are
     active, unless `force` (their workers then get 404s and stop)."""
     store.delete_study(study_id, force=force)
+    suggester.forget(store, study_id)  # what this process kept for it goes with it
     return Response(status_code=204)
 
 
