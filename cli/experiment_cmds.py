@@ -18,12 +18,11 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from rich.console import Console
 from rich.table import Table
 
 from autorl.client import formatting as fmt
 
-console = Console()
+from .console import console
 
 
 def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], None]) -> None:
@@ -179,7 +178,7 @@ def run_cmd(args: argparse.Namespace) -> int:
     try:
         experiment = experiment_from_args(args)
     except ExperimentError as exc:
-        print(f"autorl run: {exc}", file=sys.stderr)
+        print(f"autorl run: {fmt.text(exc)}", file=sys.stderr)
         return 2
     workers = args.workers
     if workers is None:
@@ -203,7 +202,7 @@ def run_cmd(args: argparse.Namespace) -> int:
     try:
         return run_experiment(experiment, opts, console)
     except (ExperimentError, ProcessError) as exc:
-        print(f"autorl run: {exc}", file=sys.stderr)
+        print(f"autorl run: {fmt.text(exc)}", file=sys.stderr)
         return 2
     finally:
         signal.signal(signal.SIGTERM, previous)

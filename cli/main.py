@@ -68,14 +68,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     logging.getLogger("httpx").setLevel(logging.WARNING)
     from autorl.client import AutorlClientError
+    from autorl.client.formatting import text
 
     try:
         return int(args.func(args) or 0)
-    except AutorlClientError as exc:
-        print(f"autorl: {exc}", file=sys.stderr)
+    except AutorlClientError as exc:  # its message may quote the server: text, not control codes
+        print(f"autorl: {text(exc)}", file=sys.stderr)
         return 1
     except ValueError as exc:  # invalid arguments found past argparse (e.g. an unknown task)
-        print(f"autorl: {exc}", file=sys.stderr)
+        print(f"autorl: {text(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

@@ -9,8 +9,8 @@ from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
-from rich.console import Console
 from rich.table import Table
+from rich.text import Text
 
 from autorl.client import Client, UnexpectedResponse, walk_pages
 from autorl.client import formatting as fmt
@@ -23,7 +23,8 @@ from autorl.client.models import (
     TrialPage,
 )
 
-console = Console()
+from .console import console
+
 M = TypeVar("M", bound=BaseModel)
 # An item of a server's answer that does not fit the wire models: shown as far as it goes.
 Raw = dict[str, Any]
@@ -186,10 +187,10 @@ def show_study(args: argparse.Namespace) -> int:
         print(json.dumps(out, indent=2))
         return 0
     head = _raw_cells(_dump(study), "name", "id", "state", "algorithm", "goal", "metric")
-    console.print(
-        f"[bold]{head[0]}[/] (id {head[1]}, {head[2]}, {head[3]}, {head[4]} {head[5]}) "
-        f"config={json.dumps(_field(study, 'config'))}"
-    )
+    line = Text(fmt.text(head[0]), style="bold")
+    line.append(fmt.text(f" (id {head[1]}, {head[2]}, {head[3]}, {head[4]} {head[5]}) "))
+    line.append(fmt.text(f"config={json.dumps(_field(study, 'config'))}"))
+    console.print(line)
     table = Table("#", "state", "value", "worker", "attempt", "parameters")
     for t in trials:
         if not isinstance(t, Trial):
@@ -215,7 +216,9 @@ def stop_study(args: argparse.Namespace) -> int:
             study = exc.payload
     out = _dump(study)
     print(
-        json.dumps(out, indent=2) if args.json else f"study {out.get('id')} is {out.get('state')}"
+        json.dumps(out, indent=2)
+        if args.json
+        else fmt.text(f"study {out.get('id')} is {out.get('state')}")
     )
     return 0
 
@@ -225,7 +228,7 @@ def delete_study(args: argparse.Namespace) -> int:
         study = c.lookup_study(args.study)
         c.delete_study(study.id, force=args.force)
     out = {"id": study.id, "name": study.name, "deleted": True}
-    print(json.dumps(out) if args.json else f"study {study.id} ({study.name}) deleted")
+    print(json.dumps(out) if args.json else fmt.text(f"study {study.id} ({study.name}) deleted"))
     return 0
 
 
@@ -358,4 +361,4 @@ def _raw_cells(item: Raw, *keys: str) -> list[str]:
 
 
 def _warn(message: str) -> None:
-    print(f"autorl: warning: {message}", file=sys.stderr)
+    print(f"autorl: warning: {fmt.text(message)}", file=sys.stderr)

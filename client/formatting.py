@@ -11,6 +11,26 @@ MISSING = "-"  # a value that is not there (no best trial yet, no ETA yet)
 UNKNOWN = "?"  # a value that cannot be known (a rate of zero: no end in sight)
 
 
+def _escape(char: str) -> str:
+    code = ord(char)
+    if code < 0x100:
+        return f"\\x{code:02x}"
+    return f"\\u{code:04x}" if code < 0x10000 else f"\\U{code:08x}"
+
+
+def text(value: Any) -> str:
+    """`value` as str, each character that is not printable written as its escape (`\\x1b`,
+    `\\u202e`, `\\n`'s `\\x0a`): control characters (ESC starts colour, cursor and OSC 8
+    hyperlink sequences), Unicode format characters (bidirectional overrides, zero-width ones:
+    text that reads other than it is), line breaks and tabs. What a server sent can then never
+    drive the terminal, hide what it says, or leave its line or column. For names, values and
+    messages shown to a person (str.isprintable decides, as for repr)."""
+    s = str(value)
+    if s.isprintable():
+        return s
+    return "".join(c if c.isprintable() else _escape(c) for c in s)
+
+
 def number(value: Any, digits: int = 4) -> str:
     """A float to `digits` significant digits; None or a non-finite float as "-" (nothing to
     show); anything else (an int, a categorical value) as str() has it."""

@@ -3,23 +3,27 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
 
 from alembic.script import ScriptDirectory
 
+from autorl.client import Client
+from autorl.client import formatting as fmt
 from autorl.server.db import Database, alembic_config
 from helpers import ROOT, server_process
 
 
-def autorl(*args: str) -> subprocess.CompletedProcess[str]:
+def autorl(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "autorl.cli.main", *args],
         cwd=ROOT,
         capture_output=True,
         text=True,
         timeout=120,
+        env=env,
     )
 
 
@@ -71,3 +75,53 @@ def test_study_commands(sqlite_url: str) -> None:
         bad = autorl("study", "create", "--server", url, "--task", "Nope-v1")
         assert bad.returncode == 2 and "unknown task 'Nope-v1'" in bad.stderr
         assert "Traceback" not in bad.stderr
+
+
+def test_names_print_as_text_never_as_markup_or_control_codes(sqlite_url: str) -> None:
+    """Issue 18 item 5: names and values from the server are shown as they are. Rich markup in a
+    name crashed `study list` and `status` for everyone (`[/]`), swallowed part of a name
+    (`walker [v1]` and `walker [v2]` both read `walker`) or made it a hyperlink (OSC 8); an ESC
+    in a config value reached the terminal."""
+    link = "[link=https://evil.test]click me[/link]"
+    esc = "\x1b]8;;https://evil.test\x1b\\x\x1b]8;;\x1b\\ \x1b[31mred"
+    names = ["[/]", "walker [v1]", "walker [v2]", link, ":warning: [bold]"]
+    with server_process(sqlite_url) as url, Client(url) as c:
+        for name in names:
+            c.create_study(
+                {
+                    "name": name,
+                    "algorithm": "random",
+                    "parameters": [{"name": "[/x]", "type": "float", "min": 0, "max": 1}],
+                    "config": {"note": "[/]", "esc": esc},
+                }
+            )
+        study = c.lookup_study("[/]")
+        c.add_trial(study.id, {"[/x]": 0.5})
+        env = {**os.environ, "COLUMNS": "300"}  # no table cell wrapped at 80 columns
+        outputs = {
+            "list": autorl("study", "list", "--server", url, env=env),
+            "status": autorl("status", "--server", url, env=env),
+            "show": autorl("study", "show", "[/]", "--server", url, env=env),
+            "stop": autorl("study", "stop", link, "--server", url, env=env),
+            "missing": autorl("study", "show", "[/nope]", "--server", url, env=env),
+        }
+    for what, out in outputs.items():
+        shown = out.stdout + out.stderr
+        assert "Traceback" not in shown and "\x1b" not in shown, (what, shown)
+    for what in ("list", "status"):
+        assert outputs[what].returncode == 0, outputs[what].stderr
+        for name in names:
+            assert name in outputs[what].stdout, (what, name)
+    show = outputs["show"]
+    assert show.returncode == 0 and show.stdout.startswith("[/] (id ")
+    assert "[/x]=0.5" in show.stdout and '"note": "[/]"' in show.stdout
+    # json.dumps already writes ESC as \u001b; the CLI never writes the raw byte.
+    assert "\\u001b]8;;https://evil.test" in show.stdout
+    assert "is stopped" in outputs["stop"].stdout
+    assert outputs["missing"].returncode == 1 and "[/nope]" in outputs["missing"].stderr
+
+
+def test_text_escapes_what_is_not_printable() -> None:
+    assert fmt.text("walker [v1]") == "walker [v1]"
+    assert fmt.text("a\x1b[31mb\nc\u202ed\x9b") == "a\\x1b[31mb\\x0ac\\u202ed\\x9b"
+    assert fmt.text("café 中 🙂") == "café 中 🙂"
