@@ -18,13 +18,12 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from rich.console import Console
 from rich.table import Table
 
 from autorl.client import formatting as fmt
 from autorl.rl.algorithms import ALGORITHMS
 
-console = Console()
+from .console import console
 
 
 def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], None]) -> None:
@@ -182,7 +181,7 @@ def run_cmd(args: argparse.Namespace) -> int:
     try:
         experiment = experiment_from_args(args)
     except ExperimentError as exc:
-        print(f"autorl run: {exc}", file=sys.stderr)
+        print(f"autorl run: {fmt.text(exc)}", file=sys.stderr)
         return 2
     workers = args.workers
     if workers is None:
@@ -206,7 +205,7 @@ def run_cmd(args: argparse.Namespace) -> int:
     try:
         return run_experiment(experiment, opts, console)
     except (ExperimentError, ProcessError) as exc:
-        print(f"autorl run: {exc}", file=sys.stderr)
+        print(f"autorl run: {fmt.text(exc)}", file=sys.stderr)
         return 2
     finally:
         signal.signal(signal.SIGTERM, previous)

@@ -9,10 +9,10 @@ from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
-from rich.console import Console
 from rich.table import Table
+from rich.text import Text
 
-from autorl.client import Client, UnexpectedResponse, walk_pages
+from autorl.client import Client, Conflict, UnexpectedResponse, walk_pages
 from autorl.client import formatting as fmt
 from autorl.client.models import (
     FINISHED_STATES,
@@ -24,7 +24,8 @@ from autorl.client.models import (
 )
 from autorl.rl.algorithms import ALGORITHMS
 
-console = Console()
+from .console import console
+
 M = TypeVar("M", bound=BaseModel)
 # An item of a server's answer that does not fit the wire models: shown as far as it goes.
 Raw = dict[str, Any]
@@ -192,10 +193,10 @@ def show_study(args: argparse.Namespace) -> int:
         print(json.dumps(out, indent=2))
         return 0
     head = _raw_cells(_dump(study), "name", "id", "state", "algorithm", "goal", "metric")
-    console.print(
-        f"[bold]{head[0]}[/] (id {head[1]}, {head[2]}, {head[3]}, {head[4]} {head[5]}) "
-        f"config={json.dumps(_field(study, 'config'))}"
-    )
+    line = Text(fmt.text(head[0]), style="bold")
+    line.append(fmt.text(f" (id {head[1]}, {head[2]}, {head[3]}, {head[4]} {head[5]}) "))
+    line.append(fmt.text(f"config={json.dumps(_field(study, 'config'))}"))
+    console.print(line)
     table = Table("#", "state", "value", "worker", "attempt", "parameters")
     for t in trials:
         if not isinstance(t, Trial):
@@ -221,7 +222,9 @@ def stop_study(args: argparse.Namespace) -> int:
             study = exc.payload
     out = _dump(study)
     print(
-        json.dumps(out, indent=2) if args.json else f"study {out.get('id')} is {out.get('state')}"
+        json.dumps(out, indent=2)
+        if args.json
+        else fmt.text(f"study {out.get('id')} is {out.get('state')}")
     )
     return 0
 
@@ -229,9 +232,18 @@ def stop_study(args: argparse.Namespace) -> int:
 def delete_study(args: argparse.Namespace) -> int:
     with client_from(args) as c:
         study = c.lookup_study(args.study)
-        c.delete_study(study.id, force=args.force)
+        try:
+            c.delete_study(study.id, force=args.force)
+        except Conflict:  # the server's message names its query parameter, not the flag
+            print(
+                f"autorl: study {study.id} ({study.name}) has active trials: stop it (autorl "
+                "study stop) and let them finish, or delete it anyway with --force (their "
+                "workers then stop)",
+                file=sys.stderr,
+            )
+            return 1
     out = {"id": study.id, "name": study.name, "deleted": True}
-    print(json.dumps(out) if args.json else f"study {study.id} ({study.name}) deleted")
+    print(json.dumps(out) if args.json else fmt.text(f"study {study.id} ({study.name}) deleted"))
     return 0
 
 
@@ -364,4 +376,4 @@ def _raw_cells(item: Raw, *keys: str) -> list[str]:
 
 
 def _warn(message: str) -> None:
-    print(f"autorl: warning: {message}", file=sys.stderr)
+    print(f"autorl: warning: {fmt.text(message)}", file=sys.stderr)

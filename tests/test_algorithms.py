@@ -339,6 +339,8 @@ def test_a_tqc_study_runs_through_a_real_worker(sqlite_url: str, tmp_path: Path)
                     "--poll-max",
                     "1",
                     "--exit-when-idle",
+                    "--tracker",
+                    f"tensorboard:{tmp_path / 'tb'}",
                 ],
                 cwd=ROOT,
                 stdout=out,
@@ -353,3 +355,5 @@ def test_a_tqc_study_runs_through_a_real_worker(sqlite_url: str, tmp_path: Path)
         policy = load_policy(c.download_artifact(trial.id))
         assert type(policy.model).__name__ == "TQC"
         assert policy.meta["hyperparameters"]["top_quantiles_to_drop_per_net"] == 2
+        # The worker's --tracker: the trial's TensorBoard run, named for study and trial.
+        assert list((tmp_path / "tb" / f"{study.name}-trial-0").glob("events.out.tfevents.*"))

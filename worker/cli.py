@@ -57,6 +57,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="the server's bearer token, if it has one (AUTORL_TOKEN)",
     )
     p.add_argument(
+        "--token-file",
+        type=Path,
+        default=os.environ.get("AUTORL_TOKEN_FILE"),
+        metavar="FILE",
+        help="read the token from FILE instead (AUTORL_TOKEN_FILE): it then shows on no "
+        "command line and in no environment, e.g. in a Slurm job",
+    )
+    p.add_argument(
         "--worker-id",
         default=os.environ.get("AUTORL_WORKER_ID"),
         help="this worker's name on the server and in its outbox (AUTORL_WORKER_ID; default: "
@@ -127,6 +135,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         trackers = tuple(parse_tracker(t) for t in args.tracker)
     except ValueError as exc:  # pydantic's ValidationError is a ValueError
         parser.error(f"--tracker: {_first_error(exc)}")
+    token = args.token
+    if args.token_file is not None:
+        try:
+            token = Path(args.token_file).read_text().strip()
+        except OSError as exc:
+            parser.error(f"cannot read the token file: {exc}")
     options = WorkerOptions(
         worker_id=args.worker_id or default_worker_id(),
         device=args.device,
@@ -137,7 +151,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         poll_max_s=args.poll_max,
         trackers=trackers,
     )
-    with Client(args.server, token=args.token, retries=CLIENT_RETRIES) as client:
+    with Client(args.server, token=token, retries=CLIENT_RETRIES) as client:
         try:
             worker = Worker(client, options)
         except OutboxInUse as exc:
