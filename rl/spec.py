@@ -63,7 +63,27 @@ PositiveInt = Annotated[Int, Field(ge=1)]
 Positive = Annotated[Number, Field(gt=0)]
 NonNegative = Annotated[Number, Field(ge=0)]
 Fraction = Annotated[Number, Field(gt=0, le=1)]
-NetArch = Annotated[list[PositiveInt], Field(min_length=1)]
+
+# Sizes a worker must hold in memory, bounded where a study is created (and again by the worker,
+# for a study stored before the bounds): a size past them cannot fit on any machine a worker
+# runs on, and used to end the worker instead of the trial (issue 18: n_steps = 10**10 asked
+# numpy for 6.4 TiB). Each is far past what anyone trains with:
+# - a layer's width, 4096, and 8 layers: SB3's MLPs are 64-1024 wide and 2-3 deep (the paper's
+#   256 x 256); at 4096 x 4096 a layer is 16.8M parameters, and a SAC policy (actor, two
+#   critics, their targets, Adam's two moments) of 8 such layers ~2.7 GB of float32;
+# - PPO's rollout, n_steps * n_envs <= 2M steps, 70x the paper's 30 x 1000: SB3's RolloutBuffer
+#   keeps each step's observation (float64 from MuJoCo: 2.8 KB on Humanoid's 348 dimensions),
+#   action and 6 scalars, so 2M steps are ~6 GB;
+# - SAC's replay buffer, 5M transitions, 5x the paper's 1M: an observation and the next one are
+#   5.6 KB a transition on Humanoid, ~28 GB; its batch, 65536 (the paper's is 256).
+MAX_WIDTH = 4096
+MAX_LAYERS = 8
+MAX_ROLLOUT = 2_000_000
+MAX_BUFFER = 5_000_000
+MAX_SAC_BATCH = 65_536
+
+Width = Annotated[PositiveInt, Field(le=MAX_WIDTH)]
+NetArch = Annotated[list[Width], Field(min_length=1, max_length=MAX_LAYERS)]
 
 # Every field defaults to None, "not set": overrides are dumped with exclude_unset, so only the
 # keys a user gave reach `tasks.defaults`. Only the fields in `_nullable` take None as a value.
@@ -89,8 +109,8 @@ class SACHyperparameters(_Overrides):
     learning_rate: Positive | None = None
     gamma: Fraction | None = None
     tau: Fraction | None = None
-    batch_size: PositiveInt | None = None
-    buffer_size: PositiveInt | None = None
+    batch_size: Annotated[PositiveInt, Field(le=MAX_SAC_BATCH)] | None = None
+    buffer_size: Annotated[PositiveInt, Field(le=MAX_BUFFER)] | None = None
     learning_starts: Annotated[Int, Field(ge=0)] | None = None
     train_freq: PositiveInt | None = None
     gradient_steps: PositiveInt | None = None
@@ -138,8 +158,14 @@ def ppo_batch_size(hp: Mapping[str, Any]) -> int:
     """PPO's minibatch size for complete hyperparameters (batch_size None: the whole rollout).
 
     SB3 needs it > 1 and a divisor of the rollout, n_steps * n_envs; else InvalidConfig saying
-    which values would do."""
+    which values would do. A rollout over MAX_ROLLOUT steps is refused first."""
     rollout = hp["n_steps"] * hp["n_envs"]
+    if rollout > MAX_ROLLOUT:
+        raise InvalidConfig(
+            f"PPO's rollout n_steps * n_envs = {hp['n_steps']} * {hp['n_envs']} = {rollout} "
+            f"steps is over the {MAX_ROLLOUT:,} a worker can hold in memory: lower n_steps "
+            "or n_envs"
+        )
     batch = rollout if hp["batch_size"] is None else hp["batch_size"]
     if batch >= 2 and rollout % batch == 0:
         return int(batch)

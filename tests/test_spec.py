@@ -129,3 +129,31 @@ def test_study_create_refuses_the_recipe_and_stores_nothing(sqlite_url: str) -> 
         assert good.returncode == 0, good.stderr
         study = json.loads(good.stdout)
         assert study["config"]["preset"] == "paper" and study["counts"] == {}
+
+
+@pytest.mark.parametrize(
+    ("algorithm", "hyperparameters", "message"),
+    [
+        # The issue's n_steps = 10**10 (numpy: "Unable to allocate 6.40 TiB"), refused by name.
+        (
+            "ppo",
+            {"n_steps": 10**10},
+            r"hyperparameters: PPO's rollout n_steps \* n_envs = 10000000000 \* 8 = ",
+        ),
+        ("ppo", {"n_envs": 256, "n_steps": 10_000}, r"hyperparameters: .*over the 2,000,000"),
+        ("ppo", {"net_arch": [64, 10**6]}, r"hyperparameters.net_arch.1: .* 4096 \(got 1000000\)"),
+        ("sac", {"net_arch": [64] * 9}, r"hyperparameters.net_arch: List should have at most 8"),
+        ("sac", {"buffer_size": 10**9}, r"hyperparameters.buffer_size: .* 5000000"),
+        ("sac", {"batch_size": 10**7}, r"hyperparameters.batch_size: .* 65536"),
+    ],
+)
+def test_sizes_that_cannot_fit_are_refused_at_creation(
+    algorithm: str, hyperparameters: dict[str, Any], message: str
+) -> None:
+    """Issue 18, item 4: each was a valid study that no worker could hold in memory."""
+    args = {**COMMON, "algorithm": algorithm, "search": "none"}
+    with pytest.raises(InvalidConfig, match=message):
+        build_study_spec(hyperparameters=hyperparameters, **args)
+    config = {"task": "Walker2d-v5", "algorithm": algorithm, "train_steps": 1000}
+    with pytest.raises(InvalidConfig, match=f"^config.{message}"):  # and the worker's check
+        validate_config({**config, "hyperparameters": hyperparameters})

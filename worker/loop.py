@@ -14,6 +14,7 @@ the reason, in one log line, and the worker goes on with other work.
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import queue
 import random
@@ -66,6 +67,22 @@ _LOGGED_METRICS = ("fitness", "task_objective_mean", "standard_return_mean")
 
 class Interrupted(Exception):
     """Raised from the training hooks to abandon a run (shutdown, or the lease was lost)."""
+
+
+def workers_own() -> tuple[type[BaseException], ...]:
+    """The failures of training that are the worker's own, not the trial's: its install is
+    broken (a library does not import: torch, MuJoCo's bindings, gymnasium's MuJoCo envs), so
+    every trial would fail the same way. (Its outbox's disk failing is the worker's too; that
+    happens outside training, in Outbox.put, and ends the worker as before.) Everything else a
+    trial's training raises is the trial's."""
+    from gymnasium.error import DependencyNotInstalled  # loaded with training, not before
+
+    return (ImportError, DependencyNotInstalled)
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
 class Fatal(Exception):
@@ -459,12 +476,21 @@ class Worker:
             return Result(trial.id, wid, infeasible_reason=f"diverged: {exc}"), None
         except Interrupted:
             raise
-        except Exception:
-            # Not the trial's fault as far as we know (a bug, out of memory, a broken install):
-            # the lease is left to expire, so the server retries the trial elsewhere and fails it
-            # after its max attempts; this worker stops rather than eat more trials.
-            log.exception("trial %d: unexpected error; the worker stops", trial.id)
+        except workers_own():
+            # A broken install (torch or MuJoCo cannot load): every trial would fail here, so
+            # the lease is left to expire (the trial runs elsewhere) and this worker stops.
+            log.exception("trial %d: this worker cannot train (its install); it stops", trial.id)
             raise
+        except Exception as exc:
+            # Anything else is the trial's: out of memory (MemoryError, numpy's
+            # _ArrayMemoryError, torch.OutOfMemoryError), a native library's error raised as an
+            # exception, a size nobody refused. One study must not stop every worker that leases
+            # it: the trial completes as infeasible with the reason, the worker goes on.
+            reason = f"training failed: {_first_line(exc)}"
+            log.exception("trial %d is infeasible: %s", trial.id, reason)
+            del exc
+            gc.collect()  # what the failed run allocated, before the next trial
+            return Result(trial.id, wid, infeasible_reason=reason), None
         metrics = dict(out.metrics)
         # A trial the study's early-stopping rule stopped is a normal completed trial evaluated
         # at `train_steps` < the budget; one stopped with its study says so apart.
