@@ -160,10 +160,10 @@ def run_worker(url: str, spec: dict[str, Any], seeds: list[dict[str, Any]], tmp:
 
 
 def worker_signature(artifact: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
-    from autorl.worker.evaluation import load_policy
+    from autorl.worker.policies import load_model
 
-    policy = load_policy(artifact)
-    return signature(policy.model, policy.normalizer), policy.meta
+    model, normalizer, meta = load_model(artifact)
+    return signature(model, normalizer), meta
 
 
 # --- the bench --------------------------------------------------------------------------------

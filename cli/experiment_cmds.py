@@ -352,9 +352,11 @@ def best_cmd(args: argparse.Namespace) -> int:
             note = ""
             if s["stopped_early"]:
                 note = f", stopped early at {s['train_steps']:.0f} of {s['budget_steps']} steps"
+            if "sb3_model" in s:  # built here from the safe parts, for SB3's own tools
+                note += f"; SB3's own format (pickles): {s['sb3_model']}"
             console.print(
-                f"{s['study']}: trial {s['trial_id']} (fitness {fmt.number(s['fitness'])}{note}) "
-                f"-> {s['policy']}"
+                f"{s['study']}: trial {s['trial_id']} (fitness {fmt.number(s['fitness'])}) "
+                f"-> {s['policy']}{note}"
             )
     return 0
 
@@ -369,7 +371,7 @@ def video_cmd(args: argparse.Namespace) -> int:
     with client_for(args) as c:
         trial = resolve_trial(c, args.trial)
         study = c.get_study(trial.study_id)
-        policy = load_policy(download_policy(c, trial))
+        policy = load_policy(download_policy(c, trial), study.config, trial.parameters)
     try:
         result = record(
             policy,

@@ -1,18 +1,22 @@
 """Trained policies from the server: the best of a study on disk, and a trial re-evaluated.
 
-Artifacts hold pickles (SB3's format): load only those of a server you trust.
+Artifacts hold tensors and plain data only (worker/policies.py): loading one runs nothing from
+it, whoever uploaded it. meta.json is read within bounds, so this module works without torch;
+the SB3 export and the evaluation need the worker extra.
 """
 
 from __future__ import annotations
 
-import io
 import json
-import zipfile
+import logging
 from pathlib import Path
 from typing import Any
 
 from autorl.client import Client, NotFound
 from autorl.client.models import Study, Trial
+from autorl.worker.artifact import read_policy_meta
+
+log = logging.getLogger(__name__)
 
 __all__ = ["reevaluate", "resolve_trial", "save_best", "save_trial"]
 
@@ -39,16 +43,14 @@ def download_policy(client: Client, trial: Trial) -> bytes:
     return client.download_artifact(trial.id)
 
 
-def artifact_meta(blob: bytes) -> dict[str, Any]:
-    with zipfile.ZipFile(io.BytesIO(blob)) as zf:
-        return dict(json.loads(zf.read("meta.json")))
-
-
 def save_trial(client: Client, trial: Trial, study: Study, out_dir: Path) -> dict[str, Path]:
     """policy.zip (the artifact, `load_policy` reads it), trial.json (the study, the trial's
-    parameters, metrics and learning curve) and meta.json (what the worker trained with)."""
+    parameters, metrics and learning curve), meta.json (what the worker trained with) and,
+    where the worker extra is installed, SB3's own model.zip and vecnormalize.pkl, built here
+    from the artifact's safe parts (SB3's format: pickles, for SB3's tools)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     blob = download_policy(client, trial)
+    meta = read_policy_meta(blob)  # bounded; ArtifactError (a ValueError) for anything else
     paths = {
         "policy": out_dir / "policy.zip",
         "trial": out_dir / "trial.json",
@@ -65,7 +67,13 @@ def save_trial(client: Client, trial: Trial, study: Study, out_dir: Path) -> dic
         "trial": trial.model_dump(mode="json"),
     }
     paths["trial"].write_text(json.dumps(record, indent=2))
-    paths["meta"].write_text(json.dumps(artifact_meta(blob), indent=2, sort_keys=True))
+    paths["meta"].write_text(json.dumps(meta, indent=2, sort_keys=True))
+    try:
+        from autorl.worker.policies import export_sb3
+    except ImportError as exc:  # a client-only install
+        log.warning("no SB3 model.zip (%s): pip install 'autorl[worker]'", exc)
+        return paths
+    paths.update(export_sb3(blob, out_dir, study.config, trial.parameters))
     return paths
 
 
@@ -94,7 +102,8 @@ def reevaluate(
 
     torch.set_num_threads(1)  # as the worker trains and evaluates: the same arithmetic
     study = client.get_study(trial.study_id)
-    policy = load_policy(download_policy(client, trial), device=device)
+    blob = download_policy(client, trial)
+    policy = load_policy(blob, study.config, trial.parameters, device=device)
     fresh = evaluate(policy, study.config, episodes=episodes, seed=seed, device=device)
     recorded = trial.metrics or {}
     same_episodes = (episodes is None or episodes == study.config.get("eval_episodes")) and (

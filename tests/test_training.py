@@ -24,6 +24,7 @@ from autorl.rl.tasks import (
     standard_weights,
 )
 from autorl.worker.evaluation import evaluate, load_policy
+from autorl.worker.policies import load_model
 from autorl.worker.training import Diverged, InvalidConfig, train
 
 # Tiny budgets: SAC does 100 gradient steps after 100 random ones; PPO does 2 iterations of
@@ -113,7 +114,7 @@ def test_tiny_training_gives_metrics_and_a_loadable_artifact(task: str, algorith
     assert again["fitness"] == m["fitness"]
     assert again["standard_return_mean"] == m["standard_return_mean"]
     if algorithm == "sac":  # a bare SB3 model (no normalizer to carry) evaluates the same
-        assert evaluate(policy.model, config)["fitness"] == m["fitness"]
+        assert evaluate(load_model(result.artifact)[0], config)["fitness"] == m["fitness"]
 
 
 @pytest.mark.slow
@@ -158,7 +159,7 @@ def test_hyperparameter_trials_train_with_their_hyperparameters() -> None:
     config = tiny_config("Walker2d-v5", "sac", search="hyperparameters", objective="standard")
     params = {"learning_rate": 1e-4, "gamma": 0.97, "tau": 0.02, "batch_size": 64}
     result = train(config, params, seed=3)
-    model = load_policy(result.artifact).model
+    model, _, _ = load_model(result.artifact, config, params)
     assert (model.gamma, model.tau, model.batch_size) == (0.97, 0.02, 64)
     assert model.learning_rate == pytest.approx(1e-4)
     assert result.weights == standard_weights("Walker2d-v5")
@@ -328,7 +329,7 @@ def test_the_paper_preset_trains_with_the_kl_penalty_and_full_batches() -> None:
     result = train(config, standard_weights("Walker2d-v5"), seed=2)
     hp = result.hyperparameters
     assert (hp["kl_penalty"], hp["gae_lambda"], hp["batch_size"]) == (True, 1.0, None)
-    model = load_policy(result.artifact).model
+    model, _, _ = load_model(result.artifact, config, standard_weights("Walker2d-v5"))
     assert model.batch_size == 4 * 32  # one full-batch gradient step per epoch
     assert model.n_epochs == 25 and model.gae_lambda == 1.0
     assert model.policy_kwargs["net_arch"] == [200, 100]

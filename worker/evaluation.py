@@ -1,9 +1,7 @@
 """J(pi): deterministic Monte Carlo rollouts of a policy, scored on both objectives.
 
-Also the trained artifact: one zip holding the SB3 model (`model.zip`), the VecNormalize
-statistics where used (`vecnormalize.pkl`, SB3's own pickle format) and `meta.json`, and the
-loader that rebuilds a policy from those bytes. Artifacts contain pickles: load only artifacts
-from a server you trust.
+The trained artifact and its loader live in policies.py (tensors and plain data only; loading
+runs nothing from it); their names are kept here too.
 
 Evaluation episodes run on the raw gymnasium env (standard reward, no proxy weights), seeded
 eval_seed(study seed) + k: the same start states for every trial of a study, and disjoint from
@@ -12,24 +10,20 @@ the training seeds (rl/studies.py).
 
 from __future__ import annotations
 
-import io
-import json
 import math
-import pickle
-import zipfile
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.vec_env import VecNormalize
 
 from autorl.rl.objectives import EpisodeOutcome, EpisodeRecorder, summarize, torso_height
 from autorl.rl.studies import StudyConfig, eval_seed, validate_config
 from autorl.rl.tasks import Diverged, ObjectiveKind, get_task
+
+from .artifact import POLICY_FORMAT as ARTIFACT_FORMAT
+from .policies import Policy, load_policy, pack_artifact
 
 __all__ = [
     "ARTIFACT_FORMAT",
@@ -40,58 +34,6 @@ __all__ = [
     "run_episodes",
     "trial_metrics",
 ]
-
-ARTIFACT_FORMAT = "autorl-policy/1"
-_ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"sac": SAC, "ppo": PPO}
-
-
-@dataclass
-class Policy:
-    """A trained policy: the SB3 model, its observation normalizer (PPO) and its metadata."""
-
-    model: BaseAlgorithm
-    normalizer: VecNormalize | None = None
-    meta: dict[str, Any] = field(default_factory=dict)
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        """The deterministic action for one observation."""
-        if self.normalizer is not None:
-            obs = self.normalizer.normalize_obs(obs)  # type: ignore[assignment]
-        action, _ = self.model.predict(obs, deterministic=True)
-        return action
-
-
-def pack_artifact(policy: Policy) -> bytes:
-    """Serialize a policy into the artifact zip."""
-    model_zip = io.BytesIO()
-    policy.model.save(model_zip)
-    out = io.BytesIO()
-    with zipfile.ZipFile(out, "w") as zf:
-        # model.zip is already deflated; storing it again compressed would only cost time.
-        zf.writestr("model.zip", model_zip.getvalue(), compress_type=zipfile.ZIP_STORED)
-        if policy.normalizer is not None:
-            zf.writestr("vecnormalize.pkl", pickle.dumps(policy.normalizer), zipfile.ZIP_DEFLATED)
-        meta = {"format": ARTIFACT_FORMAT, **policy.meta}
-        zf.writestr("meta.json", json.dumps(meta, indent=1, sort_keys=True), zipfile.ZIP_DEFLATED)
-    return out.getvalue()
-
-
-def load_policy(blob: bytes, *, device: str = "cpu") -> Policy:
-    """Rebuild a policy from an artifact made by pack_artifact."""
-    try:
-        with zipfile.ZipFile(io.BytesIO(blob)) as zf:
-            meta = json.loads(zf.read("meta.json"))
-            if meta.get("format") != ARTIFACT_FORMAT:
-                raise ValueError(f"unknown artifact format {meta.get('format')!r}")
-            cls = _ALGORITHMS[meta["algorithm"]]
-            model = cls.load(io.BytesIO(zf.read("model.zip")), device=device)
-            normalizer = None
-            if "vecnormalize.pkl" in zf.namelist():
-                normalizer = pickle.loads(zf.read("vecnormalize.pkl"))
-                normalizer.training = False
-    except (zipfile.BadZipFile, KeyError) as e:
-        raise ValueError(f"not an autorl policy artifact: {e}") from e
-    return Policy(model, normalizer, meta)
 
 
 def run_episodes(

@@ -18,7 +18,6 @@ import gymnasium as gym
 import numpy as np
 import stable_baselines3
 import torch
-from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecNormalize
@@ -29,7 +28,7 @@ from autorl.rl.studies import eval_seed
 from autorl.rl.tasks import Diverged, InvalidConfig, Task, defaults, get_task, standard_weights
 
 from .evaluation import Policy, evaluate, load_policy, pack_artifact, trial_metrics
-from .ppo_kl import KLPenaltyPPO
+from .policies import ALGORITHMS
 
 __all__ = [
     "Diverged",
@@ -254,9 +253,7 @@ def sb3_kwargs(cfg: StudyConfig, hp: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _build(cfg: StudyConfig, hp: dict[str, Any], venv: VecEnv, seed: int, device: str) -> Any:
-    cls: type[BaseAlgorithm] = SAC
-    if cfg.algorithm == "ppo":
-        cls = KLPenaltyPPO if hp["kl_penalty"] else PPO
+    cls = ALGORITHMS[cfg.algorithm].sb3_class(hp)  # the class the artifact is rebuilt with
     return cls("MlpPolicy", venv, seed=seed, device=device, verbose=0, **sb3_kwargs(cfg, hp))
 
 
