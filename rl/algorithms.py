@@ -34,6 +34,7 @@ from .hyperparameters import (
     TD3Hyperparameters,
     TQCHyperparameters,
     TRPOHyperparameters,
+    check_rollout,
     rollout_batch_size,
 )
 from .tasks import InvalidConfig
@@ -392,6 +393,10 @@ def _ars_rule(hp: Mapping[str, Any]) -> None:
         raise InvalidConfig(f"ARS n_top={hp['n_top']} must be at most n_delta={hp['n_delta']}")
 
 
+def _a2c_rule(hp: Mapping[str, Any]) -> None:
+    check_rollout(hp, "A2C")
+
+
 def _batch_rule(name: str) -> Callable[[Mapping[str, Any]], None]:
     def rule(hp: Mapping[str, Any]) -> None:
         rollout_batch_size(hp, name)
@@ -544,6 +549,7 @@ _ENTRIES: tuple[Algorithm, ...] = (
             "normalize_advantage",
         ),
         not_exposed=_ROLLOUT_HIDDEN | _not_exposed("rms_prop_eps"),
+        rule=_a2c_rule,
     ),
     Algorithm(
         "trpo",

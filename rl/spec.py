@@ -28,7 +28,16 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 from .algorithms import ALGORITHMS, check_algorithm, check_preset, check_rules, defaults
-from .hyperparameters import Int, PositiveInt, rollout_batch_size
+from .hyperparameters import (  # noqa: F401 - the bounds, by their old home's names
+    MAX_BUFFER,
+    MAX_LAYERS,
+    MAX_ROLLOUT,
+    MAX_SAC_BATCH,
+    MAX_WIDTH,
+    Int,
+    PositiveInt,
+    rollout_batch_size,
+)
 from .tasks import InvalidConfig, get_task
 
 __all__ = [
