@@ -32,6 +32,7 @@ from autorl.rl.rewards import make_env
 from autorl.rl.spec import check_hyperparameters, validate_config
 from autorl.rl.studies import build_study_spec
 from autorl.rl.tasks import InvalidConfig
+from autorl.worker.algorithms import _action_noise as construct_noise
 from autorl.worker.algorithms import import_class, model_class
 from autorl.worker.evaluation import evaluate, load_policy
 from autorl.worker.training import train
@@ -292,14 +293,16 @@ def test_every_algorithm_trains_a_reward_trial(name: str) -> None:
     assert m["train_steps"] >= config["train_steps"] and math.isfinite(m["fitness"])
     assert result.weights == WEIGHTS
     policy = load_policy(result.artifact)
-    assert isinstance(policy.model, model_class(name))
+    # The safe artifact rebuilds the algorithm's own policy network (worker/policies.py).
+    assert isinstance(policy.model, model_class(name).policy_aliases[ALGORITHMS[name].policy])
     assert policy.meta["algorithm"] == name
     # The artifact scores as the trial did (RecurrentPPO's LSTM state is carried per episode).
     assert evaluate(result.artifact, config)["fitness"] == m["fitness"]
-    if name == "td3":
-        noise = policy.model.action_noise
-        assert isinstance(noise, NormalActionNoise)
-        assert np.allclose(noise._sigma, 0.1) and noise._sigma.shape == (3,)  # Hopper: 3 joints
+    if name == "td3":  # trained with N(0, 0.1) exploration noise on each of Hopper's 3 joints
+        how = recipe(name, result.hyperparameters, config["train_steps"])
+        assert how.action_noise_std == 0.1
+        noise = construct_noise(how.action_noise_std, make_env("Hopper-v5").action_space)
+        assert isinstance(noise, NormalActionNoise) and noise._sigma.shape == (3,)
     assert torch.get_num_threads() == 1
 
 

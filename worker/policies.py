@@ -21,6 +21,7 @@ entry there.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -463,12 +464,10 @@ def load_policy(
     cls = ALGORITHMS[s.cfg.algorithm].sb3_class(s.hp)
     policy_cls = cls.policy_aliases[get_algorithm(s.cfg.algorithm).policy]
     kwargs = _sb3_kwargs(s)
-    net = policy_cls(
-        obs_space,
-        act_space,
-        FloatSchedule(s.hp["learning_rate"]),
-        **kwargs.get("policy_kwargs", {}),
-    )
+    # ARS's policy takes no learning-rate schedule (it has no optimizer of its own).
+    takes_lr = "lr_schedule" in inspect.signature(policy_cls).parameters
+    schedule = (FloatSchedule(s.hp["learning_rate"]),) if takes_lr else ()
+    net = policy_cls(obs_space, act_space, *schedule, **kwargs.get("policy_kwargs", {}))
     state = s.documents[STATE]
     _load_state_dict(net, _field(state, "state_dicts", "policy"), s.tensors, "policy")
     net = net.to(device)
