@@ -18,7 +18,9 @@ from fastapi.openapi.docs import (
 from fastapi.responses import FileResponse, HTMLResponse
 from fastapi.staticfiles import StaticFiles
 
-STATIC = Path(__file__).parent / "static"
+# resolve(): in the strict editable install (scripts/setup.sh) this file is a link, and
+# StaticFiles serves no file whose real path leaves its directory.
+STATIC = Path(__file__).resolve().parent / "static"
 VENDOR = "/static/vendor"
 # The page runs only its own scripts and talks only to this server.
 _CSP = (
