@@ -336,7 +336,7 @@ def test_the_outbox_keeps_results_until_the_server_takes_them(tmp_path: Path) ->
     back.artifact_needs_completion = True
     assert box.deliver(back) == 2  # type: ignore[arg-type]
     assert back.calls == [("complete", 1), ("upload", 1), ("complete", 2)]
-    assert [p.name for p in box.dir.iterdir()] == [".lock"]
+    assert sorted(p.name for p in box.dir.iterdir()) == [".autorl-outbox", ".lock"]
 
     box.put(Result(3, "w", metrics={"nope": 1.0}), None)
     rejecting = FakeClient()
@@ -370,7 +370,7 @@ def test_a_result_rides_on_the_next_lease_and_stays_until_acknowledged(tmp_path:
     assert box.deliver_then_lease(back, first, lease(back)) == "next trial"  # type: ignore[arg-type]
     # The curve, then the policy, then the completion and the next lease in one request.
     assert back.calls == [("measurement 100", 1), ("upload", 1), ("work+complete", 1)]
-    assert [p.name for p in box.dir.iterdir()] == [".lock"]
+    assert sorted(p.name for p in box.dir.iterdir()) == [".autorl-outbox", ".lock"]
 
     # The lease expired and the trial is back in the queue: the completion alone (the policy
     # after it), then a plain lease.

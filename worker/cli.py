@@ -76,9 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         default=None,
         metavar="DIR",
-        help="where unsent results and curve points wait: DIR/<worker-id>, locked while this "
-        "worker runs; what stopped workers left in DIR is delivered too "
-        "(default DIR: $XDG_STATE_HOME/autorl/outbox)",
+        help="where unsent results and curve points wait: DIR/<worker-id> (the id %%-escaped), "
+        "locked while this worker runs; what stopped workers left in DIR is delivered too; "
+        "other files in DIR are never touched (default DIR: $XDG_STATE_HOME/autorl/outbox)",
     )
     p.add_argument(
         "--torch-threads",

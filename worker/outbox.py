@@ -9,15 +9,22 @@ renamed `*.rejected` (kept for a human, never posted again).
 
 An outbox belongs to one process at a time: it holds an exclusive lock on `.lock` in the folder
 while it is open, so two workers never deliver (or discard) each other's files. Each worker has
-its own folder, `<root>/<worker-id>` (the root is `$XDG_STATE_HOME/autorl/outbox` by default);
-what a worker that died left in its folder is delivered by the next worker that uses the same
-root (`adopt_orphans`).
+its own folder, `<root>/<worker-id>` (the root is `$XDG_STATE_HOME/autorl/outbox` by default),
+the id written so that distinct ids never share a folder (`encode`); what a worker that died
+left in its folder is delivered by the next worker that uses the same root (`adopt_orphans`).
+
+An outbox only ever touches files it wrote. Its folder carries a marker, `.autorl-outbox`,
+written when the folder is made: a root may be a folder that holds other things too, and only
+marked folders are outboxes (a worker refuses to make its own in a folder that has other files,
+and adopts no folder without the marker). A folder of the layout before the marker (`.lock`
+written by an outbox, and nothing but outbox files) is an outbox too: it is marked and delivered.
 """
 
 from __future__ import annotations
 
 import contextlib
 import fcntl
+import hashlib
 import json
 import logging
 import os
@@ -60,7 +67,14 @@ class Point:
 
 
 class OutboxInUse(RuntimeError):
-    """Another process has this outbox open."""
+    """Another process has this outbox open (or its folder holds files no outbox wrote)."""
+
+
+MARKER = ".autorl-outbox"  # an outbox's folder: the files beside it are an outbox's
+_LOCK = ".lock"
+# Every name an outbox writes (and, before the marker, wrote): results and their policies, curve
+# points, what the server rejected, atomic writes under way, the lock.
+_OURS = re.compile(r"(trial|curve)-\d+-[^/]+\.(json|artifact|rejected)(\.tmp\d+)?|\.lock")
 
 
 class Outbox:
@@ -70,7 +84,14 @@ class Outbox:
 
     def __init__(self, directory: Path) -> None:
         self.dir = directory
+        directory.mkdir(parents=True, exist_ok=True)
+        if _kind(directory) == "foreign":
+            raise OutboxInUse(
+                f"{directory} holds files that no autorl outbox wrote: give the worker a folder "
+                "of its own (--outbox, or another --worker-id)"
+            )
         self._lock = _lock(directory)
+        (directory / MARKER).touch()  # made here, or one of the layout before the marker
         self._drop_stale_points()
 
     def close(self) -> None:
@@ -88,7 +109,8 @@ class Outbox:
         return path
 
     def put_point(self, point: Point) -> Path:
-        path = self.dir / f"curve-{point.trial_id}-{_safe(point.worker_id)}-{point.step:015d}.json"
+        name = f"curve-{point.trial_id}-{encode(point.worker_id)}-{point.step:015d}.json"
+        path = self.dir / name
         _atomic_write(path, json.dumps(asdict(point)).encode())
         return path
 
@@ -293,6 +315,8 @@ def adopt_orphans(root: Path, own: Path, deliver: Callable[[Outbox], object]) ->
         return
     for folder in folders:
         try:
+            if _kind(folder) not in ("outbox", "before-marker"):
+                continue  # not an outbox: someone else's folder, left as it is
             box = Outbox(folder)
         except (OutboxInUse, OSError):
             continue  # its worker is alive (or the folder just went)
@@ -302,7 +326,8 @@ def adopt_orphans(root: Path, own: Path, deliver: Callable[[Outbox], object]) ->
             if not box.pending() and not box.pending_points():
                 # Unlink the lock before closing it: a process that opens the folder now makes
                 # a new lock file, and the removal below then leaves the folder to it.
-                (folder / ".lock").unlink(missing_ok=True)
+                (folder / MARKER).unlink(missing_ok=True)
+                (folder / _LOCK).unlink(missing_ok=True)
                 with contextlib.suppress(OSError):  # not empty: someone else's now, or kept
                     folder.rmdir()
             box.close()
@@ -312,7 +337,7 @@ def _lock(directory: Path) -> IO[Any]:
     for attempt in range(3):
         directory.mkdir(parents=True, exist_ok=True)
         try:
-            f = open(directory / ".lock", "a+")  # noqa: SIM115 - held open for the outbox's life
+            f = open(directory / _LOCK, "a+")  # noqa: SIM115 - held open for the outbox's life
             break
         except FileNotFoundError:  # an adopting worker removed the empty folder just now
             if attempt == 2:
@@ -333,13 +358,49 @@ def _lock(directory: Path) -> IO[Any]:
     return f
 
 
-def _safe(worker_id: str) -> str:
-    # Worker ids may hold '/' or ':' (the API allows them); file names may not.
-    return re.sub(r"[^\w.@+-]", "_", worker_id)
+def _kind(folder: Path) -> str:
+    """ "outbox" (marked), "before-marker" (the layout before the marker: a lock an outbox wrote
+    and nothing but outbox files), "empty", or "foreign" (anything else: not an outbox's)."""
+    names = {p.name for p in folder.iterdir()}
+    if MARKER in names:
+        return "outbox"
+    if not names:
+        return "empty"
+    if _LOCK in names and all(_OURS.fullmatch(n) for n in names) and _lock_is_ours(folder):
+        return "before-marker"
+    return "foreign"
+
+
+def _lock_is_ours(folder: Path) -> bool:
+    try:
+        text = (folder / _LOCK).read_text(errors="replace")
+    except OSError:
+        return False
+    return re.fullmatch(r"(pid \d+\n)?", text) is not None
+
+
+# Characters a worker id keeps as they are in file names; any other (the API allows '/', ':',
+# '_' and any Unicode letter) is written %XX per UTF-8 byte, '%' and '_' included, so that
+# distinct ids never share a name ('a/b', 'a:b' and 'a_b' all were 'a_b' before).
+_PLAIN = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789.@+-")
+_MAX_NAME = 120  # past it (a long id, many escapes): a prefix and a digest (names <= 255 bytes)
+
+
+def encode(worker_id: str) -> str:
+    """A worker id as a file-name part: injective, never '.', '..' or hidden (a leading '.' is
+    escaped), and short enough for any file system."""
+    out = "".join(c if c in _PLAIN else "".join(f"%{b:02X}" for b in c.encode()) for c in worker_id)
+    if out.startswith("."):
+        out = "%2E" + out[1:]
+    if len(out) > _MAX_NAME:
+        # '~' is always escaped above, so a digested name never equals a plain one.
+        digest = hashlib.sha256(worker_id.encode()).hexdigest()[:40]
+        out = f"{out[:64]}~{digest}"
+    return out
 
 
 def _stem(trial_id: int, worker_id: str) -> str:
-    return f"trial-{trial_id}-{_safe(worker_id)}"
+    return f"trial-{trial_id}-{encode(worker_id)}"
 
 
 def _trial_of(path: Path) -> str:
@@ -358,7 +419,5 @@ def default_outbox_root() -> Path:
 
 
 def outbox_dir(root: Path, worker_id: str) -> Path:
-    """The outbox folder of a worker under `root`."""
-    name = _safe(worker_id)
-    # Not '.', '..' or hidden: the folder must be a child of the root, like every other one.
-    return root / (f"_{name}" if name.startswith(".") else name)
+    """The outbox folder of a worker under `root` (distinct ids, distinct folders)."""
+    return root / encode(worker_id)
