@@ -56,6 +56,7 @@ def run_episodes(
         if before_episode is not None:
             before_episode()
         obs, info = env.reset(seed=seed + k)
+        policy.reset()
         recorder.reset(info, height(env))
         done = False
         while not done:

@@ -21,6 +21,7 @@ entry there.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,16 +30,18 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 import torch
-from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.utils import FloatSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
+from autorl.rl.algorithms import ALGORITHMS as REGISTRY
+from autorl.rl.algorithms import defaults, get_algorithm
 from autorl.rl.spec import StudyConfig, check_hyperparameters, check_parameters, validate_config
-from autorl.rl.tasks import InvalidConfig, defaults
+from autorl.rl.tasks import InvalidConfig
 
+from .algorithms import import_class
 from .artifact import (
     META,
     NORMALIZER,
@@ -53,7 +56,6 @@ from .artifact import (
     restore,
     unpack,
 )
-from .ppo_kl import KLPenaltyPPO
 
 __all__ = [
     "ALGORITHMS",
@@ -80,10 +82,24 @@ class Kind:
 
 _COUNTERS = ("num_timesteps", "_n_updates")
 
+
+def _kind(name: str) -> Kind:
+    """An algorithm of the registry (rl/algorithms.py): its class, or its variant's for these
+    hyperparameters (PPO's KL penalty), as training builds it."""
+    algo = get_algorithm(name)
+
+    def sb3_class(hp: Mapping[str, Any]) -> type[BaseAlgorithm]:
+        return import_class(algo.variant(hp) or algo.cls)
+
+    return Kind(sb3_class)
+
+
 ALGORITHMS: dict[str, Kind] = {
-    "sac": Kind(lambda hp: SAC, lambda hp: _COUNTERS),
+    # ARS counts no updates of its own beyond these; TQC's and SAC's entropy coefficient is a
+    # torch variable (saved apart); KLPenaltyPPO's beta adapts during training.
+    **{name: Kind(_kind(name).sb3_class, lambda hp: _COUNTERS) for name in REGISTRY},
     "ppo": Kind(
-        lambda hp: KLPenaltyPPO if hp["kl_penalty"] else PPO,
+        _kind("ppo").sb3_class,
         lambda hp: (*_COUNTERS, "kl_beta") if hp["kl_penalty"] else _COUNTERS,
     ),
 }
@@ -101,12 +117,26 @@ class Policy:
     model: BaseAlgorithm | BasePolicy
     normalizer: Normalizer | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    # A recurrent policy's memory (RecurrentPPO's LSTM state) within the current episode; the
+    # other policies ignore it (SB3's predict takes and returns it for all).
+    _state: Any = field(default=None, repr=False)
+    _episode_start: bool = field(default=True, repr=False)
+
+    def reset(self) -> None:
+        """A new episode begins: forget the recurrent state."""
+        self._state, self._episode_start = None, True
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """The deterministic action for one observation."""
+        """The deterministic action for one observation (the next of the current episode)."""
         if self.normalizer is not None:
             obs = self.normalizer.normalize_obs(obs)
-        action, _ = self.model.predict(obs, deterministic=True)
+        action, self._state = self.model.predict(
+            obs,
+            state=self._state,
+            episode_start=np.array([self._episode_start]),
+            deterministic=True,
+        )
+        self._episode_start = False
         return action
 
 
@@ -432,11 +462,12 @@ def load_policy(
     obs_space, act_space = _spaces(s.cfg.task)
     _check_shapes(s, obs_space, act_space)
     cls = ALGORITHMS[s.cfg.algorithm].sb3_class(s.hp)
-    policy_cls = cls.policy_aliases["MlpPolicy"]
+    policy_cls = cls.policy_aliases[get_algorithm(s.cfg.algorithm).policy]
     kwargs = _sb3_kwargs(s)
-    net = policy_cls(
-        obs_space, act_space, FloatSchedule(s.hp["learning_rate"]), **kwargs["policy_kwargs"]
-    )
+    # ARS's policy takes no learning-rate schedule (it has no optimizer of its own).
+    takes_lr = "lr_schedule" in inspect.signature(policy_cls).parameters
+    schedule = (FloatSchedule(s.hp["learning_rate"]),) if takes_lr else ()
+    net = policy_cls(obs_space, act_space, *schedule, **kwargs.get("policy_kwargs", {}))
     state = s.documents[STATE]
     _load_state_dict(net, _field(state, "state_dicts", "policy"), s.tensors, "policy")
     net = net.to(device)
@@ -478,7 +509,12 @@ def load_model(
     _check_shapes(s, venv.observation_space, venv.action_space)
     cls = ALGORITHMS[s.cfg.algorithm].sb3_class(s.hp)
     model = cls(
-        "MlpPolicy", venv, seed=s.meta.get("seed"), device=device, verbose=0, **_sb3_kwargs(s)
+        get_algorithm(s.cfg.algorithm).policy,
+        venv,
+        seed=s.meta.get("seed"),
+        device=device,
+        verbose=0,
+        **_sb3_kwargs(s),
     )
     state = s.documents[STATE]
     dicts, variables = _state_names(model)
