@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from autorl.client import Client
-from autorl.worker.outbox import Outbox, OutboxInUse, outbox_dir
+from autorl.worker.outbox import Outbox, outbox_dir
 from helpers import ROOT, server_process
 
 
@@ -96,4 +96,3 @@ def test_distinct_worker_ids_never_share_an_outbox(tmp_path: Path) -> None:
     finally:
         for b in boxes:
             b.close()
-    assert OutboxInUse  # (what sharing used to raise)
