@@ -104,6 +104,20 @@ def add_create_options(p: argparse.ArgumentParser) -> None:
         default="none",
         help="stop unpromising trials from their learning curves (needs --eval-interval > 0)",
     )
+    p.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=None,
+        metavar="STEPS",
+        help="checkpoint each trial every STEPS training steps; a trial leased again resumes "
+        "from its latest checkpoint (default: no checkpoints)",
+    )
+    p.add_argument(
+        "--checkpoint-replay-buffer",
+        action="store_true",
+        help="off-policy learners: keep the replay buffer in each checkpoint, for an exact "
+        "resume (large); without it a resumed run refills an empty buffer",
+    )
 
 
 def status(args: argparse.Namespace) -> int:
@@ -267,6 +281,8 @@ def create_study(args: argparse.Namespace) -> int:
         preset=args.preset,
         hyperparameters=parse_assignments(args.hyperparameter),
         quasi_random_start=args.quasi_random_start,
+        checkpoint_every=args.checkpoint_every,
+        checkpoint_replay_buffer=args.checkpoint_replay_buffer,
     )
     with client_from(args) as c:
         study = c.create_study(spec)

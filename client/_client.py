@@ -276,6 +276,28 @@ class Client:
     def download_artifact(self, trial_id: int) -> bytes:
         return self._request("GET", f"{API}/trials/{trial_id}/artifact").content
 
+    def upload_checkpoint(
+        self, trial_id: int, worker_id: str, step: int, data: bytes
+    ) -> m.CheckpointInfo:
+        """Replace the trial's checkpoint with this one (a worker's, at `step`)."""
+        return self._call(
+            "PUT",
+            f"/trials/{trial_id}/checkpoint",
+            m.CheckpointInfo,
+            params={"worker_id": worker_id, "step": step},
+            content=data,
+            headers={"Content-Type": "application/octet-stream"},
+        )
+
+    def download_checkpoint(self, trial_id: int) -> bytes:
+        """The trial's latest checkpoint; NotFound when it has none."""
+        return self._request("GET", f"{API}/trials/{trial_id}/checkpoint").content
+
+    def delete_checkpoint(self, trial_id: int, worker_id: str) -> None:
+        self._request(
+            "DELETE", f"{API}/trials/{trial_id}/checkpoint", params={"worker_id": worker_id}
+        )
+
     # --- service ------------------------------------------------------------------------------
 
     def status(self) -> m.Status:

@@ -274,6 +274,20 @@ class Measurement(BaseModel):
     created_at: datetime | None = None
 
 
+class CheckpointInfo(BaseModel):
+    """A running trial's latest checkpoint (the whole training state at `step`): a trial
+    leased again resumes from it. Not the trial's result (that is the policy artifact); deleted
+    when the trial completes."""
+
+    trial_id: int
+    step: int
+    size: int
+    sha256: str
+    attempt: int  # the lease it was uploaded under
+    worker_id: str
+    created_at: datetime | None = None
+
+
 class Trial(BaseModel):
     id: int
     study_id: int
@@ -289,6 +303,8 @@ class Trial(BaseModel):
     infeasible_reason: str | None = None
     failure_reason: str | None = None
     has_artifact: bool = False
+    # Its latest checkpoint, where its study takes them (config checkpoint_every) and it has one.
+    checkpoint: CheckpointInfo | None = None
     created_at: datetime | None = None
     started_at: datetime | None = None
     completed_at: datetime | None = None

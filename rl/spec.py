@@ -117,6 +117,15 @@ class StudyConfig(BaseModel):
     # Trackers every worker writes this study's trials to (besides its own --tracker ones);
     # training ignores them.
     trackers: list[TrackerConfig] = Field(default_factory=list, max_length=10)
+    # Checkpoints (worker/checkpoints.py): every this many training steps (at the first rollout
+    # boundary at or after each multiple) the worker uploads the whole training state, and a
+    # trial leased again resumes from its latest one. None: no checkpoints (the default: a
+    # study trains exactly as before, and a checkpoint costs an upload and database space).
+    checkpoint_every: PositiveInt | None = None
+    # Off-policy learners: keep the replay buffer in each checkpoint, for exact resumption (it
+    # is most of a checkpoint's size: about train_steps x (2 observations + action + 3) floats).
+    # False: a resumed run refills an empty buffer (learning_starts steps, as at the start).
+    checkpoint_replay_buffer: bool = False
 
     @model_validator(mode="before")
     @classmethod
@@ -148,10 +157,13 @@ class StudyConfig(BaseModel):
         return self
 
     def to_dict(self) -> dict[str, Any]:
-        # The preset, the tag and the trackers only when set: earlier configs compare equal on
-        # resume.
+        # The preset, the tag, the trackers and the checkpoint settings only when set: earlier
+        # configs compare equal on resume (and experiment digests stay as they were).
         unset = {"experiment"} if self.experiment is None else set()
-        out = self.model_dump(exclude=unset | ({"trackers"} if not self.trackers else set()))
+        unset |= {"trackers"} if not self.trackers else set()
+        unset |= {"checkpoint_every"} if self.checkpoint_every is None else set()
+        unset |= set() if self.checkpoint_replay_buffer else {"checkpoint_replay_buffer"}
+        out = self.model_dump(exclude=unset)
         if self.preset == "default":
             out.pop("preset")
         return out

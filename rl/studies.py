@@ -113,6 +113,8 @@ def build_study_spec(
     early_stopping: str = "none",
     preset: str = "default",
     quasi_random_start: bool = False,
+    checkpoint_every: int | None = None,
+    checkpoint_replay_buffer: bool = False,
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """The wire-format study definition and its seed trials (TrialCreate bodies).
 
@@ -129,6 +131,8 @@ def build_study_spec(
 
     `eval_interval` None picks a tenth of `train_steps` (ten learning-curve points).
     `early_stopping` names a rule (early_stopping_spec); "none" leaves the key out.
+    `checkpoint_every` (None: off) and `checkpoint_replay_buffer` are the config's checkpoint
+    settings (spec.StudyConfig), left out of the config when off.
     """
     for key, value in (("trials", trials), ("parallel", parallel)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -147,6 +151,8 @@ def build_study_spec(
             "seed": seed,
             "preset": preset,
             "hyperparameters": dict(hyperparameters or {}),
+            "checkpoint_every": checkpoint_every,
+            "checkpoint_replay_buffer": checkpoint_replay_buffer,
         }
     )
     task, algorithm = config.task, config.algorithm

@@ -75,6 +75,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     def limit_for(method: str, path: str) -> int:
         if method == "PUT" and path.endswith("/artifact"):
             return settings.max_artifact_bytes
+        if method == "PUT" and path.endswith("/checkpoint"):
+            return settings.max_checkpoint_bytes
         return settings.max_body_bytes
 
     app.add_middleware(BodyLimitMiddleware, limit_for=limit_for)

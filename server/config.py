@@ -28,6 +28,8 @@ class Settings(BaseSettings):
     max_attempts: int = Field(default=3, ge=1)
     max_body_bytes: int = Field(default=1 << 20, gt=0)
     max_artifact_bytes: int = Field(default=256 << 20, gt=0)
+    # A checkpoint upload (worker/checkpoints.py); one with a large replay buffer may need more.
+    max_checkpoint_bytes: int = Field(default=256 << 20, gt=0)
     worker_seen_seconds: float = Field(default=600.0, gt=0)
     auto_upgrade: bool = True
     # Child processes that run the GP designers (0: in the server's own threads).

@@ -18,7 +18,7 @@ from .designers.space import (
     SearchSpace,
 )
 from .errors import InvalidArgumentError
-from .models import Study, StudyState, Trial, TrialState, Worker
+from .models import Checkpoint, Study, StudyState, Trial, TrialState, Worker
 from .transitions import Extended
 
 ACTIVE = TrialState.ACTIVE.value
@@ -105,9 +105,15 @@ def study_out(study: Study, *, counts: dict[str, int], best: wire.Trial | None) 
     )
 
 
-def trial_out(t: Trial, *, has_artifact: bool, curve: Sequence[Any] = ()) -> wire.Trial:
+def trial_out(
+    t: Trial,
+    *,
+    has_artifact: bool,
+    curve: Sequence[Any] = (),
+    checkpoint: wire.CheckpointInfo | None = None,
+) -> wire.Trial:
     """`curve`: the learning curve's (step, metrics, created_at) rows (queries.curve), when the
-    answer includes it."""
+    answer includes it; `checkpoint`: its latest (queries.checkpoints)."""
     return wire.Trial(
         id=t.id,
         study_id=t.study_id,
@@ -123,6 +129,7 @@ def trial_out(t: Trial, *, has_artifact: bool, curve: Sequence[Any] = ()) -> wir
         infeasible_reason=t.reason if t.state == TrialState.INFEASIBLE.value else None,
         failure_reason=t.reason if t.state == TrialState.FAILED.value else None,
         has_artifact=has_artifact,
+        checkpoint=checkpoint,
         created_at=t.created_at,
         started_at=t.started_at,
         completed_at=t.completed_at,
@@ -130,6 +137,19 @@ def trial_out(t: Trial, *, has_artifact: bool, curve: Sequence[Any] = ()) -> wir
             wire.Measurement(step=step, metrics=metrics, created_at=at)
             for step, metrics, at in curve
         ],
+    )
+
+
+def checkpoint_out(c: Checkpoint | Any) -> wire.CheckpointInfo:
+    """A checkpoint row (or a row of queries.checkpoints, without the bytes)."""
+    return wire.CheckpointInfo(
+        trial_id=c.trial_id,
+        step=c.step,
+        size=c.size,
+        sha256=c.sha256,
+        attempt=c.attempt,
+        worker_id=c.worker_id,
+        created_at=c.created_at,
     )
 
 

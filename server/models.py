@@ -168,6 +168,29 @@ class Artifact(Base):
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 
+class Checkpoint(Base):
+    """A running trial's latest checkpoint (worker/checkpoints.py): the whole training state at
+    `step`, which a re-leased trial resumes from. One per trial, replaced by each upload (older
+    ones are of no use), and not the trial's result: deleted when the trial completes; its
+    policy is the artifact (migration 0007)."""
+
+    __tablename__ = "checkpoints"
+
+    trial_id: Mapped[int] = mapped_column(
+        ForeignKey("trials.id", ondelete="CASCADE"), primary_key=True
+    )
+    step: Mapped[int]
+    attempt: Mapped[int]  # the lease it was uploaded under
+    worker_id: Mapped[str] = mapped_column(String(200))
+    content: Mapped[bytes] = mapped_column(LargeBinary)
+    size: Mapped[int]
+    sha256: Mapped[str] = mapped_column(String(64))
+    # The policy network's tensor layout (names, dtypes, shapes), digested: a checkpoint of
+    # another layout cannot replace this one (it could not be loaded where this one can).
+    layout: Mapped[str] = mapped_column(String(64))
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
 class Worker(Base):
     __tablename__ = "workers"
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from typing import Any
 
-from sqlalchemy import bindparam, case, func, select
+from sqlalchemy import bindparam, case, delete, func, select
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session, aliased
@@ -23,7 +23,16 @@ from autorl.client import models as wire
 from .designers.base import Observation
 from .designers.stopping import Curve, StoppingRule, should_stop
 from .errors import NotFoundError
-from .models import Artifact, Measurement, Study, StudyState, Trial, TrialState, Worker
+from .models import (
+    Artifact,
+    Checkpoint,
+    Measurement,
+    Study,
+    StudyState,
+    Trial,
+    TrialState,
+    Worker,
+)
 
 ACTIVE, QUEUED = TrialState.ACTIVE.value, TrialState.QUEUED.value
 
@@ -233,6 +242,36 @@ def artifact_ids(s: Session, trial_ids: list[int]) -> set[int]:
     if not trial_ids:
         return set()
     return set(s.connection().execute(_ARTIFACT_IDS, {"ids": trial_ids}).scalars())
+
+
+# A checkpoint's description, without its bytes.
+_CHECKPOINTS = select(
+    Checkpoint.trial_id,
+    Checkpoint.step,
+    Checkpoint.size,
+    Checkpoint.sha256,
+    Checkpoint.attempt,
+    Checkpoint.worker_id,
+    Checkpoint.created_at,
+).where(Checkpoint.trial_id.in_(bindparam("ids", expanding=True)))
+
+
+def checkpoints(s: Session, trial_ids: list[int]) -> dict[int, Any]:
+    """The latest checkpoint of each of these trials that has one (rows without the bytes)."""
+    if not trial_ids:
+        return {}
+    rows = s.connection().execute(_CHECKPOINTS, {"ids": trial_ids})
+    return {row.trial_id: row for row in rows}
+
+
+def drop_curve_after_checkpoint(s: Session, trial_id: int) -> None:
+    """Delete the trial's learning-curve points past its checkpoint's step (all of them when it
+    has none): what a new attempt keeps of the curve of the attempts before."""
+    kept = s.scalar(select(Checkpoint.step).where(Checkpoint.trial_id == trial_id))
+    stmt = delete(Measurement).where(Measurement.trial_id == trial_id)
+    if kept is not None:
+        stmt = stmt.where(Measurement.step > kept)
+    s.execute(stmt.execution_options(synchronize_session=False))
 
 
 def curve(s: Session, trial_id: int) -> list[Any]:

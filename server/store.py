@@ -38,6 +38,7 @@ from autorl.client import models as wire
 
 from . import convert, transitions
 from . import queries as q
+from .checkpoints import CheckpointHeader
 from .combiner import Combiner
 from .db import Database
 from .designers.base import Observation
@@ -48,6 +49,7 @@ from .designers.space import (
 from .errors import ConflictError, InvalidArgumentError, NotFoundError
 from .models import (
     Artifact,
+    Checkpoint,
     Measurement,
     Study,
     StudyState,
@@ -261,6 +263,7 @@ class Store:
             # Children first, not left to ON DELETE CASCADE: the same on every backend.
             trial_ids = select(Trial.id).where(Trial.study_id == study.id).scalar_subquery()
             s.execute(delete(Artifact).where(Artifact.trial_id.in_(trial_ids)))
+            s.execute(delete(Checkpoint).where(Checkpoint.trial_id.in_(trial_ids)))
             s.execute(delete(Measurement).where(Measurement.trial_id.in_(trial_ids)))
             s.execute(delete(Trial).where(Trial.study_id == study.id))
             s.execute(delete(Study).where(Study.id == study.id))
@@ -308,9 +311,15 @@ class Store:
         rows = s.scalars(
             select(Trial).where(*where).order_by(Trial.number).offset(offset).limit(limit)
         ).all()
-        with_artifact = q.artifact_ids(s, [t.id for t in rows])
+        ids = [t.id for t in rows]
+        with_artifact, kept = q.artifact_ids(s, ids), q.checkpoints(s, ids)
         return wire.TrialPage(
-            trials=[self._trial_out(s, t, has_artifact=t.id in with_artifact) for t in rows],
+            trials=[
+                self._trial_out(
+                    s, t, has_artifact=t.id in with_artifact, checkpoint=kept.get(t.id, False)
+                )
+                for t in rows
+            ],
             total=total,
             offset=offset,
             limit=limit,
@@ -411,14 +420,21 @@ class Store:
                     if got or ask.touch_empty
                 ],
             )
-            # Only an earlier attempt can have left a policy (its holder uploads it).
+            # Only an earlier attempt can have left a policy or a checkpoint.
             again = [t.id for got in shares for t in got if t.attempt > 1]
-            with_artifact = q.artifact_ids(s, again)
+            with_artifact, kept = q.artifact_ids(s, again), q.checkpoints(s, again)
         # The answers are built once the study's lock is released.
         return [
             _Leased(
                 study,
-                [convert.trial_out(t, has_artifact=t.id in with_artifact) for t in got],
+                [
+                    convert.trial_out(
+                        t,
+                        has_artifact=t.id in with_artifact,
+                        checkpoint=convert.checkpoint_out(kept[t.id]) if t.id in kept else None,
+                    )
+                    for t in got
+                ],
                 short=short and len(got) < ask.count,
             )
             for ask, got in zip(asks, shares, strict=True)
@@ -535,6 +551,8 @@ class Store:
             )
             if done is None:  # cannot happen while we hold the row lock; refuse rather than guess
                 raise self._lost(s, trial_id, worker_id)
+            # Finished: nothing will resume from its checkpoint (its policy is the artifact).
+            s.execute(delete(Checkpoint).where(Checkpoint.trial_id == trial.id))
             out = None
             if answer:
                 self._touch_worker(s, worker_id, None)
@@ -583,6 +601,73 @@ class Store:
             if art is None:
                 raise NotFoundError(f"trial {trial_id} has no artifact")
             return art.content, art.sha256
+
+    # --- checkpoints --------------------------------------------------------------------------
+
+    def put_checkpoint(
+        self,
+        trial_id: int,
+        *,
+        worker_id: str,
+        step: int,
+        content: bytes,
+        header: CheckpointHeader,
+    ) -> wire.CheckpointInfo:
+        """Keep a running trial's latest checkpoint (it replaces the one before), uploaded by the
+        worker that holds its lease. Raises ConflictError when the worker does not hold it (or
+        this attempt has uploaded a later one), InvalidArgumentError when the checkpoint says it
+        is of another study, trial or step, or its policy's layout is not that of the trial's
+        current checkpoint (it could not be resumed where that one can)."""
+        with self.db.transaction(write=True) as s:
+            trial = q.trial(s, trial_id, lock=True)
+            self._check_holder(trial, worker_id, allow_requeued=False)
+            if (header.study_id, header.trial_id) != (trial.study_id, trial.id):
+                raise InvalidArgumentError(
+                    f"this checkpoint is of trial {header.trial_id} of study {header.study_id}, "
+                    f"not of trial {trial.id} of study {trial.study_id}; upload a trial's own"
+                )
+            if header.step != step:
+                raise InvalidArgumentError(
+                    f"the request says step {step}, the checkpoint step {header.step}"
+                )
+            kept = s.get(Checkpoint, trial.id)
+            if kept is not None and kept.layout != header.layout:
+                raise InvalidArgumentError(
+                    "an incompatible architecture: this checkpoint's policy network (its tensors' "
+                    f"names, dtypes and shapes) is not that of the trial's checkpoint at step "
+                    f"{kept.step}, which the trial would resume from; delete that one first "
+                    "(DELETE .../checkpoint) if the trial started over with another network"
+                )
+            if kept is not None and kept.attempt == trial.attempt and kept.step > step:
+                raise ConflictError(
+                    f"trial {trial.id} has a later checkpoint of this attempt (step {kept.step})"
+                )
+            if kept is None:
+                kept = Checkpoint(trial_id=trial.id)
+                s.add(kept)
+            kept.step, kept.attempt, kept.worker_id = step, trial.attempt, worker_id
+            kept.content, kept.size = content, len(content)
+            kept.sha256, kept.layout = hashlib.sha256(content).hexdigest(), header.layout
+            kept.created_at = self.clock()
+            s.flush()
+            return convert.checkpoint_out(kept)
+
+    def get_checkpoint(self, trial_id: int) -> tuple[bytes, wire.CheckpointInfo]:
+        """The trial's latest checkpoint and its description; NotFoundError when it has none."""
+        with self.db.transaction(write=False) as s:
+            q.trial(s, trial_id)
+            kept = s.get(Checkpoint, trial_id)
+            if kept is None:
+                raise NotFoundError(f"trial {trial_id} has no checkpoint")
+            return kept.content, convert.checkpoint_out(kept)
+
+    def delete_checkpoint(self, trial_id: int, *, worker_id: str) -> None:
+        """Drop the trial's checkpoint (its worker could not resume from it and started over).
+        Raises ConflictError when the worker does not hold the trial."""
+        with self.db.transaction(write=True) as s:
+            trial = q.trial(s, trial_id, lock=True)
+            self._check_holder(trial, worker_id, allow_requeued=False)
+            s.execute(delete(Checkpoint).where(Checkpoint.trial_id == trial.id))
 
     # --- status -------------------------------------------------------------------------------
 
@@ -787,8 +872,10 @@ class Store:
             )
             if got is None:
                 continue
-            if got.attempt > 1:  # a new attempt starts its learning curve afresh
-                s.execute(delete(Measurement).where(Measurement.trial_id == got.id))
+            if got.attempt > 1:
+                # A new attempt draws its learning curve afresh, but for the points up to the
+                # checkpoint it resumes from (its curve goes on from there).
+                q.drop_curve_after_checkpoint(s, got.id)
             shares[holder].append(got)
             given += 1
         # New trials are born leased, their first attempt: no row existed to compare and set.
@@ -916,11 +1003,16 @@ class Store:
         *,
         measurements: bool = False,
         has_artifact: bool | None = None,
+        checkpoint: Any = None,
     ) -> wire.Trial:
+        """`checkpoint`: its row from queries.checkpoints, False when it has none, None: read."""
         if has_artifact is None:
             has_artifact = bool(q.artifact_ids(s, [t.id]))
+        if checkpoint is None:
+            checkpoint = q.checkpoints(s, [t.id]).get(t.id, False)
         curve = q.curve(s, t.id) if measurements else ()
-        return convert.trial_out(t, has_artifact=has_artifact, curve=curve)
+        info = convert.checkpoint_out(checkpoint) if checkpoint is not False else None
+        return convert.trial_out(t, has_artifact=has_artifact, curve=curve, checkpoint=info)
 
     # --- dashboard reads (appended: incremental views for pages that poll) -------------------
 

@@ -17,6 +17,7 @@ and back. Torch and safetensors are imported only by the functions that need the
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import struct
@@ -292,3 +293,74 @@ def check_format(found: object) -> None:
         f"unknown policy artifact format {found!r} (this autorl reads {POLICY_FORMAT!r}; a newer "
         "one may need a newer autorl)"
     )
+
+
+# --- the checkpoint's layout (worker/checkpoints.py writes and reads it; the server checks it) -
+
+CHECKPOINT_FORMAT = "autorl-checkpoint/1"
+CHECKPOINT_META = META
+CHECKPOINT_STATE = STATE
+CHECKPOINT_TENSORS = TENSORS
+CHECKPOINT_RUNTIME = "runtime.json"
+CHECKPOINT_RUNTIME_TENSORS = "runtime.safetensors"
+CHECKPOINT_REPLAY = "replay.safetensors"
+CHECKPOINT_MEMBERS = (
+    META,
+    STATE,
+    TENSORS,
+    CHECKPOINT_RUNTIME,
+    CHECKPOINT_RUNTIME_TENSORS,
+    CHECKPOINT_REPLAY,
+)
+_GiB = 1 << 30
+# A checkpoint with a replay buffer can be large (SAC on Humanoid: ~3 KB a step); the server's
+# own limit (AUTORL_MAX_CHECKPOINT_BYTES) is what bounds it in practice.
+CHECKPOINT_LIMITS = Limits(max_bytes=2 * _GiB, max_tensor_bytes=2 * _GiB, max_total_bytes=4 * _GiB)
+
+
+def read_checkpoint_meta(blob: bytes, *, limits: Limits = CHECKPOINT_LIMITS) -> dict[str, Any]:
+    """meta.json of a checkpoint, read within the limits (nothing else inflated); ArtifactError
+    for anything but a checkpoint of this format. Needs no torch (the server reads it)."""
+    try:
+        meta = read_members(blob, CHECKPOINT_MEMBERS, only={META}, limits=limits).get(META)
+    except ArtifactError as exc:
+        raise ArtifactError(f"not an autorl checkpoint: {exc}") from None
+    if meta is None:
+        raise ArtifactError("not an autorl checkpoint: no meta.json in it")
+    doc = parse_json(META, meta)
+    if not isinstance(doc, dict):
+        raise ArtifactError("not an autorl checkpoint: its meta.json is not an object")
+    if doc.get("format") != CHECKPOINT_FORMAT:
+        raise ArtifactError(
+            f"unknown checkpoint format {doc.get('format')!r} (this autorl reads "
+            f"{CHECKPOINT_FORMAT!r})"
+        )
+    for key in ("step", "study_id", "trial_id"):
+        value = doc.get(key)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise ArtifactError(f"not an autorl checkpoint: its meta.json has no {key}")
+    return doc
+
+
+def policy_layout(blob: bytes, *, limits: Limits = CHECKPOINT_LIMITS) -> str:
+    """A digest of the policy network's tensors in a checkpoint (their names, dtypes and
+    shapes, from the safetensors header: nothing is loaded): two checkpoints with the same
+    layout can be loaded into the same model."""
+    data = read_members(blob, CHECKPOINT_MEMBERS, only={TENSORS}, limits=limits).get(TENSORS)
+    if data is None or len(data) < 8:
+        raise ArtifactError(f"not an autorl checkpoint: no {TENSORS} in it")
+    (size,) = struct.unpack_from("<Q", data, 0)
+    if size > len(data) - 8:
+        raise ArtifactError(f"{TENSORS}: its header runs past its end")
+    header = parse_json(TENSORS, data[8 : 8 + size])
+    if not isinstance(header, dict):
+        raise ArtifactError(f"{TENSORS}: its header is not an object")
+    layout = sorted(
+        [name, info.get("dtype"), info.get("shape")]
+        for name, info in header.items()
+        if name.startswith("policy/") and isinstance(info, dict)
+    )
+    if not layout:
+        raise ArtifactError(f"{TENSORS} holds no policy tensors")
+    text = json.dumps(layout, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()

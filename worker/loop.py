@@ -111,12 +111,36 @@ class WorkerOptions:
     trackers: tuple[TrackerConfig, ...] = ()
 
 
+@dataclass(frozen=True)
+class _Checkpoint:
+    """A checkpoint to upload (held in memory: one of a dead attempt is of no use to anyone)."""
+
+    step: int
+    blob: bytes
+
+
+@dataclass(frozen=True)
+class _DropCheckpoint:
+    """The trial's checkpoint could not be resumed from: remove it before uploading new ones."""
+
+    step: int
+    reason: str
+
+
+# What the follower sends, in order: curve points (with where each is kept on disk: None, it
+# could not be written) and checkpoints.
+_Item = tuple[Point, Path | None] | _Checkpoint | _DropCheckpoint
+
+
 class _Follower(threading.Thread):
     """Heartbeats one trial's lease and posts its measurements, off the training thread.
 
     Each measurement is written to the outbox on disk as it is made and leaves it once the server
     has it. One that cannot be posted (the server is down) is tried again with the next attempt;
     what is still unsent when training ends is posted from the outbox, before the trial's result.
+    Checkpoints go in the same order as the points (a checkpoint after the points before it, so
+    the curve a resumed attempt continues is whole); one not yet sent when a later one comes is
+    dropped.
     """
 
     def __init__(
@@ -135,7 +159,7 @@ class _Follower(threading.Thread):
         self.shutdown = shutdown
         self.outbox = outbox
         # Each point, and where it is kept on disk (None: it could not be written).
-        self.measurements: queue.Queue[tuple[Point, Path | None]] = queue.Queue()
+        self.measurements: queue.Queue[_Item] = queue.Queue()
         self.done = threading.Event()
         self.should_stop = threading.Event()  # the server asked the trial to stop
         self.stop_reason: str | None = None  # why (wire.Lease.stop_reason), set before the flag
@@ -144,7 +168,8 @@ class _Follower(threading.Thread):
         self.total_steps = total_steps
         self.progress_every_s = progress_every_s
         self.interval = _heartbeat_interval(trial.lease_expires_at)
-        self._pending: list[tuple[Point, Path | None]] = []
+        self._pending: list[_Item] = []
+        self._checkpoint_refused = False  # said once per trial
         self._failing = False
         self._unreadable = False
         self.trackers: Any = None  # the trial's Trackers, when it has any (set before training)
@@ -180,7 +205,13 @@ class _Follower(threading.Thread):
 
     def _post_pending(self) -> bool:
         while self._pending and not self.lost.is_set():
-            point, path = self._pending[0]
+            item = self._pending[0]
+            if isinstance(item, (_Checkpoint, _DropCheckpoint)):
+                if not self._send_checkpoint(item):
+                    return False
+                self._pending.pop(0)
+                continue
+            point, path = item
             if not self._post(
                 self.client.add_measurement,
                 self.trial.id,
@@ -197,6 +228,44 @@ class _Follower(threading.Thread):
                 self.trial.id,
                 point.step,
                 fmt.metrics(point.metrics, _LOGGED_METRICS),
+            )
+        return True
+
+    def _send_checkpoint(self, item: _Checkpoint | _DropCheckpoint) -> bool:
+        """Upload (or drop) a checkpoint; True when it is done with (sent, refused, or replaced
+        by a later one waiting behind it), False to try again (the server is away)."""
+        with contextlib.suppress(queue.Empty):  # what was queued meanwhile, a later one too
+            while True:
+                self._pending.append(self.measurements.get_nowait())
+        if isinstance(item, _Checkpoint) and any(
+            isinstance(later, _Checkpoint) for later in self._pending[1:]
+        ):
+            return True  # a later one supersedes it
+        try:
+            if isinstance(item, _DropCheckpoint):
+                self.client.delete_checkpoint(self.trial.id, self.worker_id)
+            else:
+                self.client.upload_checkpoint(self.trial.id, self.worker_id, item.step, item.blob)
+                log.info("trial %d: checkpoint at step %d kept", self.trial.id, item.step)
+        except (Conflict, NotFound) as exc:
+            log.warning("trial %d: %s; abandoning it", self.trial.id, exc)
+            self.lost.set()
+            return False
+        except TRANSIENT:
+            return False  # the heartbeat path says the server is away; tried again soon
+        except (Invalid, UnexpectedResponse) as exc:  # refused (422, 413): training goes on
+            if not self._checkpoint_refused:
+                log.warning(
+                    "trial %d: the server refused its checkpoint at step %d (%s); training "
+                    "goes on (a re-leased trial resumes from its last kept one)",
+                    self.trial.id,
+                    item.step,
+                    exc,
+                )
+            self._checkpoint_refused = True
+        except Exception:
+            log.exception(
+                "trial %d: uploading its checkpoint failed; training goes on", self.trial.id
             )
         return True
 
@@ -246,6 +315,30 @@ class _Follower(threading.Thread):
         if self.shutdown.is_set() or self.lost.is_set():
             raise Interrupted("shutdown" if self.shutdown.is_set() else "lease lost")
         return not self.should_stop.is_set()
+
+    def on_checkpoint(self, num_timesteps: int, blob: bytes) -> None:
+        """A checkpoint of the run (worker/checkpoints.py), queued for upload after the points
+        before it."""
+        self.measurements.put(_Checkpoint(num_timesteps, blob))
+
+    def on_resume(self, step: int | None, error: str | None, exact: bool = True) -> None:
+        """The run resumed from the trial's checkpoint (`step`), or could not (`error`): it then
+        starts over, and the server's checkpoint goes before any new one is uploaded."""
+        checkpoint = self.trial.checkpoint
+        if error is not None:
+            at = checkpoint.step if checkpoint is not None else "?"
+            log.warning(
+                "trial %d: its checkpoint at step %s cannot be resumed (%s); training starts over",
+                self.trial.id,
+                at,
+                error,
+            )
+            self.measurements.put(_DropCheckpoint(checkpoint.step if checkpoint else 0, error))
+        elif step is not None:
+            how = "exactly" if exact else "with new episodes or an empty replay buffer"
+            log.info(
+                "trial %d resumes from its checkpoint at step %d (%s)", self.trial.id, step, how
+            )
 
     def on_evaluation(self, num_timesteps: int, metrics: dict[str, float]) -> None:
         # The one write the training thread makes: a small file on local disk, once per
@@ -487,6 +580,8 @@ class Worker:
             return Result(trial.id, wid, infeasible_reason=unreadable), None
         trackers = self._trackers(trial, study)
         follower.trackers = trackers
+        checkpoints = validate_config(study.config).checkpoint_every is not None
+        resume_from = self._checkpoint_of(trial) if checkpoints else None
         try:
             out = train(
                 study.config,
@@ -496,6 +591,14 @@ class Worker:
                 device=self.opts.device,
                 torch_threads=self.opts.torch_threads,
                 log_outputs=trackers.sb3_outputs if trackers is not None else (),
+                resume_from=resume_from,
+                on_checkpoint=follower.on_checkpoint if checkpoints else None,
+                on_resume=follower.on_resume,
+                checkpoint_meta={
+                    "study_id": study.id,
+                    "trial_id": trial.id,
+                    "attempt": trial.attempt,
+                },
             )
         except InvalidConfig as exc:
             log.error("trial %d is infeasible: invalid config: %s", trial.id, exc)
@@ -541,6 +644,22 @@ class Worker:
             " (stopped early)" if out.stopped_early else "",
         )
         return Result(trial.id, wid, metrics=metrics), out.artifact
+
+    def _checkpoint_of(self, trial: Trial) -> bytes | None:
+        """The checkpoint a trial leased again resumes from, if it has one; None (it starts
+        over, said in one line) when it cannot be fetched."""
+        if trial.checkpoint is None:
+            return None
+        try:
+            return self.client.download_checkpoint(trial.id)
+        except AutorlClientError as exc:
+            log.warning(
+                "trial %d: its checkpoint at step %d cannot be fetched (%s); training starts over",
+                trial.id,
+                trial.checkpoint.step,
+                exc,
+            )
+            return None
 
     def _trackers(self, trial: Trial, study: Study) -> Any:
         """The trial's Trackers (its study's and this worker's), or None when it has none. The

@@ -65,7 +65,9 @@ __all__ = [
     "Policy",
     "export_sb3",
     "load_model",
+    "load_model_state",
     "load_policy",
+    "model_state",
     "pack_artifact",
 ]
 
@@ -78,6 +80,9 @@ class Kind:
 
     sb3_class: Callable[[Mapping[str, Any]], type[BaseAlgorithm]]
     attributes: Callable[[Mapping[str, Any]], tuple[str, ...]] = lambda hp: ()
+    # What a model whose state was just loaded into it must derive from it before it trains on
+    # (a checkpoint's resume): ARS keeps its weights as one vector beside the policy's.
+    after_load: Callable[[BaseAlgorithm], None] = lambda model: None
 
 
 _COUNTERS = ("num_timesteps", "_n_updates")
@@ -102,7 +107,14 @@ ALGORITHMS: dict[str, Kind] = {
         _kind("ppo").sb3_class,
         lambda hp: (*_COUNTERS, "kl_beta") if hp["kl_penalty"] else _COUNTERS,
     ),
+    "ars": Kind(_kind("ars").sb3_class, lambda hp: _COUNTERS, lambda model: _ars_weights(model)),
 }
+
+
+def _ars_weights(model: BaseAlgorithm) -> None:
+    # ARS perturbs `weights` and loads the result into its policy after each update: at a
+    # rollout's start (where checkpoints are taken) the two agree.
+    model.weights = torch.nn.utils.parameters_to_vector(model.policy.parameters()).detach()  # type: ignore[attr-defined]
 
 
 class Normalizer(Protocol):
@@ -282,22 +294,32 @@ def _get(obj: Any, dotted: str) -> Any:
     return obj
 
 
-def pack_artifact(policy: Policy) -> bytes:
-    """The artifact of a policy being trained (its model the SB3 algorithm)."""
-    model = policy.model
-    if not isinstance(model, BaseAlgorithm):
-        raise TypeError("pack_artifact takes a policy with its SB3 algorithm (as trained)")
+def model_state(
+    model: BaseAlgorithm, algorithm: str, hp: Mapping[str, Any], tensors: dict[str, torch.Tensor]
+) -> dict[str, Any]:
+    """The model's state as a `flatten` tree (its tensors into `tensors`): what SB3 saves
+    outside its pickle (the state dicts of the policy and the optimizers, the torch variables)
+    and the plain attributes the algorithm's training changes (`Kind`). A policy artifact and a
+    checkpoint hold the same tree."""
     dicts, variables = _state_names(model)
-    tensors: dict[str, torch.Tensor] = {}
-    hp = policy.meta.get("hyperparameters", {})
-    kind = ALGORITHMS[policy.meta["algorithm"]]
-    state = {
+    kind = ALGORITHMS[algorithm]
+    return {
         "state_dicts": {
             name: flatten(_get(model, name).state_dict(), name, tensors) for name in dicts
         },
         "variables": {name: flatten(_get(model, name), name, tensors) for name in variables},
         "attributes": {name: _plain(getattr(model, name), name) for name in kind.attributes(hp)},
     }
+
+
+def pack_artifact(policy: Policy) -> bytes:
+    """The artifact of a policy being trained (its model the SB3 algorithm)."""
+    model = policy.model
+    if not isinstance(model, BaseAlgorithm):
+        raise TypeError("pack_artifact takes a policy with its SB3 algorithm (as trained)")
+    tensors: dict[str, torch.Tensor] = {}
+    hp = policy.meta.get("hyperparameters", {})
+    state = model_state(model, policy.meta["algorithm"], hp, tensors)
     meta = {
         **policy.meta,
         "format": POLICY_FORMAT,
@@ -516,30 +538,48 @@ def load_model(
         verbose=0,
         **_sb3_kwargs(s),
     )
-    state = s.documents[STATE]
+    load_model_state(model, s.documents[STATE], s.tensors, s.cfg.algorithm, s.hp)
+    return model, _normalizer(s, _size(venv.observation_space)), s.meta
+
+
+def load_model_state(
+    model: BaseAlgorithm,
+    state: Any,
+    tensors: Mapping[str, torch.Tensor],
+    algorithm: str,
+    hp: Mapping[str, Any],
+    *,
+    attributes: bool = True,
+) -> None:
+    """Load a `model_state` tree into a model built with the same settings: the policy's
+    tensors after their names, shapes and dtypes were checked, the optimizers (torch checks
+    their layout), the variables and, with `attributes`, the plain attributes. ArtifactError
+    for a tree that does not fit the model (what was loaded before it stays loaded: rebuild
+    the model rather than use it)."""
     dicts, variables = _state_names(model)
-    _load_state_dict(model.policy, _field(state, "state_dicts", "policy"), s.tensors, "policy")
+    _load_state_dict(model.policy, _field(state, "state_dicts", "policy"), tensors, "policy")
     for name in dicts:
         if name != "policy":  # optimizers: torch checks their layout against the parameters
             try:
                 _get(model, name).load_state_dict(
-                    restore(_field(state, "state_dicts", name), s.tensors, name)
+                    restore(_field(state, "state_dicts", name), tensors, name)
                 )
             except (ValueError, KeyError, TypeError, RuntimeError) as exc:
                 raise ArtifactError(f"{name}: cannot load its state ({exc})") from exc
     for name in variables:
-        value = restore(_field(state, "variables", name), s.tensors, name)
+        value = restore(_field(state, "variables", name), tensors, name)
         target = _get(model, name)
         if not isinstance(value, torch.Tensor) or value.shape != target.shape:
             raise ArtifactError(f"{name}: not a tensor of shape {tuple(target.shape)}")
         target.data.copy_(value)
-    attributes = _field(state, "attributes")
-    for name in ALGORITHMS[s.cfg.algorithm].attributes(s.hp):
-        value = attributes.get(name)
+    if not attributes:
+        return
+    saved = _field(state, "attributes")
+    for name in ALGORITHMS[algorithm].attributes(hp):
+        value = saved.get(name)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ArtifactError(f"{STATE}: attribute {name} is not a number")
         setattr(model, name, value)
-    return model, _normalizer(s, _size(venv.observation_space)), s.meta
 
 
 def export_sb3(

@@ -25,13 +25,15 @@ from stable_baselines3.common.logger import KVWriter, Logger
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecNormalize
 
 from autorl.rl import algorithms
-from autorl.rl.algorithms import get_algorithm, recipe
+from autorl.rl.algorithms import Recipe, get_algorithm, recipe
 from autorl.rl.rewards import make_env
 from autorl.rl.spec import StudyConfig, check_parameters, validate_config
 from autorl.rl.studies import eval_seed
 from autorl.rl.tasks import Diverged, InvalidConfig, Task, get_task, standard_weights
 
 from .algorithms import construct
+from .artifact import ArtifactError
+from .checkpoints import Resumed, pack_checkpoint, read_checkpoint, resume
 from .evaluation import Policy, evaluate, load_policy, pack_artifact, trial_metrics
 
 __all__ = [
@@ -81,6 +83,9 @@ class TrainResult:
     stopped_early: bool = False  # hooks.on_step returned False
     hyperparameters: dict[str, Any] = field(default_factory=dict)  # as trained with
     weights: dict[str, float] = field(default_factory=dict)  # reward multipliers
+    resumed: Resumed | None = None  # the checkpoint the run went on from, if it did
+    # Why the checkpoint given to resume from could not be used (the run started over), if so.
+    resume_error: str | None = None
 
 
 def _finite(x: Any) -> bool:
@@ -125,17 +130,35 @@ class _HooksCallback(BaseCallback):
         hooks: TrainingHooks,
         evaluate_now: Callable[[], dict[str, float]],
         eval_interval: int | None,
+        checkpoint: Callable[[], None] | None = None,
+        checkpoint_every: int | None = None,
     ) -> None:
         super().__init__(verbose=0)
         self._step_hook = hooks.on_step
         self._hooks = hooks
         self._evaluate_now = evaluate_now
         self._interval = eval_interval
-        self._next_eval = eval_interval if eval_interval else math.inf
+        self._next_eval: float = eval_interval if eval_interval else math.inf
+        # Checkpoints (off unless both are given): at the first rollout start at or past each
+        # multiple of `checkpoint_every`, after that rollout start's learning-curve point.
+        self._checkpoint = checkpoint if checkpoint_every else None
+        self._every = checkpoint_every or 0
+        self.next_checkpoint = float(self._every) if self._checkpoint else math.inf
         self.curve: list[tuple[int, dict[str, float]]] = []
         self.eval_time_s = 0.0
         self.eval_cpu_s = 0.0
         self.stopped = False
+
+    @property
+    def next_eval(self) -> float:
+        return self._next_eval
+
+    def resume_at(self, next_eval: float, next_checkpoint: float) -> None:
+        """Go on with the schedules of the run a checkpoint was taken from."""
+        if self._interval:
+            self._next_eval = next_eval
+        if self._checkpoint is not None:
+            self.next_checkpoint = next_checkpoint
 
     def _on_step(self) -> bool:
         if self._step_hook(self.num_timesteps):
@@ -158,6 +181,10 @@ class _HooksCallback(BaseCallback):
         check_losses(self.model)
         if self.num_timesteps >= self._next_eval:
             self._evaluate(self.num_timesteps)
+        if self._checkpoint is not None and self.num_timesteps >= self.next_checkpoint:
+            while self.next_checkpoint <= self.num_timesteps:
+                self.next_checkpoint += self._every
+            self._checkpoint()
 
     def _on_training_end(self) -> None:
         check_losses(self.model)
@@ -218,6 +245,43 @@ def effective_hyperparameters(cfg: StudyConfig, parameters: Mapping[str, Any]) -
     )
 
 
+@dataclass
+class _Run:
+    """One run's envs and model, as the trial's settings build them."""
+
+    venv: VecEnv
+    normalizer: VecNormalize | None
+    model: BaseAlgorithm
+
+
+def _build(
+    how: Recipe,
+    task: Task,
+    weights: Mapping[str, float],
+    *,
+    seed: int,
+    device: str,
+    log_outputs: Sequence[KVWriter],
+) -> _Run:
+    venv = _make_vec_env(task, weights, how.n_envs)
+    normalizer: VecNormalize | None = None
+    if how.normalize:
+        normalizer = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=how.gamma)
+        venv = normalizer
+    model = construct(how, venv, seed=seed, device=device)
+    if log_outputs:
+        model.set_logger(Logger(folder=None, output_formats=list(log_outputs)))
+    return _Run(venv, normalizer, model)
+
+
+def _finite_or_none(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def _or_inf(x: Any) -> float:
+    return math.inf if x is None else float(x)
+
+
 def train(
     config: Mapping[str, Any],
     parameters: Mapping[str, Any],
@@ -227,6 +291,10 @@ def train(
     device: str = "auto",
     torch_threads: int | None = 1,
     log_outputs: Sequence[KVWriter] = (),
+    resume_from: bytes | None = None,
+    on_checkpoint: Callable[[int, bytes], None] | None = None,
+    on_resume: Callable[[int | None, str | None, bool], None] | None = None,
+    checkpoint_meta: Mapping[str, Any] | None = None,
 ) -> TrainResult:
     """Train one trial and evaluate it.
 
@@ -237,6 +305,15 @@ def train(
     Diverged when training or evaluation meets NaN/inf. `log_outputs` are SB3 logger outputs
     the run's logger writes to (a tracker's TensorBoard files); SB3's logger records and dumps
     the same with or without them, so they change nothing in training.
+
+    Checkpoints (worker/checkpoints.py), when the config asks for them (`checkpoint_every`) and
+    `on_checkpoint` is given: it is called on the training thread with each checkpoint's step
+    and bytes (it must only hand them on); `checkpoint_meta` names what they belong to (study,
+    trial, attempt). `resume_from`: a checkpoint of this trial to go on from; one that cannot
+    be used is said in `TrainResult.resume_error` (and to `on_resume`, called once before any
+    training with the step resumed from, the error, and whether the resume is exact) and the
+    run starts over, exactly as a fresh one. Without checkpoints and resume, the run is the one
+    it always was (bit for bit).
     """
     t_start = time.perf_counter()
     cfg = validate_config(config)
@@ -251,14 +328,11 @@ def train(
         torch.set_num_threads(torch_threads)
 
     how = recipe(cfg.algorithm, hp, cfg.train_steps)
-    venv = _make_vec_env(task, weights, how.n_envs)
-    normalizer: VecNormalize | None = None
-    if how.normalize:
-        normalizer = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=how.gamma)
-        venv = normalizer
-    model = construct(how, venv, seed=seed, device=device)
-    if log_outputs:
-        model.set_logger(Logger(folder=None, output_formats=list(log_outputs)))
+
+    def build() -> _Run:
+        return _build(how, task, weights, seed=seed, device=device, log_outputs=log_outputs)
+
+    run = build()
     meta = {
         "task": task.env_id,
         "algorithm": cfg.algorithm,
@@ -274,6 +348,30 @@ def train(
             "torch": torch.__version__,
         },
     }
+    resumed: Resumed | None = None
+    resume_error: str | None = None
+    if resume_from is not None:
+        try:
+            ckpt = read_checkpoint(
+                resume_from, algorithm=cfg.algorithm, task=task.env_id, hyperparameters=hp
+            )
+            resumed = resume(
+                run.model,
+                run.venv,
+                run.normalizer,
+                ckpt,
+                algorithm=cfg.algorithm,
+                hyperparameters=hp,
+            )
+        except ArtifactError as exc:
+            resume_error = str(exc)
+            run.venv.close()
+            run = build()  # a fresh start, seeded as any: what is half restored is thrown away
+        if on_resume is not None:  # (step, error, exact), before any training
+            step = resumed.step if resumed is not None else None
+            on_resume(step, resume_error, resumed.exact if resumed is not None else False)
+    model, venv, normalizer = run.model, run.venv, run.normalizer
+    prior: dict[str, Any] = resumed.run if resumed is not None else {}
     policy = Policy(model, normalizer, meta)
     eval_env = gym.make(task.env_id)
     first_eval_seed = eval_seed(cfg.seed)
@@ -293,13 +391,66 @@ def train(
             before_episode=between_episodes,
         )
 
-    callback = _HooksCallback(follow, lambda: evaluate_now(cfg.curve_episodes), cfg.eval_interval)
+    def so_far() -> dict[str, Any]:
+        """The run's schedules and costs up to now, carried by a checkpoint to its resume."""
+        return {
+            "next_eval": _finite_or_none(callback.next_eval),
+            "next_checkpoint": _finite_or_none(callback.next_checkpoint),
+            "train_time_s": prior.get("train_time_s", 0.0)
+            + time.perf_counter()
+            - t0
+            - callback.eval_time_s,
+            "train_cpu_time_s": prior.get("train_cpu_time_s", 0.0)
+            + time.process_time()
+            - c0
+            - callback.eval_cpu_s,
+            "eval_time_s": prior.get("eval_time_s", 0.0) + callback.eval_time_s,
+            "wall_time_s": prior.get("wall_time_s", 0.0) + time.perf_counter() - t_start,
+        }
+
+    def take_checkpoint() -> None:
+        assert on_checkpoint is not None
+        blob = pack_checkpoint(
+            model,
+            venv,
+            normalizer,
+            # Ids 0: a run of train() alone, in no study.
+            {
+                **meta,
+                "study_id": 0,
+                "trial_id": 0,
+                "attempt": 0,
+                **(checkpoint_meta or {}),
+                "parameters": params,
+            },
+            replay_buffer=cfg.checkpoint_replay_buffer,
+            run=so_far(),
+        )
+        on_checkpoint(int(model.num_timesteps), blob)
+
+    callback = _HooksCallback(
+        follow,
+        lambda: evaluate_now(cfg.curve_episodes),
+        cfg.eval_interval,
+        checkpoint=take_checkpoint if on_checkpoint is not None else None,
+        checkpoint_every=cfg.checkpoint_every,
+    )
+    if resumed is not None:
+        callback.resume_at(_or_inf(prior.get("next_eval")), _or_inf(prior.get("next_checkpoint")))
     try:
         # process_time: the CPU time of the whole process (all threads, e.g. the worker's
         # heartbeat thread too), so a loaded machine's lost wall time shows apart from overhead.
         t0, c0 = time.perf_counter(), time.process_time()
         try:
-            model.learn(total_timesteps=cfg.train_steps, callback=callback, progress_bar=False)
+            if resumed is None:
+                model.learn(total_timesteps=cfg.train_steps, callback=callback, progress_bar=False)
+            else:  # the rest of the budget, SB3's counters and envs going on where they were
+                model.learn(
+                    total_timesteps=max(cfg.train_steps - resumed.step, 0),
+                    callback=callback,
+                    progress_bar=False,
+                    reset_num_timesteps=False,
+                )
         except ValueError as e:
             # torch.distributions validates its arguments: a NaN mean or a zero/inf scale of the
             # action distribution (the network's weights blew up) arrives as this ValueError.
@@ -307,8 +458,12 @@ def train(
                 raise
             first_line = str(e).splitlines()[0] if str(e) else repr(e)
             raise Diverged(f"the policy's action distribution became invalid: {first_line}") from e
-        train_time_s = time.perf_counter() - t0 - callback.eval_time_s
-        train_cpu_time_s = time.process_time() - c0 - callback.eval_cpu_s
+        train_time_s = prior.get("train_time_s", 0.0) + (
+            time.perf_counter() - t0 - callback.eval_time_s
+        )
+        train_cpu_time_s = prior.get("train_cpu_time_s", 0.0) + (
+            time.process_time() - c0 - callback.eval_cpu_s
+        )
         check_parameters_finite(model)
         meta["num_timesteps"] = int(model.num_timesteps)
         t0 = time.perf_counter()
@@ -323,9 +478,13 @@ def train(
         train_steps=model.num_timesteps,
         train_time_s=train_time_s,
         train_cpu_time_s=train_cpu_time_s,
-        eval_time_s=eval_time_s + callback.eval_time_s,
-        wall_time_s=time.perf_counter() - t_start,
+        eval_time_s=prior.get("eval_time_s", 0.0) + eval_time_s + callback.eval_time_s,
+        wall_time_s=prior.get("wall_time_s", 0.0) + time.perf_counter() - t_start,
     )
+    if resumed is not None:
+        # The steps the policy trained for are train_steps; this attempt trained the rest.
+        metrics["resumed_from_step"] = float(resumed.step)
+        metrics["resumed_exact"] = 1.0 if resumed.exact else 0.0
     return TrainResult(
         metrics=metrics,
         artifact=artifact,
@@ -333,4 +492,6 @@ def train(
         stopped_early=callback.stopped,
         hyperparameters=hp,
         weights=weights,
+        resumed=resumed,
+        resume_error=resume_error,
     )

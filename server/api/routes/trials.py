@@ -8,6 +8,7 @@ from fastapi.concurrency import run_in_threadpool
 
 from autorl.client import models as wire
 
+from ...checkpoints import read_header
 from ..deps import StoreDep, SuggesterDep
 from ..errors import responses
 from ..params import TrialId
@@ -109,3 +110,69 @@ def get_artifact(trial_id: TrialId, store: StoreDep) -> Response:
             "Content-Disposition": f'attachment; filename="trial-{trial_id}.zip"',
         },
     )
+
+
+_BINARY = {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}}
+
+
+@router.put(
+    "/{trial_id}/checkpoint",
+    response_model=wire.CheckpointInfo,
+    responses=HELD,
+    openapi_extra={"requestBody": {"content": _BINARY, "required": True}},
+)
+async def put_checkpoint(
+    trial_id: TrialId,
+    request: Request,
+    store: StoreDep,
+    worker_id: Annotated[str, Query(min_length=1, max_length=200, pattern=wire.WORKER_ID_PATTERN)],
+    step: Annotated[int, Query(ge=0, le=wire.INT32_MAX)],
+) -> wire.CheckpointInfo:
+    """Upload the trial's latest checkpoint (the raw bytes; size-limited by
+    AUTORL_MAX_CHECKPOINT_BYTES): it replaces the one before. 422 for a checkpoint of another
+    study or trial, of another step, or of another policy layout than the trial's current one."""
+    content = await request.body()
+    header = await run_in_threadpool(read_header, content)
+    return await run_in_threadpool(
+        partial(
+            store.put_checkpoint,
+            trial_id,
+            worker_id=worker_id,
+            step=step,
+            content=content,
+            header=header,
+        )
+    )
+
+
+@router.get(
+    "/{trial_id}/checkpoint",
+    response_class=Response,
+    responses={
+        200: {"description": "the checkpoint's bytes", "content": _BINARY},
+        **responses(404, 422),
+    },
+)
+def get_checkpoint(trial_id: TrialId, store: StoreDep) -> Response:
+    """The trial's latest checkpoint (its step in the X-Autorl-Step header); 404 when none."""
+    content, info = store.get_checkpoint(trial_id)
+    return Response(
+        content,
+        media_type="application/octet-stream",
+        headers={
+            "ETag": f'"{info.sha256}"',
+            "X-Autorl-Step": str(info.step),
+            "Content-Disposition": f'attachment; filename="trial-{trial_id}-checkpoint.zip"',
+        },
+    )
+
+
+@router.delete("/{trial_id}/checkpoint", status_code=204, responses=HELD)
+def delete_checkpoint(
+    trial_id: TrialId,
+    store: StoreDep,
+    worker_id: Annotated[str, Query(min_length=1, max_length=200, pattern=wire.WORKER_ID_PATTERN)],
+) -> Response:
+    """Drop the trial's checkpoint (its worker could not resume from it and started over)."""
+    store.delete_checkpoint(trial_id, worker_id=worker_id)
+    return Response(status_code=204)
