@@ -23,6 +23,8 @@ from rich.table import Table
 
 from autorl.client import formatting as fmt
 
+from . import task_cmds
+
 console = Console()
 
 
@@ -125,6 +127,7 @@ def add_experiment_options(p: argparse.ArgumentParser) -> None:
         default=None,
         help="the paper's protocol: no seed trials, the first n_mc trials quasi-random",
     )
+    task_cmds.add_env_options(p)
 
 
 # --- run --------------------------------------------------------------------------------------
@@ -148,6 +151,7 @@ def experiment_from_args(args: argparse.Namespace) -> Any:
         "early_stopping": args.early_stopping,
         "preset": args.preset,
         "quasi_random_start": args.quasi_random_start,
+        "env": task_cmds.env_from_args(args),
     }
     base = load_experiment(args.experiment) if args.experiment else QUICK
     base = base.with_overrides(**overrides)
@@ -175,10 +179,14 @@ def run_cmd(args: argparse.Namespace) -> int:
     from autorl.experiments.experiment import ExperimentError
     from autorl.experiments.processes import ProcessError
     from autorl.experiments.runner import RunOptions, run_experiment
+    from autorl.rl.spec import validate_config
+    from autorl.rl.tasks import InvalidConfig
 
     try:
         experiment = experiment_from_args(args)
-    except ExperimentError as exc:
+        config = validate_config(experiment.arm_spec("autorl")[0]["config"])
+        task_cmds.check_declared(config.resolved_task, skip=args.no_check)
+    except (ExperimentError, InvalidConfig) as exc:
         print(f"autorl run: {exc}", file=sys.stderr)
         return 2
     workers = args.workers

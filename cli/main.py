@@ -6,7 +6,7 @@ Training, reports and videos need the worker and report extras (`autorl[all]`).
 """
 
 # Each sub-command lives in the module named for what it does (server_cmds, db_cmds, study_cmds,
-# experiment_cmds); this module only wires them into one parser.
+# task_cmds, experiment_cmds); this module only wires them into one parser.
 
 from __future__ import annotations
 
@@ -16,13 +16,14 @@ import os
 import sys
 from collections.abc import Sequence
 
-from . import db_cmds, experiment_cmds, server_cmds, study_cmds
+from . import db_cmds, experiment_cmds, server_cmds, study_cmds, task_cmds
 
 EXAMPLES = """examples:
   autorl server --db sqlite:///autorl.db         the service on 127.0.0.1:8765
   autorl run examples/quick.toml --workers 2     an experiment with a local service and workers
   autorl report autorl-runs/walker2d-ppo-quick   its tables, report.json and plots
   autorl study list --server http://HOST:8765    the studies of a service
+  autorl task check Pusher-v5                    an env's info keys, reward terms, objectives
 
 `autorl COMMAND --help` describes each command."""
 
@@ -54,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     server_cmds.add_parser(sub)
     db_cmds.add_parser(sub)
     study_cmds.add_parsers(sub, _client_options)
+    task_cmds.add_parsers(sub)
     # No import guard: experiment_cmds imports the worker's and report's libraries only inside
     # the command that needs them, so the module itself always imports.
     experiment_cmds.add_parsers(sub, _client_options)

@@ -23,6 +23,8 @@ from autorl.client.models import (
     TrialPage,
 )
 
+from . import task_cmds
+
 console = Console()
 M = TypeVar("M", bound=BaseModel)
 # An item of a server's answer that does not fit the wire models: shown as far as it goes.
@@ -60,7 +62,12 @@ def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], No
 
 
 def add_create_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--task", default="Walker2d-v5")
+    p.add_argument(
+        "--task",
+        default="Walker2d-v5",
+        help="a built-in task, or any gymnasium env id declared with --component (and the other "
+        "env flags)",
+    )
     p.add_argument("--algorithm", choices=["sac", "ppo"], default="ppo")
     p.add_argument("--search", choices=["reward", "hyperparameters", "none"], default="reward")
     p.add_argument("--objective", choices=["task", "standard"], default="task")
@@ -97,6 +104,7 @@ def add_create_options(p: argparse.ArgumentParser) -> None:
         default="none",
         help="stop unpromising trials from their learning curves (needs --eval-interval > 0)",
     )
+    task_cmds.add_env_options(p)
 
 
 def status(args: argparse.Namespace) -> int:
@@ -230,8 +238,9 @@ def delete_study(args: argparse.Namespace) -> int:
 
 
 def create_study(args: argparse.Namespace) -> int:
-    from autorl.rl.studies import build_study_spec
+    from autorl.rl.studies import build_study_spec, validate_config
 
+    env = task_cmds.env_from_args(args)
     spec, seed_trials = build_study_spec(
         task=args.task,
         algorithm=args.algorithm,
@@ -249,7 +258,9 @@ def create_study(args: argparse.Namespace) -> int:
         preset=args.preset,
         hyperparameters=parse_assignments(args.hyperparameter),
         quasi_random_start=args.quasi_random_start,
+        env=env,
     )
+    task_cmds.check_declared(validate_config(spec["config"]).resolved_task, skip=args.no_check)
     with client_from(args) as c:
         study = c.create_study(spec)
         for body in seed_trials:

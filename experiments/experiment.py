@@ -38,6 +38,17 @@ The file format (TOML; every key but `name` is optional, defaults are the quick 
     preset = "default"         # the hand-tuned values they override: "default" | "paper"
     n_envs = 8
 
+    [env]                      # any gymnasium env as `task` (rl/envs.py; none: a built-in task)
+    packages = ["my_envs"]     # imported by the worker before gymnasium.make
+    kwargs = {}                # gymnasium.make keyword arguments
+    complete = true            # the components are the whole reward (checked every step)
+    objective = {info = "x_position", reduce = "final_minus_initial"}   # or "return", or
+                               # {function = "my_envs.objectives:success"}
+    [env.components]           # name = the info key of the term (signed as the env reports it)
+    progress = "reward_forward"
+    ctrl = {key = "reward_ctrl", min = 0.01, max = 100.0, scale = "log"}
+    alive = 1.0                # a constant per step
+
 The file maps onto the `Experiment` model: an unknown key or a bad value is refused with its
 location in the file (`search.trials: Input should be greater than or equal to 1 (got 0)`).
 """
@@ -62,6 +73,7 @@ from pydantic import (
     model_validator,
 )
 
+from autorl.rl.envs import EnvSpec
 from autorl.rl.spec import (
     AlgorithmName,
     FixedHyperparameters,
@@ -111,6 +123,8 @@ class Experiment(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     name: str
+    # Declares `task` when it is not a built-in task (before it: TaskName reads it).
+    env: EnvSpec | None = None
     task: TaskName = "Walker2d-v5"
     algorithm: AlgorithmName = "ppo"
     objective: Literal["task", "standard"] = "task"
@@ -189,6 +203,7 @@ class Experiment(BaseModel):
             early_stopping="none" if arm == "ht" else self.early_stopping,
             preset=self.preset,
             quasi_random_start=self.quasi_random_start,
+            env=self.env,
         )
         if start and seeds:  # (without a seed trial, quasi_random_start, HP searches them)
             seeds = [{"parameters": {**body["parameters"], **start}} for body in seeds]
@@ -198,7 +213,9 @@ class Experiment(BaseModel):
     # --- (de)serialization --------------------------------------------------------------------
 
     def to_dict(self) -> dict[str, Any]:
-        return self.model_dump()
+        out = self.model_dump()
+        out["env"] = None if self.env is None else self.env.to_dict()
+        return out
 
     def definition(self) -> dict[str, Any]:
         """What makes two runs the same experiment: everything but the name, the description
@@ -276,6 +293,7 @@ _LATER_DEFAULTS: dict[str, Any] = {
     "preset": "default",
     "quasi_random_start": False,
     "retrain_seeds": 3,
+    "env": None,
 }
 
 
@@ -300,7 +318,9 @@ def experiment_from_toml(data: Mapping[str, Any], *, default_name: str) -> Exper
     """Build an experiment from parsed TOML (see the module docstring for the layout)."""
     values: dict[str, Any] = {}
     for key, value in data.items():
-        if key in _LAYOUT:  # a TOML key is a string: never the top level (None)
+        if key == "env":  # the env's declaration, whole (EnvSpec checks it)
+            values["env"] = value
+        elif key in _LAYOUT:  # a TOML key is a string: never the top level (None)
             if not isinstance(value, dict):
                 raise ExperimentError(f"{key}: must be a table [{key}]")
             for sub, subvalue in value.items():
@@ -315,7 +335,7 @@ def experiment_from_toml(data: Mapping[str, Any], *, default_name: str) -> Exper
         elif key in _LAYOUT[None]:
             values[key] = value
         else:
-            sections = ", ".join(f"[{s}]" for s in _LAYOUT if s)
+            sections = ", ".join([*(f"[{s}]" for s in _LAYOUT if s), "[env]"])
             raise ExperimentError(
                 f"{key}: unknown key; top-level keys are {', '.join(_LAYOUT[None])}, "
                 f"tables are {sections}"

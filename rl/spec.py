@@ -11,6 +11,7 @@ Torch-free (pydantic only), like tasks.py: the CLI imports it on client-only ins
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from typing import Annotated, Any, ClassVar, Literal
 
@@ -28,7 +29,15 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
-from .tasks import InvalidConfig, check_algorithm, check_preset, defaults, get_task
+from .envs import EnvSpec, Task
+from .tasks import (
+    InvalidConfig,
+    check_algorithm,
+    check_preset,
+    defaults,
+    get_task,
+    resolve_task,
+)
 
 __all__ = [
     "HYPERPARAMETERS",
@@ -166,9 +175,23 @@ def _fixed(value: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
     return hyperparameter_overrides(algorithm, value, preset, nested=True)
 
 
+_ENV_ID = re.compile(r"^[^\x00-\x20\x7f-\x9f]{1,200}$")
+
+
+def _task_name(value: Any, info: ValidationInfo) -> Any:
+    # After `env` (declared first): without a declaration the task must be a built-in one.
+    # When `env` is itself invalid, that error is reported on its own.
+    if "env" in info.data and info.data["env"] is None:
+        return get_task(value).env_id
+    if not isinstance(value, str) or not _ENV_ID.match(value):
+        raise ValueError(f"task {value!r} must be the env's id, e.g. 'Pusher-v5'")
+    return value
+
+
 # The fields a model built on this one shares (experiments/experiment.py); a model with
-# `hyperparameters: FixedHyperparameters` declares `algorithm` and `preset` before it.
-TaskName = Annotated[str, BeforeValidator(lambda v: get_task(v).env_id)]
+# `hyperparameters: FixedHyperparameters` declares `algorithm` and `preset` before it, and one
+# with `task: TaskName` declares `env: EnvSpec | None` before it.
+TaskName = Annotated[str, BeforeValidator(_task_name)]
 AlgorithmName = Annotated[str, BeforeValidator(check_algorithm)]
 PresetName = Annotated[str, BeforeValidator(check_preset)]
 FixedHyperparameters = Annotated[
@@ -181,6 +204,9 @@ class StudyConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
+    # The env beyond its id: packages, make kwargs, reward components, task objective
+    # (rl/envs.py). None: `task` is a built-in task.
+    env: EnvSpec | None = None
     task: TaskName
     algorithm: AlgorithmName = "sac"
     search: Literal["reward", "hyperparameters", "none"] = "reward"
@@ -213,11 +239,21 @@ class StudyConfig(BaseModel):
             self.eval_interval = None
         return self
 
+    @property
+    def resolved_task(self) -> Task:
+        """The task this config trains on: the built-in one, or `task` declared by `env`."""
+        return resolve_task(self.task, self.env)
+
     def to_dict(self) -> dict[str, Any]:
-        # The preset and the tag only when set: earlier configs compare equal on resume.
+        # The preset, the env and the tag only when set: earlier configs compare equal on
+        # resume.
         out = self.model_dump(exclude={"experiment"} if self.experiment is None else set())
         if self.preset == "default":
             out.pop("preset")
+        if self.env is None:
+            out.pop("env")
+        else:
+            out["env"] = self.env.to_dict()
         return out
 
 
@@ -322,7 +358,7 @@ def check_parameters(config: StudyConfig, parameters: Mapping[str, Any]) -> dict
         return {}
     if config.search == "hyperparameters":
         return check_hyperparameters(config.algorithm, parameters)
-    names = get_task(config.task).component_names
+    names = config.resolved_task.component_names
     if sorted(parameters) != sorted(names):
         raise InvalidConfig(
             f"reward parameters for {config.task} must be exactly {names}, got {sorted(parameters)}"

@@ -10,6 +10,7 @@ import hashlib
 from collections.abc import Mapping
 from typing import Any
 
+from .envs import EnvSpec, requirements
 from .spec import (
     StudyConfig,
     check_hyperparameters,
@@ -114,6 +115,7 @@ def build_study_spec(
     early_stopping: str = "none",
     preset: str = "default",
     quasi_random_start: bool = False,
+    env: EnvSpec | Mapping[str, Any] | None = None,
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """The wire-format study definition and its seed trials (TrialCreate bodies).
 
@@ -130,6 +132,11 @@ def build_study_spec(
 
     `eval_interval` None picks a tenth of `train_steps` (ten learning-curve points).
     `early_stopping` names a rule (early_stopping_spec); "none" leaves the key out.
+
+    `env` declares the env `task` names (rl/envs.py: packages, make kwargs, reward components,
+    objective); None: `task` is a built-in task. The study then `requires` what a worker must
+    have to run it (the packages, a GPU): the server hands its trials only to workers that
+    advertise all of it.
     """
     for key, value in (("trials", trials), ("parallel", parallel)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -148,12 +155,16 @@ def build_study_spec(
             "seed": seed,
             "preset": preset,
             "hyperparameters": dict(hyperparameters or {}),
+            **({} if env is None else {"env": env}),
         }
     )
     task, algorithm = config.task, config.algorithm
+    resolved = config.resolved_task
     if search == "reward":
-        parameters = reward_space(task, box)
-        seeds = [standard_weights(task)]
+        parameters = reward_space(resolved, box)
+        seeds = [standard_weights(resolved)]
+        if not quasi_random_start:
+            _check_seed_in_box(parameters)
     elif search == "hyperparameters":
         parameters = hyperparameter_space(algorithm)
         if defaults(algorithm, config.hyperparameters, config.preset).get("kl_penalty"):
@@ -168,7 +179,7 @@ def build_study_spec(
         parameters, seeds = [], []
     if quasi_random_start:
         seeds = []
-    spec = {
+    spec: dict[str, Any] = {
         "name": name or f"{task}-{algorithm}-{search}-{objective}-s{seed}".lower(),
         "goal": "maximize",
         "metric": "fitness",
@@ -183,4 +194,17 @@ def build_study_spec(
     stopping = early_stopping_spec(early_stopping, config.train_steps, config.eval_interval)
     if stopping is not None:
         spec["early_stopping"] = stopping
+    requires = requirements(resolved)
+    if requires:  # (a built-in task requires nothing: its spec is as it always was)
+        spec["requires"] = requires
     return spec, [{"parameters": p} for p in seeds]
+
+
+def _check_seed_in_box(parameters: list[dict[str, Any]]) -> None:
+    """The seed trial is the env's own reward (every multiplier 1): each box must hold it."""
+    outside = [p["name"] for p in parameters if not p["min"] <= 1.0 <= p["max"]]
+    if outside:
+        raise InvalidConfig(
+            f"the search boxes of {outside} do not contain 1, the env's own weight (the seed "
+            "trial): widen them, or start quasi-randomly (quasi_random_start) without it"
+        )

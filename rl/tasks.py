@@ -1,24 +1,35 @@
-"""The task registry: each task's reward components, task objective and search spaces.
+"""The task registry: each built-in task's reward components, task objective and search spaces.
 
 Dependency-free on purpose (no numpy, torch, gymnasium or SB3): the CLI imports it to build
-study definitions on machines that have only the client installed. The worker's own errors live
-here for the same reason, so that every module of the worker, light or heavy, can raise them.
+study definitions on machines that have only the client installed.
 
-Components are the paper's four (Table 2): achievement, cost, impact, survival. Each is read from
-one key of the step's `info` *as gymnasium reports it*, i.e. already multiplied by the env's own
-default weight and signed (costs are <= 0), so that the proxy reward
+The built-in tasks are declared exactly as a user declares an env of their own (rl/envs.py:
+an `EnvSpec` resolved into a `Task`), so that there is one code path. Their components are the
+paper's four (Table 2): achievement, cost, impact, survival. Each is read from one key of the
+step's `info` *as gymnasium reports it*, i.e. already multiplied by the env's own default weight
+and signed (costs are <= 0), so that the proxy reward
 
     R(theta) = sum_k theta_k * component_k
 
 with every theta_k = 1 is exactly the env's standard reward. theta is a multiplier on the
-hand-tuned weight, not the weight itself.
+hand-tuned weight, not the weight itself. They are declared complete: the worker checks every
+step that the components add up to gymnasium's reward.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any, Literal
+
+from pydantic import ValidationError
+
+# Re-exported (`as`): the worker's modules import the errors and the task's parts from here.
+from .envs import RESIDUAL as RESIDUAL
+from .envs import Box1D as Box1D
+from .envs import Component as Component
+from .envs import EnvSpec, Task
+from .errors import Diverged as Diverged
+from .errors import InvalidConfig
 
 ObjectiveKind = Literal["distance", "height"]
 Algorithm = Literal["sac", "ppo"]
@@ -27,36 +38,6 @@ Box = Literal["default", "paper"]
 ALGORITHMS: tuple[str, ...] = ("sac", "ppo")
 PRESETS: tuple[str, ...] = ("default", "paper")
 BOXES: tuple[str, ...] = ("default", "paper")
-COMPONENT_NAMES: tuple[str, ...] = ("achievement", "cost", "impact", "survival")
-
-
-class InvalidConfig(ValueError):
-    """A study config, or a trial's parameters, that the worker cannot run."""
-
-    def __init__(self, reason: str) -> None:
-        super().__init__(reason)
-        self.reason = reason
-
-
-class Diverged(ArithmeticError):
-    """Training produced NaN/inf (losses, actions, observations, rewards or weights).
-
-    The worker completes such a trial as infeasible, with `reason` as the infeasible reason.
-    """
-
-    def __init__(self, reason: str) -> None:
-        super().__init__(reason)
-        self.reason = reason
-
-
-@dataclass(frozen=True)
-class Box1D:
-    """One multiplier's search range, in the wire format's terms."""
-
-    min: float
-    max: float
-    scale: Literal["linear", "log"] = "linear"
-
 
 # Why these ranges (multipliers of gymnasium's hand-tuned weights; all contain 1):
 # - achievement, survival: linear [0, 2]. The forward/height term and the alive bonus are of the
@@ -75,117 +56,123 @@ PENALTY_BOX = Box1D(0.01, 100.0, "log")
 PAPER_BOX = Box1D(0.0, 1.0)
 
 
-@dataclass(frozen=True)
-class Component:
-    """One reward term. `info_key` None means a constant per-step `constant` (Standup's +1)."""
-
-    name: str
-    info_key: str | None
-    description: str
-    box: Box1D
-    constant: float = 0.0
+def _term(key: str | None, description: str, box: Box1D, constant: float = 0.0) -> dict[str, Any]:
+    """One component as an [env] table writes it."""
+    out: dict[str, Any] = {"description": description, "min": box.min, "max": box.max}
+    out["scale"] = box.scale
+    return {**out, **({"key": key} if key is not None else {"constant": constant})}
 
 
-@dataclass(frozen=True)
-class Task:
-    env_id: str
-    components: tuple[Component, ...]
-    objective: ObjectiveKind
-    max_episode_steps: int = 1000
-    in_paper: bool = False
-
-    @property
-    def component_names(self) -> list[str]:
-        return [c.name for c in self.components]
-
-    def component(self, name: str) -> Component:
-        for c in self.components:
-            if c.name == name:
-                return c
-        raise KeyError(name)
+def _forward(what: str = "forward velocity (info reward_forward)") -> dict[str, Any]:
+    return _term("reward_forward", what, ACHIEVEMENT_BOX)
 
 
-def _forward(what: str = "forward velocity (info reward_forward)") -> Component:
-    return Component("achievement", "reward_forward", what, ACHIEVEMENT_BOX)
+def _ctrl(key: str = "reward_ctrl") -> dict[str, Any]:
+    return _term(key, f"control cost (info {key}, <= 0)", PENALTY_BOX)
 
 
-def _ctrl(key: str = "reward_ctrl") -> Component:
-    return Component("cost", key, f"control cost (info {key}, <= 0)", PENALTY_BOX)
+def _contact(key: str, what: str) -> dict[str, Any]:
+    return _term(key, f"{what} (info {key}, <= 0)", PENALTY_BOX)
 
 
-def _contact(key: str, what: str) -> Component:
-    return Component("impact", key, f"{what} (info {key}, <= 0)", PENALTY_BOX)
+def _alive() -> dict[str, Any]:
+    return _term("reward_survive", "alive bonus (info reward_survive)", SURVIVAL_BOX)
 
 
-def _alive() -> Component:
-    return Component(
-        "survival", "reward_survive", "alive bonus (info reward_survive)", SURVIVAL_BOX
+def _builtin(env_id: str, objective: str, in_paper: bool = False, **components: Any) -> Task:
+    spec = EnvSpec.model_validate(
+        {"components": components, "objective": objective, "complete": True}
     )
+    return Task.from_spec(env_id, spec, in_paper=in_paper, builtin=True)
 
 
 TASKS: dict[str, Task] = {
     t.env_id: t
     for t in (
-        Task(
+        _builtin(
             "Ant-v5",
-            (_forward(), _ctrl(), _contact("reward_contact", "contact cost"), _alive()),
             "distance",
-            in_paper=True,
+            True,
+            achievement=_forward(),
+            cost=_ctrl(),
+            impact=_contact("reward_contact", "contact cost"),
+            survival=_alive(),
         ),
-        Task("Walker2d-v5", (_forward(), _ctrl(), _alive()), "distance", in_paper=True),
-        Task(
+        _builtin(
+            "Walker2d-v5", "distance", True, achievement=_forward(), cost=_ctrl(), survival=_alive()
+        ),
+        _builtin(
             "HumanoidStandup-v5",
-            (
-                Component(
-                    "achievement",
-                    "reward_linup",
-                    "height rate qpos[2] / timestep (info reward_linup)",
-                    ACHIEVEMENT_BOX,
-                ),
-                _ctrl("reward_quadctrl"),
-                _contact("reward_impact", "quadratic impact cost"),
-                # gymnasium adds +1 per step and reports it under no info key.
-                Component("survival", None, "constant +1 per step", SURVIVAL_BOX, 1.0),
-            ),
             "height",
-            in_paper=True,
-        ),
-        Task(
-            "Humanoid-v5",
-            (
-                _forward("centre-of-mass forward velocity (info reward_forward)"),
-                _ctrl(),
-                _contact("reward_contact", "contact cost"),
-                _alive(),
+            True,
+            achievement=_term(
+                "reward_linup",
+                "height rate qpos[2] / timestep (info reward_linup)",
+                ACHIEVEMENT_BOX,
             ),
-            "distance",
-            in_paper=True,
+            cost=_ctrl("reward_quadctrl"),
+            impact=_contact("reward_impact", "quadratic impact cost"),
+            # gymnasium adds +1 per step and reports it under no info key.
+            survival=_term(None, "constant +1 per step", SURVIVAL_BOX, 1.0),
         ),
-        Task("Hopper-v5", (_forward(), _ctrl(), _alive()), "distance"),
-        Task("HalfCheetah-v5", (_forward(), _ctrl()), "distance"),
-        Task("Swimmer-v5", (_forward(), _ctrl()), "distance"),
+        _builtin(
+            "Humanoid-v5",
+            "distance",
+            True,
+            achievement=_forward("centre-of-mass forward velocity (info reward_forward)"),
+            cost=_ctrl(),
+            impact=_contact("reward_contact", "contact cost"),
+            survival=_alive(),
+        ),
+        _builtin("Hopper-v5", "distance", achievement=_forward(), cost=_ctrl(), survival=_alive()),
+        _builtin("HalfCheetah-v5", "distance", achievement=_forward(), cost=_ctrl()),
+        _builtin("Swimmer-v5", "distance", achievement=_forward(), cost=_ctrl()),
     )
 }
 
 
 def get_task(env_id: str) -> Task:
+    """A built-in task by its env id; any other env is declared with an EnvSpec (resolve_task)."""
     task = TASKS.get(env_id) if isinstance(env_id, str) else None
     if task is None:
-        raise InvalidConfig(f"unknown task {env_id!r}; known tasks: {sorted(TASKS)}")
+        raise InvalidConfig(
+            f"unknown task {env_id!r}: not one of the built-in tasks {sorted(TASKS)}; declare its "
+            "reward terms (an [env] table with components, or --component NAME=INFO_KEY; "
+            f"`autorl task check {env_id}` proposes them)"
+        )
     return task
 
 
-def standard_weights(env_id: str) -> dict[str, float]:
+def resolve_task(env_id: str, env: EnvSpec | Mapping[str, Any] | None = None) -> Task:
+    """The task a study trains on: `env_id` with its declaration `env`, or the built-in task of
+    that id when there is none."""
+    if env is None:
+        return get_task(env_id)
+    if not isinstance(env, EnvSpec):
+        try:
+            env = EnvSpec.model_validate(env)
+        except ValidationError as exc:
+            from .spec import explain  # spec.py imports this module
+
+            raise InvalidConfig(explain(exc, prefix="env", model=EnvSpec)) from None
+    return Task.from_spec(env_id, env)
+
+
+def _task(task: Task | str) -> Task:
+    return task if isinstance(task, Task) else get_task(task)
+
+
+def standard_weights(task: Task | str) -> dict[str, float]:
     """The multipliers that reproduce the hand-tuned (standard) reward: all 1."""
-    return dict.fromkeys(get_task(env_id).component_names, 1.0)
+    return dict.fromkeys(_task(task).component_names, 1.0)
 
 
-def reward_space(env_id: str, box: str = "default") -> list[dict[str, Any]]:
+def reward_space(task: Task | str, box: str = "default") -> list[dict[str, Any]]:
     """The reward-multiplier search space of a task, in the wire format."""
     if box not in BOXES:
         raise InvalidConfig(f"unknown box {box!r}; use one of {list(BOXES)}")
     out = []
-    for c in get_task(env_id).components:
+    for c in _task(task).components:
         b = PAPER_BOX if box == "paper" else c.box
         spec: dict[str, Any] = {"name": c.name, "type": "float", "min": b.min, "max": b.max}
         if b.scale == "log":

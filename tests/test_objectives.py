@@ -27,21 +27,20 @@ def test_distance_is_final_minus_reset_position() -> None:
     # The walker wobbles back and forth: only where it ends up counts, not the path length and
     # not where it got furthest.
     out = score_episode("distance", {"x_position": 0.5}, _steps([1.0, 3.0, 2.0, 2.75], [1] * 4))
-    assert out.distance == pytest.approx(2.25)
-    assert out.task_objective("distance") == pytest.approx(2.25)
+    assert out.task_objective == pytest.approx(2.25)
     assert out.length == 4
     assert out.standard_return == pytest.approx(4.0)
 
 
 def test_distance_backwards_is_negative() -> None:
     out = score_episode("distance", {"x_position": 0.0}, _steps([-0.5, -1.5], [0.2, -0.7]))
-    assert out.distance == pytest.approx(-1.5)
+    assert out.task_objective == pytest.approx(-1.5)
     assert out.standard_return == pytest.approx(-0.5)
 
 
 def test_an_episode_with_no_steps_scores_zero() -> None:
     out = score_episode("distance", {"x_position": 4.0}, [])
-    assert (out.distance, out.length, out.standard_return) == (0.0, 0, 0.0)
+    assert (out.task_objective, out.length, out.standard_return) == (0.0, 0, 0.0)
 
 
 def test_height_final_and_max() -> None:
@@ -49,10 +48,10 @@ def test_height_final_and_max() -> None:
     out = score_episode(
         "height", {"x_position": 0.0}, _steps([0.0, 0.1, 0.1, 0.2], [30, 60, 40, 45]), heights
     )
-    assert out.height_final == pytest.approx(0.7)
-    assert out.height_max == pytest.approx(0.9)
+    assert out.extras["height_final"] == pytest.approx(0.7)
+    assert out.extras["height_max"] == pytest.approx(0.9)
     assert HEIGHT_OBJECTIVE == "final"
-    assert out.task_objective("height") == pytest.approx(0.7)
+    assert out.task_objective == pytest.approx(0.7)
     assert out.standard_return == pytest.approx(175.0)
 
 
@@ -60,8 +59,9 @@ def test_height_objective_needs_heights() -> None:
     rec = EpisodeRecorder("height")
     with pytest.raises(ValueError, match="height"):
         rec.reset({"x_position": 0.0})
+    rec.reset({"x_position": 0.0}, 0.1)
     with pytest.raises(ValueError, match="height"):
-        EpisodeOutcome(length=1, standard_return=0.0, distance=0.0).task_objective("height")
+        rec.step({"x_position": 0.0}, 1.0)
 
 
 def test_recorder_is_reusable_across_episodes() -> None:
@@ -73,8 +73,8 @@ def test_recorder_is_reusable_across_episodes() -> None:
     rec.step({"x_position": -2.0}, 5.0)
     rec.step({"x_position": -1.0}, 5.0)
     second = rec.outcome()
-    assert (first.distance, first.length, first.standard_return) == (2.0, 1, 1.0)
-    assert (second.distance, second.length, second.standard_return) == (2.0, 2, 10.0)
+    assert (first.task_objective, first.length, first.standard_return) == (2.0, 1, 1.0)
+    assert (second.task_objective, second.length, second.standard_return) == (2.0, 2, 10.0)
 
 
 def test_recorder_needs_a_reset_first() -> None:
@@ -84,27 +84,27 @@ def test_recorder_needs_a_reset_first() -> None:
 
 def test_summarize_reports_both_objectives_and_picks_fitness() -> None:
     outs = [
-        EpisodeOutcome(length=100, standard_return=50.0, distance=1.0),
-        EpisodeOutcome(length=300, standard_return=150.0, distance=3.0),
+        EpisodeOutcome(length=100, standard_return=50.0, task_objective=1.0),
+        EpisodeOutcome(length=300, standard_return=150.0, task_objective=3.0),
     ]
-    task = summarize(outs, "distance", "task")
+    task = summarize(outs, "task")
     assert task["task_objective_mean"] == pytest.approx(2.0)
     assert task["task_objective_std"] == pytest.approx(1.0)  # population std over episodes
     assert task["standard_return_mean"] == pytest.approx(100.0)
     assert task["standard_return_std"] == pytest.approx(50.0)
     assert task["episode_length_mean"] == pytest.approx(200.0)
     assert task["fitness"] == task["task_objective_mean"]
-    standard = summarize(outs, "distance", "standard")
+    standard = summarize(outs, "standard")
     assert standard["fitness"] == standard["standard_return_mean"]
     assert "height_final_mean" not in task
 
 
 def test_summarize_height_task() -> None:
     outs = [
-        EpisodeOutcome(1000, 1e5, 0.0, height_final=0.5, height_max=0.8),
-        EpisodeOutcome(1000, 2e5, 0.0, height_final=0.7, height_max=1.2),
+        EpisodeOutcome(1000, 1e5, 0.5, {"height_final": 0.5, "height_max": 0.8}),
+        EpisodeOutcome(1000, 2e5, 0.7, {"height_final": 0.7, "height_max": 1.2}),
     ]
-    m = summarize(outs, "height", "task")
+    m = summarize(outs, "task")
     assert m["fitness"] == pytest.approx(0.6)
     assert m["height_final_mean"] == pytest.approx(0.6)
     assert m["height_max_mean"] == pytest.approx(1.0)
@@ -113,15 +113,15 @@ def test_summarize_height_task() -> None:
 
 
 def test_summarize_one_episode_has_zero_std() -> None:
-    m = summarize([EpisodeOutcome(5, 1.0, 2.0)], "distance", "task")
+    m = summarize([EpisodeOutcome(5, 1.0, 2.0)], "task")
     assert m["task_objective_std"] == 0.0
 
 
 def test_summarize_rejects_nothing_and_unknown_objectives() -> None:
     with pytest.raises(ValueError):
-        summarize([], "distance", "task")
+        summarize([], "task")
     with pytest.raises(ValueError):
-        summarize([EpisodeOutcome(1, 0.0, 0.0)], "distance", "speed")
+        summarize([EpisodeOutcome(1, 0.0, 0.0)], "speed")
 
 
 def test_live_torso_height_matches_info_and_starts_lying_down() -> None:
@@ -154,7 +154,7 @@ def test_live_distance_uses_x_position_not_velocity() -> None:
         integrated += info["x_velocity"] * env.unwrapped.dt
         if term or trunc:
             break
-    distance = rec.outcome().distance
+    distance = rec.outcome().task_objective
     assert distance == info["x_position"] - x0
     assert abs(distance - integrated) > 1e-4
     env.close()

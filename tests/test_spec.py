@@ -66,7 +66,7 @@ def test_a_config_round_trips_and_old_configs_are_unchanged() -> None:
     [
         ({"train_steps": 0}, r"config.train_steps: Input should be .* 1 \(got 0\)"),
         ({"train_steps": "9"}, r"config.train_steps: must be a number \(got '9'\)"),
-        ({"train_steps": 9, "colour": 1}, "config.colour: unknown key; known: task, algorithm"),
+        ({"train_steps": 9, "colour": 1}, "config.colour: unknown key; known: env, task, algo"),
         ({"train_steps": 9, "preset": "best"}, "config.preset: unknown preset 'best'"),
         (
             {"train_steps": 9, "hyperparameters": {"gamma": 2, "net_arch": []}},

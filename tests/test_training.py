@@ -201,7 +201,7 @@ W = {"achievement": 1.0, "cost": 1.0, "survival": 1.0}
         ({"eval_episodes": 0}, "eval_episodes"),
         ({"eval_interval": -1}, "eval_interval"),
         ({"seed": -1}, "seed"),
-        ({"trainsteps": 10}, "config.trainsteps: unknown key; known: task, "),
+        ({"trainsteps": 10}, "config.trainsteps: unknown key; known: env, task, "),
         ({"hyperparameters": {"momentum": 0.9}}, "hyperparameters.momentum: unknown sac"),
         ({"hyperparameters": {"gamma": 1.5}}, "gamma"),
         ({"hyperparameters": {"learning_rate": 0}}, "learning_rate"),

@@ -27,9 +27,10 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecNormalize
 
-from autorl.rl.objectives import EpisodeOutcome, EpisodeRecorder, summarize, torso_height
+from autorl.rl.objectives import EpisodeOutcome, EpisodeRecorder, summarize
+from autorl.rl.rewards import make_task_env
 from autorl.rl.studies import StudyConfig, eval_seed, validate_config
-from autorl.rl.tasks import Diverged, ObjectiveKind, get_task
+from autorl.rl.tasks import Diverged, Task
 
 __all__ = [
     "ARTIFACT_FORMAT",
@@ -97,30 +98,31 @@ def load_policy(blob: bytes, *, device: str = "cpu") -> Policy:
 def run_episodes(
     policy: Policy,
     env: gym.Env,
-    kind: ObjectiveKind,
+    task: Task,
     *,
     episodes: int,
     seed: int,
     before_episode: Callable[[], object] | None = None,
 ) -> list[EpisodeOutcome]:
-    """Roll the deterministic policy out for `episodes` episodes seeded seed, seed+1, ...
+    """Roll the deterministic policy out for `episodes` episodes seeded seed, seed+1, ...,
+    scored on the task's objective (and, for a task not declared complete, the residual's
+    return: what its components leave out).
 
     `before_episode` is called before each episode: an exception from it abandons the rollouts
     (the worker's shutdown; an episode is at most ~1000 steps, a second or so)."""
-    recorder = EpisodeRecorder(kind)
-    height = torso_height if kind == "height" else (lambda _env: None)
+    recorder = EpisodeRecorder(task.objective, residual=None if task.complete else task.components)
     outcomes = []
     for k in range(episodes):
         if before_episode is not None:
             before_episode()
         obs, info = env.reset(seed=seed + k)
-        recorder.reset(info, height(env))
+        recorder.reset(info, recorder.read_probe(env))
         done = False
         while not done:
             obs, reward, terminated, truncated, info = env.step(policy.act(obs))
             if not np.isfinite(obs).all():
                 raise Diverged("non-finite observation while evaluating the policy")
-            recorder.step(info, float(reward), height(env))
+            recorder.step(info, float(reward), recorder.read_probe(env))
             done = terminated or truncated
         outcomes.append(recorder.outcome())
     return outcomes
@@ -150,14 +152,14 @@ def evaluate(
         policy = load_policy(bytes(policy), device=device)
     elif isinstance(policy, BaseAlgorithm):
         policy = Policy(policy, policy.get_vec_normalize_env())
-    task = get_task(cfg.task)
+    task = cfg.resolved_task
     own_env = env is None
-    env = gym.make(task.env_id) if env is None else env
+    env = make_task_env(task) if env is None else env
     try:
         outcomes = run_episodes(
             policy,
             env,
-            task.objective,
+            task,
             episodes=cfg.eval_episodes if episodes is None else episodes,
             seed=eval_seed(cfg.seed) if seed is None else seed,
             before_episode=before_episode,
@@ -165,7 +167,7 @@ def evaluate(
     finally:
         if own_env:
             env.close()
-    metrics = summarize(outcomes, task.objective, cfg.objective)
+    metrics = summarize(outcomes, cfg.objective)
     bad = {k: v for k, v in metrics.items() if not math.isfinite(v)}
     if bad:
         raise Diverged(f"non-finite evaluation metrics {bad}")

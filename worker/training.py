@@ -23,10 +23,11 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecNormalize
 
-from autorl.rl.rewards import make_env
+from autorl.rl.objectives import measure_for
+from autorl.rl.rewards import check_action_space, make_env, make_task_env
 from autorl.rl.spec import StudyConfig, check_parameters, ppo_batch_size, validate_config
 from autorl.rl.studies import eval_seed
-from autorl.rl.tasks import Diverged, InvalidConfig, Task, defaults, get_task, standard_weights
+from autorl.rl.tasks import Diverged, InvalidConfig, Task, defaults, standard_weights
 
 from .evaluation import Policy, evaluate, load_policy, pack_artifact, trial_metrics
 from .ppo_kl import KLPenaltyPPO
@@ -191,7 +192,9 @@ def resolve_device(device: str, algorithm: str) -> str:
 
 def _make_vec_env(task: Task, weights: Mapping[str, float], n_envs: int) -> VecEnv:
     def factory() -> gym.Env:
-        return make_env(task.env_id, weights)
+        env = make_env(task, weights)
+        check_action_space(env, task)
+        return env
 
     return _CheckFinite(DummyVecEnv([factory] * n_envs))
 
@@ -298,9 +301,10 @@ def train(
     params = check_parameters(cfg, parameters)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise InvalidConfig(f"seed={seed!r} must be a non-negative integer")
-    task = get_task(cfg.task)
+    task = cfg.resolved_task
+    measure_for(task.objective)  # a function objective imports now, not after training
     hp = effective_hyperparameters(cfg, params)
-    weights = params if cfg.search == "reward" else standard_weights(task.env_id)
+    weights = params if cfg.search == "reward" else standard_weights(task)
     device = resolve_device(device, cfg.algorithm)
     if torch_threads is not None:
         torch.set_num_threads(torch_threads)
@@ -327,7 +331,7 @@ def train(
         },
     }
     policy = Policy(model, normalizer, meta)
-    eval_env = gym.make(task.env_id)
+    eval_env = make_task_env(task)
     first_eval_seed = eval_seed(cfg.seed)
 
     follow: TrainingHooks = hooks or _NoHooks()
