@@ -18,14 +18,12 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from rich.console import Console
 from rich.table import Table
 
 from autorl.client import formatting as fmt
 
 from . import task_cmds
-
-console = Console()
+from .console import console
 
 
 def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], None]) -> None:
@@ -187,7 +185,7 @@ def run_cmd(args: argparse.Namespace) -> int:
         config = validate_config(experiment.arm_spec("autorl")[0]["config"])
         task_cmds.check_declared(config.resolved_task, skip=args.no_check)
     except (ExperimentError, InvalidConfig) as exc:
-        print(f"autorl run: {exc}", file=sys.stderr)
+        print(f"autorl run: {fmt.text(exc)}", file=sys.stderr)
         return 2
     workers = args.workers
     if workers is None:
@@ -211,7 +209,7 @@ def run_cmd(args: argparse.Namespace) -> int:
     try:
         return run_experiment(experiment, opts, console)
     except (ExperimentError, ProcessError) as exc:
-        print(f"autorl run: {exc}", file=sys.stderr)
+        print(f"autorl run: {fmt.text(exc)}", file=sys.stderr)
         return 2
     finally:
         signal.signal(signal.SIGTERM, previous)

@@ -13,10 +13,10 @@ import json
 import sys
 from typing import Any
 
-from rich.console import Console
 from rich.table import Column, Table
+from rich.text import Text
 
-console = Console()
+from .console import console
 
 
 def add_parsers(sub: Any) -> None:
@@ -235,11 +235,12 @@ def check_cmd(args: argparse.Namespace) -> int:
 def _print_probe(found: Any) -> None:
     packages = f" (packages {', '.join(found.packages)})" if found.packages else ""
     limit = found.max_episode_steps
-    console.print(
-        f"[bold]{found.env_id}[/]{packages}: observations {found.observation_space}, "
-        f"actions {found.action_space}, "
+    head = Text(found.env_id, style="bold")
+    head.append(
+        f"{packages}: observations {found.observation_space}, actions {found.action_space}, "
         + (f"episodes of at most {limit} steps" if limit else "no step limit")
     )
+    console.print(head)
     console.print(f"{found.steps} random steps, {found.episodes} episodes ended")
     keys = Table(Column("info key", no_wrap=True), "steps", "min", "max", "mean", "at reset")
     for k in found.keys:
@@ -281,7 +282,7 @@ def _print_terms(found: Any) -> None:
         console.print(f"  these add up too: {' + '.join(alt)}")
     for key in found.zero_terms:
         console.print(f"  {key} was 0 on every step here: a term that did not occur?")
-    console.print("\nProposed declaration (an experiment file's \\[env] table):\n")
+    console.print("\nProposed declaration (an experiment file's [env] table):\n")
     print(found.env_table())
     console.print("\nor as flags of `autorl study create` / `autorl run`:\n")
     print(f"--task {found.env_id} {found.cli_flags()}\n")
