@@ -99,7 +99,11 @@ def _run_option(p: argparse.ArgumentParser) -> None:
 def add_experiment_options(p: argparse.ArgumentParser) -> None:
     """The flags of `autorl study create`, defining (or overriding) the experiment."""
     p.add_argument("--name", default=None, help="experiment name (names the studies and folder)")
-    p.add_argument("--task", default=None, help="default Walker2d-v5")
+    p.add_argument(
+        "--task",
+        default=None,
+        help="default Hopper-v5; any gymnasium env id declared with --component (env flags)",
+    )
     p.add_argument("--algorithm", choices=["sac", "ppo"], default=None, help="default ppo")
     p.add_argument("--objective", choices=["task", "standard"], default=None, help="default task")
     p.add_argument("--train-steps", type=int, default=None, help="per trial (default 30000)")
@@ -371,6 +375,7 @@ def video_cmd(args: argparse.Namespace) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     from autorl.experiments.artifacts import download_policy, resolve_trial
     from autorl.experiments.video import record
+    from autorl.rl.spec import validate_config
     from autorl.worker.evaluation import load_policy
 
     with client_for(args) as c:
@@ -380,7 +385,7 @@ def video_cmd(args: argparse.Namespace) -> int:
     try:
         result = record(
             policy,
-            study.config["task"],
+            validate_config(study.config).resolved_task,
             args.out,
             frames=args.frames,
             every=args.every,

@@ -145,6 +145,14 @@ def _print_status_studies(studies: Sequence[StudyStatus | Raw]) -> None:
             fmt.number(s.best_value),
         )
     console.print(table)
+    for s in studies:
+        if isinstance(s, StudyStatus) and s.waiting_for:
+            console.print(f"study {s.id} ({s.name}): {waiting_text(s.waiting_for)}")
+
+
+def waiting_text(requires: Sequence[str]) -> str:
+    """What a study that no worker can serve waits for, in words (the dashboard says the same)."""
+    return f"waiting for a worker with {', '.join(requires)}"
 
 
 def _odd_status(exc: UnexpectedResponse, as_json: bool) -> int:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from typing import Any
 
@@ -195,6 +196,7 @@ def check_declared(task: Any, *, skip: bool) -> None:
     are not installed: the workers have them, perhaps."""
     if skip or task.builtin:
         return
+    _quiet()
     try:
         import gymnasium  # noqa: F401
 
@@ -215,7 +217,13 @@ def _note(text: str) -> None:
     print(f"autorl: note: {text}", file=sys.stderr)
 
 
+def _quiet() -> None:
+    # MuJoCo's renderer loads PyOpenGL, whose INFO line says nothing a user can act on.
+    logging.getLogger("OpenGL").setLevel(logging.WARNING)
+
+
 def check_cmd(args: argparse.Namespace) -> int:
+    _quiet()
     try:
         from autorl.rl.probe import probe
     except ImportError as exc:

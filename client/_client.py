@@ -194,16 +194,21 @@ class Client:
         executors: list[str] | None = None,
         *,
         finished: m.FinishedTrial | Mapping[str, Any] | None = None,
+        capabilities: list[str] | None = None,
     ) -> m.Work | None:
         """Lease one trial of any running study (meant for `executors`); None if there is none.
 
         `finished` ({"trial_id", "metrics"} or {"trial_id", "infeasible_reason"}) completes that
         trial first, in the same round trip; if the completion is refused (Conflict, NotFound,
         Invalid) nothing is leased. Not retried after the request may have reached the server
-        (a lease is not safe to repeat); a retried completion alone is: call `complete`."""
+        (a lease is not safe to repeat); a retried completion alone is: call `complete`.
+        `capabilities`: what this worker can run; only studies whose every `requires` entry is
+        among them are handed out (None: only studies that require nothing)."""
         body: dict[str, Any] = {"worker_id": worker_id}
         if executors is not None:
             body["executors"] = executors
+        if capabilities is not None:
+            body["capabilities"] = capabilities
         if finished is not None:
             body["finished"] = _body(finished)
         resp = self._request("POST", f"{API}/work", json=body, idempotent=False)

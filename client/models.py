@@ -32,6 +32,9 @@ STUDY_STATES: tuple[str, ...] = get_args(StudyStateName)
 # The widest integer the server stores or looks up: PostgreSQL's INTEGER (int4). SQLite would take
 # more, but both backends must answer alike.
 INT32_MAX = 2**31 - 1
+# A study's requirements and a worker's capabilities (opaque strings; see StudySpec.requires).
+MAX_REQUIREMENTS = 50
+MAX_CAPABILITIES = 1000
 # Integers a float (a search-space bound, the GP's encoding) holds exactly.
 SAFE_INT = 2**53
 
@@ -170,6 +173,10 @@ class StudySpec(_Request):
     config: dict[str, Any] = Field(default_factory=dict)
     executor: ShortName | None = None
     early_stopping: EarlyStopping = Field(default_factory=EarlyStopping)
+    # What a worker must advertise (WorkRequest.capabilities) to be handed this study's trials
+    # through POST /work: opaque to the server, which only checks that each is among them
+    # (autorl's RL studies say `package:NAME` for each package the env needs, `gpu`).
+    requires: list[ShortName] = Field(default_factory=list, max_length=MAX_REQUIREMENTS)
 
     @field_validator("parameters")
     @classmethod
@@ -179,6 +186,14 @@ class StudySpec(_Request):
         if dupes:
             raise ValueError(f"duplicate parameter names: {dupes}")
         return params
+
+    @field_validator("requires")
+    @classmethod
+    def _unique_requirements(cls, requires: list[str]) -> list[str]:
+        dupes = sorted({r for r in requires if requires.count(r) > 1})
+        if dupes:
+            raise ValueError(f"repeated requirements: {dupes}")
+        return requires
 
 
 class TrialCreate(_Request):
@@ -241,6 +256,9 @@ class WorkRequest(_Request):
     worker_id: WorkerId
     # Only studies whose `executor` is one of these; None: any running study.
     executors: list[ShortName] | None = Field(default=None, max_length=100)
+    # What this worker can run: only studies whose every `requires` entry is among these are
+    # handed to it (None: none that requires anything).
+    capabilities: list[ShortName] | None = Field(default=None, max_length=MAX_CAPABILITIES)
     # Complete this trial first, then lease the next: one round trip per trial. Refused as a
     # whole (nothing leased) when the completion is (a 409: the trial went to another worker).
     finished: FinishedTrial | None = None
@@ -309,6 +327,7 @@ class Study(BaseModel):
     config: dict[str, Any]
     executor: str | None = None
     early_stopping: EarlyStopping = Field(default_factory=EarlyStopping)
+    requires: list[str] = Field(default_factory=list)
     counts: dict[str, int] = Field(default_factory=dict)
     best_trial: Trial | None = None
     created_at: datetime | None = None
@@ -358,12 +377,16 @@ class StudyStatus(BaseModel):
     counts: dict[str, int]
     best_value: float | None
     max_trials: int
+    # A running study with work left whose requirements no worker seen recently advertised
+    # (all of them): what the closest worker lacks, or all of them when no worker was seen.
+    waiting_for: list[str] = Field(default_factory=list)
 
 
 class WorkerStatus(BaseModel):
     id: str
     last_seen: datetime
     trial_id: int | None
+    capabilities: list[str] = Field(default_factory=list)  # as it last advertised them
 
 
 class Activity(BaseModel):

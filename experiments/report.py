@@ -26,6 +26,9 @@ from rich.table import Table
 from autorl.client import Client, NotFound
 from autorl.client import formatting as fmt
 from autorl.client.models import Measurement, Study, Trial
+from autorl.rl.envs import describe_objective
+from autorl.rl.spec import validate_config
+from autorl.rl.tasks import InvalidConfig
 
 from .experiment import ARM_LABELS, ARMS, arm_of_study_name
 
@@ -240,6 +243,7 @@ def build_report(arms: Mapping[str, ArmData], *, name: str | None, top: int = DE
     return {
         "experiment": name,
         "task": cfg.get("task"),
+        "task_objective": task_objective_label(cfg),
         "algorithm": cfg.get("algorithm"),
         "objective": cfg.get("objective"),
         "train_steps": cfg.get("train_steps"),
@@ -279,9 +283,19 @@ def _pm(mean: float | None, std: float | None) -> str:
     return "-" if mean is None else f"{fmt.number(mean)} ± {fmt.number(std, 3)}"
 
 
+def task_objective_label(config: Mapping[str, Any]) -> str | None:
+    """The study's task objective in words (a declared env's own, or the built-in task's)."""
+    try:
+        return describe_objective(validate_config(config).resolved_task.objective)
+    except InvalidConfig:
+        return None
+
+
 def fitness_label(report: Mapping[str, Any]) -> str:
     if report.get("objective") == "standard":
         return OBJECTIVE_NAMES["standard"]
+    if report.get("task_objective"):
+        return str(report["task_objective"])
     height = report.get("task") == "HumanoidStandup-v5"
     return OBJECTIVE_NAMES["height" if height else "distance"]
 

@@ -12,7 +12,10 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from autorl.rl.tasks import Task
 
 __all__ = ["VideoResult", "record"]
 
@@ -51,7 +54,7 @@ def write_frames(frames: list[Any], path: Path, fps: float) -> Path:
 
 def record(
     policy: Any,
-    env_id: str,
+    env_id: str | Task,
     path: Path,
     *,
     frames: int = 200,
@@ -61,13 +64,18 @@ def record(
     seed: int = 0,
 ) -> VideoResult:
     """Roll `policy` (an evaluation.Policy) out deterministically from reset(seed) and render
-    every `every`-th step, until `frames` frames or the end of the episode."""
+    every `every`-th step, until `frames` frames or the end of the episode. `env_id`: a built-in
+    task's id, or the Task of a declared env (its packages and make kwargs apply)."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    import gymnasium as gym
+    from autorl.rl.rewards import make_task_env
+    from autorl.rl.tasks import get_task
 
     if frames < 1 or every < 1:
         raise ValueError("frames and every must be positive")
-    env = gym.make(env_id, render_mode="rgb_array", width=width, height=height)
+    task = get_task(env_id) if isinstance(env_id, str) else env_id
+    # MuJoCo's renderer takes its size as make kwargs; a declared env gets its own kwargs only.
+    size = {"width": width, "height": height} if task.builtin else {}
+    env = make_task_env(task, render_mode="rgb_array", **size)
     shot: list[Any] = []
     steps, total = 0, 0.0
     try:

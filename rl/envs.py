@@ -51,6 +51,7 @@ __all__ = [
     "InfoObjective",
     "Objective",
     "Task",
+    "describe_objective",
     "requirements",
 ]
 
@@ -347,6 +348,22 @@ class Task:
         if isinstance(self.objective, FunctionObjective):
             return self.objective.function.partition(":")[0]
         return None
+
+
+_OBJECTIVE_WORDS = {
+    "return": "standard return",
+    "distance": "distance travelled (m)",
+    "height": "torso height reached (m)",
+}
+
+
+def describe_objective(objective: str | InfoObjective | FunctionObjective) -> str:
+    """The task objective in words, for reports."""
+    if isinstance(objective, InfoObjective):
+        return f"{objective.reduce} of info {objective.info}"
+    if isinstance(objective, FunctionObjective):
+        return f"{objective.function}(episode)"
+    return _OBJECTIVE_WORDS[objective]
 
 
 def requirements(task: Task) -> list[str]:

@@ -99,6 +99,7 @@ def study_out(study: Study, *, counts: dict[str, int], best: wire.Trial | None) 
         config=study.config,
         executor=study.executor,
         early_stopping=wire.EarlyStopping.model_validate(study.early_stopping or {}),
+        requires=list(study.requires or []),
         counts=counts,
         best_trial=best,
         created_at=study.created_at,

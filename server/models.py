@@ -92,6 +92,9 @@ class Study(Base):
     executor: Mapped[str | None] = mapped_column(String(100), index=True)
     # The wire EarlyStopping as a dict; None: no early stopping (and studies from before it).
     early_stopping: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    # What a worker must advertise to lease its trials through POST /work (opaque strings);
+    # None: nothing (and studies from before it).
+    requires: Mapped[list[Any] | None] = mapped_column(JSON)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
 
@@ -175,3 +178,5 @@ class Worker(Base):
     first_seen: Mapped[datetime] = mapped_column(default=utcnow)
     last_seen: Mapped[datetime] = mapped_column(default=utcnow, index=True)
     trial_id: Mapped[int | None]
+    # What it last advertised on POST /work (WorkRequest.capabilities); None: nothing yet.
+    capabilities: Mapped[list[Any] | None] = mapped_column(JSON)

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from typing import Any
 
-from sqlalchemy import bindparam, case, func, select
+from sqlalchemy import bindparam, case, func, select, update
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session, aliased
@@ -127,7 +127,11 @@ _ANY_OPEN = (
     .where(Trial.study_id == bindparam("study_id"), Trial.state.in_(wire.OPEN_STATES))
     .limit(1)
 )
-_RUNNING = select(Study.id).where(Study.state == StudyState.RUNNING.value).order_by(Study.id)
+_RUNNING = (
+    select(Study.id, Study.requires)
+    .where(Study.state == StudyState.RUNNING.value)
+    .order_by(Study.id)
+)
 _RUNNING_FOR = _RUNNING.where(Study.executor.in_(bindparam("executors", expanding=True)))
 _ACTIVE_BY_STUDY = (
     select(Trial.study_id, func.count(Trial.id))
@@ -365,11 +369,47 @@ def best_trials(s: Session, studies: Sequence[Study]) -> dict[int, Trial]:
     return {t.study_id: t for t in rows}
 
 
-def running_studies(s: Session, executors: list[str] | None) -> list[int]:
-    """Running studies meant for these executors, by id."""
+def running_studies(s: Session, executors: list[str] | None) -> list[tuple[int, frozenset[str]]]:
+    """Running studies meant for these executors: (id, what a worker must have to lease)."""
     if executors is None:
-        return list(s.scalars(_RUNNING))
-    return list(s.scalars(_RUNNING_FOR, {"executors": executors}))
+        rows = s.execute(_RUNNING)
+    else:
+        rows = s.execute(_RUNNING_FOR, {"executors": executors})
+    return [(study_id, requirements(requires)) for study_id, requires in rows]
+
+
+# What no worker can advertise: a stored `requires` that is not a list of strings (written by
+# hand, say) makes its study wait rather than go to any worker.
+UNREADABLE_REQUIREMENT = "(unreadable requirements)"
+
+
+def requirements(stored: Any) -> frozenset[str]:
+    """A study's `requires` column as a set (None: nothing)."""
+    if stored is None:
+        return frozenset()
+    if not isinstance(stored, list) or not all(isinstance(r, str) for r in stored):
+        return frozenset({UNREADABLE_REQUIREMENT})
+    return frozenset(stored)
+
+
+def waiting_for(requires: frozenset[str], workers: Sequence[frozenset[str]]) -> list[str]:
+    """What a study waits for: nothing when one of these workers has all it requires, else
+    what the closest of them lacks (all of it when there is none)."""
+    if not requires:
+        return []
+    closest = requires
+    for has in workers:
+        if len(requires - has) < len(closest):
+            closest = requires - has
+    return sorted(closest)
+
+
+def set_capabilities(s: Session, worker_id: str, capabilities: list[str]) -> None:
+    """What a worker advertised last (its row exists: a lease touched it first)."""
+    s.execute(
+        update(Worker).where(Worker.id == worker_id).values(capabilities=capabilities),
+        execution_options={"synchronize_session": False},
+    )
 
 
 def least_busy_first(s: Session, study_ids: list[int]) -> list[int]:

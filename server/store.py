@@ -143,6 +143,9 @@ _MAX_TOUCHED = 10_000
 # study another server has just created is not missed (a second's staleness only orders leases).
 RUNNING_TTL_S = 1.0
 _MAX_RUNNING_KEYS = 1000  # executor sets remembered (workers name a few)
+# A worker's capabilities are written when they change, and again after this long (another
+# server process may have written others meanwhile).
+CAPABILITIES_REFRESH_S = 60.0
 
 
 class Store:
@@ -162,7 +165,10 @@ class Store:
         self._histories_lock = threading.Lock()
         self._touched: dict[str, tuple[int | None, datetime]] = {}  # worker -> trial, when
         self._touched_lock = threading.Lock()
-        self._running: dict[tuple[str, ...] | None, tuple[float, list[int]]] = {}
+        self._running: dict[
+            tuple[str, ...] | None, tuple[float, list[tuple[int, frozenset[str]]]]
+        ] = {}
+        self._capabilities: dict[str, tuple[list[str], float]] = {}  # worker -> stored, when
         self._running_lock = threading.Lock()
         self._leases: Combiner[_Ask, _Leased] = Combiner()
 
@@ -185,6 +191,7 @@ class Store:
                 config=spec.config,
                 executor=spec.executor,
                 early_stopping=convert.early_stopping_column(spec.early_stopping),
+                requires=list(spec.requires) or None,
                 state=StudyState.RUNNING.value,
             )
             s.add(study)
@@ -338,24 +345,54 @@ class Store:
         return leased
 
     def lease_any(
-        self, *, worker_id: str, executors: list[str] | None, source: SuggestionSource
+        self,
+        *,
+        worker_id: str,
+        executors: list[str] | None,
+        source: SuggestionSource,
+        capabilities: list[str] | None = None,
     ) -> wire.Work | None:
-        """Lease one trial of any running study meant for these executors, the least busy first.
+        """Lease one trial of any running study meant for these executors whose requirements
+        are all among the worker's `capabilities`, the least busy first.
 
         Each study is tried in its own transaction, so no two study locks are ever held at once.
         The `study` of the answer is its definition: counts and best trial are left out (a
         worker needs neither, and they cost a read of the study's history; GET the study)."""
-        running, cached = self._running_studies(executors)
+        running, cached = self._running_studies(executors, capabilities)
         work = self._lease_first(running, worker_id, source)
         if work is None and cached:  # a list up to a second old: read it afresh before "none"
-            fresh, _ = self._running_studies(executors, fresh=True)
+            fresh, _ = self._running_studies(executors, capabilities, fresh=True)
             if fresh != running:
                 work = self._lease_first(fresh, worker_id, source)
+        changed = self._capabilities_changed(worker_id, capabilities)
         if work is None:
             with self.db.transaction(write=True) as s:
                 self._touch_worker(s, worker_id, None)
                 self._sweep_stopped(s)
+                if changed is not None:
+                    q.set_capabilities(s, worker_id, changed)
+        elif changed is not None:  # (rarely: a worker says the same every time)
+            with self.db.transaction(write=True) as s:
+                q.set_capabilities(s, worker_id, changed)
         return work
+
+    def _capabilities_changed(
+        self, worker_id: str, capabilities: list[str] | None
+    ) -> list[str] | None:
+        """The capabilities to store for this worker, or None when this process stored the same
+        less than CAPABILITIES_REFRESH ago (or the worker said none)."""
+        if capabilities is None:
+            return None
+        caps = sorted(set(capabilities))
+        now = time.monotonic()
+        with self._touched_lock:
+            last = self._capabilities.get(worker_id)
+            if last is not None and last[0] == caps and now - last[1] < CAPABILITIES_REFRESH_S:
+                return None
+            self._capabilities[worker_id] = (caps, now)
+            while len(self._capabilities) > _MAX_TOUCHED:
+                self._capabilities.pop(next(iter(self._capabilities)))
+        return caps
 
     def _lease_first(
         self, study_ids: list[int], worker_id: str, source: SuggestionSource
@@ -610,6 +647,20 @@ class Store:
         with self.db.transaction(write=False) as s:
             counts = q.counts(s, None)
             best = q.best_values(s)
+            workers = [
+                wire.WorkerStatus(
+                    id=w.id,
+                    last_seen=w.last_seen,
+                    trial_id=w.trial_id,
+                    capabilities=sorted(q.requirements(w.capabilities)),
+                )
+                for w in s.scalars(
+                    select(Worker)
+                    .where(Worker.last_seen >= now - timedelta(seconds=worker_seen_seconds))
+                    .order_by(Worker.id)
+                )
+            ]
+            has = [frozenset(w.capabilities) for w in workers]
             studies = [
                 wire.StudyStatus(
                     id=st.id,
@@ -618,16 +669,11 @@ class Store:
                     counts=counts.get(st.id, {}),
                     best_value=best.get(st.id),
                     max_trials=st.max_trials,
+                    waiting_for=q.waiting_for(q.requirements(st.requires), has)
+                    if st.state == StudyState.RUNNING.value
+                    else [],
                 )
                 for st in s.scalars(select(Study).order_by(Study.id))
-            ]
-            workers = [
-                wire.WorkerStatus(id=w.id, last_seen=w.last_seen, trial_id=w.trial_id)
-                for w in s.scalars(
-                    select(Worker)
-                    .where(Worker.last_seen >= now - timedelta(seconds=worker_seen_seconds))
-                    .order_by(Worker.id)
-                )
             ]
             done: list[datetime] = [
                 t
@@ -845,23 +891,32 @@ class Store:
             study.state = StudyState.COMPLETED.value
 
     def _running_studies(
-        self, executors: list[str] | None, *, fresh: bool = False
+        self,
+        executors: list[str] | None,
+        capabilities: list[str] | None = None,
+        *,
+        fresh: bool = False,
     ) -> tuple[list[int], bool]:
-        """The running studies for these executors, and whether the list came from the cache
-        (see RUNNING_TTL_S)."""
+        """The running studies for these executors that a worker with these capabilities can
+        run (each requirement among them), and whether the list came from the cache (see
+        RUNNING_TTL_S)."""
         key = None if executors is None else tuple(sorted(set(executors)))
         now = time.monotonic()
+        rows: list[tuple[int, frozenset[str]]] | None = None
         with self._running_lock:
             hit = self._running.get(key)
             if not fresh and hit is not None and now - hit[0] < RUNNING_TTL_S:
-                return hit[1], True
-        with self.db.transaction(write=False) as s:
-            ids = q.running_studies(s, executors)
-        with self._running_lock:
-            if len(self._running) >= _MAX_RUNNING_KEYS:
-                self._running.clear()
-            self._running[key] = (now, ids)
-        return ids, False
+                rows = hit[1]
+        cached = rows is not None
+        if rows is None:
+            with self.db.transaction(write=False) as s:
+                rows = q.running_studies(s, executors)
+            with self._running_lock:
+                if len(self._running) >= _MAX_RUNNING_KEYS:
+                    self._running.clear()
+                self._running[key] = (now, rows)
+        has = frozenset(capabilities or ())
+        return [study_id for study_id, needs in rows if needs <= has], cached
 
     def _forget_running(self) -> None:
         with self._running_lock:

@@ -190,6 +190,47 @@ def test_work_endpoint_and_stop(client: Client, http: httpx.Client) -> None:
     assert client.suggest(study.id, "w3", 1) == []
 
 
+def test_work_goes_only_to_workers_that_can_run_the_study(client: Client) -> None:
+    """A study's `requires` (opaque to the server) against what each worker advertises: a
+    worker lacking any of it never leases, and status says what the study waits for."""
+    needs = ["package:my_envs", "gpu"]
+    study = client.create_study(
+        study_body(executor="needs", requires=needs, max_trials=1, parallel_trials=1)
+    )
+    assert client.get_study(study.id).requires == needs
+    assert client.work("plain", ["needs"]) is None  # advertises nothing
+    assert client.work("half", ["needs"], capabilities=["package:my_envs"]) is None
+    waiting = {s.id: s.waiting_for for s in client.status().studies}
+    assert waiting[study.id] == ["gpu"]  # what the closest worker lacks
+    work = client.work("full", ["needs"], capabilities=["gpu", "package:my_envs", "other"])
+    assert work is not None and work.study.id == study.id and work.study.requires == needs
+    status = client.status()
+    assert {s.id: s.waiting_for for s in status.studies}[study.id] == []
+    seen = {w.id: w.capabilities for w in status.workers}
+    assert seen["full"] == ["gpu", "other", "package:my_envs"] and seen["plain"] == []
+    client.stop_study(study.id)
+
+
+@pytest.mark.parametrize(
+    ("body", "match"),
+    [
+        ({"requires": ["gpu", "gpu"]}, "repeated requirements"),
+        ({"requires": [""]}, "requires.0"),
+        ({"requires": ["a\nb"]}, "requires.0"),
+        ({"requires": "gpu"}, "requires"),
+    ],
+)
+def test_bad_requirements_are_refused(http: httpx.Client, body: dict, match: str) -> None:
+    resp = http.post("/studies", json=study_body(**body))
+    assert resp.status_code == 422 and match in resp.text
+
+
+def test_bad_capabilities_are_refused(http: httpx.Client) -> None:
+    for caps in (["x\x00"], "gpu", ["a" * 101]):
+        resp = http.post("/work", json={"worker_id": "w", "capabilities": caps})
+        assert resp.status_code == 422 and "capabilities" in resp.text
+
+
 def test_a_study_created_after_a_delete_is_handed_out(client: Client) -> None:
     """The server keeps suggestions, designers and histories per study id: deleting a study
     drops them, and ids are never reused (on SQLite the new study used to get the deleted one's

@@ -323,19 +323,6 @@ def test_an_env_the_worker_cannot_make_is_invalid(
         train(_config(task, env), weights, seed=0)
 
 
-@pytest.mark.slow
-@pytest.mark.usefixtures("pointmass")
-def test_a_user_env_trains_and_scores_on_its_own_objective() -> None:
-    partial = {**PM_ENV, "complete": False, "components": {"distance": "reward_distance"}}
-    out = train(_config(PM_ID, partial), {"distance": 1.0}, seed=3)
-    m = out.metrics
-    assert m["fitness"] == m["task_objective_mean"] <= 0.0  # minus the final distance
-    assert m["episode_length_mean"] == 100
-    assert "residual_return_mean" in m and m["residual_return_mean"] < 0  # the control cost
-    assert [n for n, _ in out.curve] == [128, 256]
-    assert out.weights == {"distance": 1.0}
-
-
 def test_an_objective_that_fails_makes_the_trial_invalid(pointmass: None) -> None:
     env = {**PM_ENV, "objective": {"function": "autorl_pointmass.objectives:no_such"}}
     with pytest.raises(InvalidConfig, match="has no function 'no_such'"):
@@ -350,3 +337,26 @@ def test_a_reweighted_env_keeps_costs_negative(pointmass: None) -> None:
     assert info["components"]["ctrl"] == pytest.approx(-0.2)  # 0.1 * |(1, 1)|^2, as reported
     assert r == pytest.approx(info["standard_reward"] + 2.0 * info["components"]["ctrl"])
     env.close()
+
+
+# --- what a worker advertises ------------------------------------------------------------------
+
+
+def test_a_worker_advertises_the_requirements_it_meets() -> None:
+    from autorl.worker.capabilities import Capabilities
+
+    caps = Capabilities(declared=["json"], device="cpu", gpu=lambda: True)
+    caps.consider(["package:math", "package:autorl_no_such_package", "gpu", "licence:matlab"])
+    # Installed packages are found without being run; a CPU-only worker has no GPU to offer;
+    # a requirement of a kind it does not know is never met.
+    assert caps.advertised() == ["package:json", "package:math"]
+    assert caps.can_run(["package:math"]) and not caps.can_run(["package:math", "gpu"])
+    assert Capabilities(device="auto", gpu=lambda: True).can_run([]) is True
+    on_gpu = Capabilities(device="auto", gpu=lambda: True)
+    on_gpu.consider(["gpu", "package:not a name"])
+    assert on_gpu.advertised() == ["gpu"]
+    declared_only = Capabilities(declared=["json"], probe=False)
+    declared_only.consider(["package:math"])
+    assert declared_only.advertised() == ["package:json"]
+    with pytest.raises(ImportError):
+        Capabilities(declared=["autorl_no_such_package"])

@@ -73,11 +73,10 @@ def test_ids_are_never_reused_and_the_upgrade_keeps_every_row(db_url: str) -> No
             }
         )
 
-    kept = store.create_study(spec("kept"))
-    done, active = store.lease(kept.id, worker_id="w", count=2, source=source)
-    store.add_measurement(done.id, worker_id="w", step=1, metrics={"fitness": 0.5})
-    store.complete(done.id, worker_id="w", metrics={"fitness": 1.0})
-    store.put_artifact(done.id, worker_id="w", content=b"policy")
+    # Rows written as the code of 0005 wrote them, through its tables as they are (today's
+    # models have columns that later migrations add): a study, a completed trial with its
+    # learning curve and policy, and an active one.
+    done, active = _rows_at_0005(db)
     rows = ("studies", "trials", "measurements", "artifacts")
 
     def counts() -> dict[str, int]:
@@ -87,7 +86,7 @@ def test_ids_are_never_reused_and_the_upgrade_keeps_every_row(db_url: str) -> No
     before = counts()
     upgrade(db)
     assert counts() == before == {"studies": 1, "trials": 2, "measurements": 1, "artifacts": 1}
-    assert store.get_trial(done.id).has_artifact and store.get_trial(active.id).state == "active"
+    assert store.get_trial(done).has_artifact and store.get_trial(active).state == "active"
 
     newest = store.create_study(spec("newest"))
     (trial,) = store.lease(newest.id, worker_id="w", count=1, source=source)
@@ -100,3 +99,72 @@ def test_ids_are_never_reused_and_the_upgrade_keeps_every_row(db_url: str) -> No
         fk = conn.exec_driver_sql("PRAGMA foreign_keys").scalar() if db.backend == "sqlite" else 1
     assert fk == 1
     db.dispose()
+
+
+def _rows_at_0005(db: Database) -> tuple[int, int]:
+    """The rows of one study at revision 0005, written through the reflected tables; the ids
+    of its completed and its active trial."""
+    from datetime import datetime, timezone
+
+    from sqlalchemy import MetaData, insert
+
+    now = datetime.now(timezone.utc).replace(tzinfo=None)
+    tables = MetaData()
+    tables.reflect(db.engine, only=["studies", "trials", "measurements", "artifacts"])
+    space = [{"name": "x", "type": "float", "min": 0.0, "max": 1.0, "scale": "linear"}]
+    with db.engine.begin() as conn:
+        study = conn.execute(
+            insert(tables.tables["studies"]).values(
+                name="kept",
+                state="running",
+                goal="maximize",
+                metric="fitness",
+                algorithm="random",
+                parameters=space,
+                max_trials=3,
+                parallel_trials=10,
+                seed=0,
+                config={},
+                created_at=now,
+                updated_at=now,
+            )
+        ).inserted_primary_key[0]
+        trial_ids = []
+        for number, state in enumerate(("completed", "active")):
+            trial_ids.append(
+                conn.execute(
+                    insert(tables.tables["trials"]).values(
+                        study_id=study,
+                        number=number,
+                        state=state,
+                        parameters={"x": 0.5},
+                        is_seed=False,
+                        worker_id="w",
+                        attempt=1,
+                        expirations=0,
+                        lease_expires_at=now,
+                        created_at=now,
+                        started_at=now,
+                        completed_at=now if state == "completed" else None,
+                        metrics={"fitness": 1.0} if state == "completed" else None,
+                        value=1.0 if state == "completed" else None,
+                    )
+                ).inserted_primary_key[0]
+            )
+        done, active = trial_ids
+        conn.execute(
+            insert(tables.tables["measurements"]).values(
+                trial_id=done, step=1, metrics={"fitness": 0.5}, created_at=now
+            )
+        )
+        conn.execute(
+            insert(tables.tables["artifacts"]).values(
+                trial_id=done,
+                content=b"policy",
+                size=6,
+                sha256="0" * 64,
+                worker_id="w",
+                created_at=now,
+            )
+        )
+    return done, active

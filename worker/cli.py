@@ -92,6 +92,21 @@ def build_parser() -> argparse.ArgumentParser:
         default=30.0,
         help="longest wait in seconds between asks for work while there is none (default 30)",
     )
+    p.add_argument(
+        "--gym-package",
+        action="append",
+        default=[],
+        metavar="PKG",
+        help="a package this worker can import (imported at start: it exits with status 2 if "
+        "it cannot), advertised so that it takes the trials of studies whose env needs it; "
+        "repeatable",
+    )
+    p.add_argument(
+        "--no-probe",
+        action="store_true",
+        help="advertise only the --gym-package packages: do not look for the packages that "
+        "the running studies require among those installed",
+    )
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     return p
 
@@ -127,12 +142,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         outbox_root=args.outbox,
         torch_threads=args.torch_threads or None,
         poll_max_s=args.poll_max,
+        packages=tuple(args.gym_package),
+        probe_packages=not args.no_probe,
     )
     with Client(args.server, token=token, retries=CLIENT_RETRIES) as client:
         try:
             worker = Worker(client, options)
         except OutboxInUse as exc:
             logging.getLogger("autorl.worker").error("%s", exc)
+            return 2
+        except ImportError as exc:  # a --gym-package that does not import
+            logging.getLogger("autorl.worker").error("--gym-package: %s", exc)
             return 2
         worker.install_signal_handlers()
         try:

@@ -47,6 +47,7 @@ from autorl.client.models import Lease, Study, Trial, Work
 from autorl.rl.studies import EXECUTOR, check_parameters, trial_seed, validate_config
 from autorl.rl.tasks import Diverged, InvalidConfig
 
+from .capabilities import Capabilities
 from .outbox import (
     Outbox,
     Point,
@@ -60,6 +61,10 @@ log = logging.getLogger("autorl.worker")
 
 # The server may be down or restarting: the worker's own loops wait and try again.
 TRANSIENT = (ServerUnavailable, ServerError)
+# How often the worker reads what the running studies require (while it has work, and while it
+# has none): new studies are served within about this long.
+CAPABILITIES_EVERY_S = 30.0
+CAPABILITIES_IDLE_S = 5.0
 # What a learning-curve point shows in the log, of all it holds.
 _LOGGED_METRICS = ("fitness", "task_objective_mean", "standard_return_mean")
 
@@ -89,6 +94,10 @@ class WorkerOptions:
     poll_min_s: float = 1.0
     poll_max_s: float = 30.0
     progress_every_s: float = 30.0
+    # Packages it says it can import (worker/capabilities.py), and whether it looks for the
+    # ones the running studies require.
+    packages: tuple[str, ...] = ()
+    probe_packages: bool = True
 
 
 class _Follower(threading.Thread):
@@ -241,6 +250,15 @@ class _Follower(threading.Thread):
         self.measurements.put((point, path))
 
 
+def _requirements(study: dict[str, Any]) -> list[str]:
+    """A study's `requires` as the lenient page gives it (anything odd: one that no worker has,
+    so that the study is not taken for one this worker can run)."""
+    value = study.get("requires") or []
+    if not isinstance(value, list) or not all(isinstance(r, str) for r in value):
+        return ["(unreadable requirements)"]
+    return value
+
+
 def _object(value: object) -> dict[str, Any]:
     return value if isinstance(value, dict) else {}
 
@@ -280,6 +298,10 @@ class Worker:
     def __init__(self, client: Client, options: WorkerOptions) -> None:
         self.client = client
         self.opts = options
+        # What it advertises; raises ImportError when a declared package does not import.
+        self.capabilities = Capabilities(
+            declared=options.packages, probe=options.probe_packages, device=options.device
+        )
         self.outbox_root = options.outbox_root or default_outbox_root()
         # Raises OutboxInUse if another process has it: two workers never share one.
         self.outbox = Outbox(outbox_dir(self.outbox_root, options.worker_id))
@@ -287,6 +309,8 @@ class Worker:
         self.trials_done = 0
         # The result of the trial just trained, on disk: it rides on the next request for work.
         self._just_done: Path | None = None
+        self._capabilities_at: float | None = None
+        self._idle = False
 
     def install_signal_handlers(self) -> None:
         def handler(signum: int, _frame: FrameType | None) -> None:
@@ -339,6 +363,7 @@ class Worker:
             except APIError as exc:  # e.g. a proxy in front of a restarting server
                 log.warning("the server answered %s; trying again", exc)
                 work = None
+            self._idle = work is None
             if work is None:
                 if self.opts.exit_when_idle and self._finished():
                     log.info("no work left: exiting")
@@ -361,8 +386,13 @@ class Worker:
         with the rest of the outbox."""
         finished, self._just_done = self._just_done, None
 
+        self._refresh_capabilities()
+        capabilities = self.capabilities.advertised()
+
         def lease(done: dict[str, Any] | None) -> Work | None:
-            return self.client.work(self.opts.worker_id, [EXECUTOR], finished=done)
+            return self.client.work(
+                self.opts.worker_id, [EXECUTOR], finished=done, capabilities=capabilities
+            )
 
         if finished is None:
             return lease(None)
@@ -498,18 +528,36 @@ class Worker:
 
     def _finished(self) -> bool:
         """Nothing left for this worker: no result waits on disk and no running study meant for
-        it (one whose trials are all leased may still hand one back, so it keeps the worker)."""
+        it that it can run (one whose trials are all leased may still hand one back, so it
+        keeps the worker)."""
         if self.outbox.pending():
             return False
         try:
             mine = (
                 s
                 for s in walk_pages(self._study_page)
-                if s.get("state") == "running" and s.get("executor") == EXECUTOR
+                if s.get("state") == "running"
+                and s.get("executor") == EXECUTOR
+                and self.capabilities.can_run(_requirements(s))
             )
             return next(mine, None) is None
         except AutorlClientError:
             return False
+
+    def _refresh_capabilities(self) -> None:
+        """Look at what the running studies require (every CAPABILITIES_EVERY_S, more often
+        while there is no work): the capabilities it advertises are those it meets."""
+        now = time.monotonic()
+        every = CAPABILITIES_IDLE_S if self._idle else CAPABILITIES_EVERY_S
+        if self._capabilities_at is not None and now - self._capabilities_at < every:
+            return
+        self._capabilities_at = now
+        try:
+            studies = list(walk_pages(self._study_page))
+        except AutorlClientError as exc:  # the next ask tries again; the lease says the rest
+            log.debug("cannot read the studies' requirements (%s)", exc)
+            return
+        self.capabilities.consider(r for s in studies for r in _requirements(s))
 
     def _study_page(self, offset: int) -> tuple[list[dict[str, Any]], int]:
         """A page of studies as plain dicts, read leniently: one odd study (it does not fit the

@@ -40,4 +40,9 @@ def _work(store: Store, suggester: Suggester, body: wire.WorkRequest) -> wire.Wo
             infeasible_reason=done.infeasible_reason,
         )
         suggester.refresh_later(store, study_id)
-    return store.lease_any(worker_id=body.worker_id, executors=body.executors, source=suggester)
+    return store.lease_any(
+        worker_id=body.worker_id,
+        executors=body.executors,
+        capabilities=body.capabilities,
+        source=suggester,
+    )

@@ -26,15 +26,23 @@ export function num(v, digits = 4) {
   return v.toLocaleString("en-US", { maximumSignificantDigits: digits });
 }
 
-// Units of the RL metrics: the task objective is a distance or a height (metres), the standard
-// objective is the environment's return. Only for studies that `autorl` RL workers run.
+// Units of the RL metrics: a built-in task's objective is a distance or a height (metres), the
+// standard objective is the environment's return; a declared env's objective (config.env) has
+// metres only when it is "distance" or "height". Only for studies that `autorl` workers run.
+function taskUnit(cfg) {
+  if (!cfg.env) return "m";
+  const objective = cfg.env.objective || "return";
+  if (objective === "distance" || objective === "height") return "m";
+  return objective === "return" ? "return" : "";
+}
+
 export function unitOf(study, metric) {
   const cfg = study.config || {};
   if (!cfg.task) return "";
-  if (metric.startsWith("task_objective")) return "m";
+  if (metric.startsWith("task_objective")) return taskUnit(cfg);
   if (metric.startsWith("standard_return")) return "return";
   if (metric.startsWith("episode_length")) return "steps";
-  if (metric === "fitness") return cfg.objective === "standard" ? "return" : "m";
+  if (metric === "fitness") return cfg.objective === "standard" ? "return" : taskUnit(cfg);
   return "";
 }
 

@@ -27,7 +27,8 @@ export async function refresh(st) {
     card("workers seen", status.workers.length),
     card("trials / hour", num(status.completed_per_hour, 3)),
   );
-  st.table.replaceChildren(studyTable(studies, perHour));
+  const waiting = new Map(status.studies.map((s) => [s.id, s.waiting_for || []]));
+  st.table.replaceChildren(studyTable(studies, perHour, waiting));
 }
 
 function card(title, value) {
@@ -58,7 +59,7 @@ function grouped(studies) {
   return out;
 }
 
-function studyTable(studies, perHour) {
+function studyTable(studies, perHour, waiting) {
   if (studies.length === 0) {
     return h("p", { class: "empty" }, "No studies yet. Create one with `autorl study create` or `autorl run`.");
   }
@@ -69,12 +70,20 @@ function studyTable(studies, perHour) {
     if (group.experiment !== null) {
       body.append(h("tr", { class: "group" }, h("th", { colspan: 6 }, `experiment ${group.experiment}`)));
     }
-    for (const { study, arm } of group.rows) body.append(studyRow(study, arm, perHour.get(study.id)));
+    for (const { study, arm } of group.rows) {
+      body.append(studyRow(study, arm, perHour.get(study.id), waiting.get(study.id) || []));
+    }
   }
   return h("table", { class: "grid", id: "studies" }, h("thead", {}, head), body);
 }
 
-function studyRow(s, arm, rate) {
+// A running study whose requirements no worker seen recently has (`autorl status` says the same).
+function waitingNote(requires) {
+  if (!requires.length) return null;
+  return h("div", { class: "muted small waiting" }, `waiting for a worker with ${requires.join(", ")}`);
+}
+
+function studyRow(s, arm, rate, waiting) {
   const finished = FINISHED.reduce((n, k) => n + (s.counts[k] || 0), 0);
   const remaining = Math.max(0, s.max_trials - finished);
   const eta = s.state !== "running" ? "—" : rate > 0 ? duration((remaining / rate) * 3600) : "—";
@@ -82,7 +91,7 @@ function studyRow(s, arm, rate) {
   return h("tr", { dataset: { studyId: s.id } },
     h("td", {}, arm ? h("span", { class: "arm" }, armLabel(arm.arm)) : null,
       link(`#/studies/${s.id}`, s.name)),
-    h("td", {}, stateBadge(s.state)),
+    h("td", {}, stateBadge(s.state), waitingNote(waiting)),
     h("td", { class: "progress-cell" }, progress(s, finished)),
     h("td", { class: "num" }, best, h("span", { class: "muted" }, ` ${s.metric}`)),
     h("td", { class: "num" }, rate === undefined ? "—" : num(rate, 3)),
