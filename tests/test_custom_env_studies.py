@@ -19,6 +19,7 @@ from test_worker import start_worker
 
 from autorl.client import Client
 from autorl.rl.studies import build_study_spec
+from autorl.worker.evaluation import evaluate
 from autorl.worker.loop import Worker, WorkerOptions
 from helpers import server_process
 
@@ -95,4 +96,10 @@ def test_reward_studies_on_declared_envs_through_real_workers(
             assert t.has_artifact
         assert c.get_trial(trials[0].id).measurements  # the learning curve
         assert {s.id: s.waiting_for for s in c.status().studies}[pointmass] == []
-        assert c.get_study(pointmass).state == "completed"
+        study = c.get_study(pointmass)
+        assert study.state == "completed"
+        # Its policy loads where the package is (the env is made to rebuild the network) and
+        # scores as the worker scored it.
+        monkeypatch.syspath_prepend(str(POINTMASS))
+        again = evaluate(c.download_artifact(trials[0].id), study.config)
+        assert again["fitness"] == (trials[0].metrics or {})["fitness"]

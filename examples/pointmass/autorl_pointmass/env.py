@@ -6,7 +6,9 @@ per step), with a reward that is a sum of hand-weighted terms, each reported in 
     reward_ctrl     = -ctrl_weight * |action|^2                      (<= 0, a cost)
     reward_bonus    = bonus * (|position - target| < radius)         (>= 0)
 
-Which weights make an agent reach the target fastest is the question autorl answers.
+The action is a force; damping makes the speed settle at about the action within a few steps,
+so that PPO learns to reach the target in some 30k steps. Which weights make an agent reach it
+best is the question autorl answers.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ class PointMassReach(gym.Env[np.ndarray, np.ndarray]):
         bonus: float = 1.0,
         radius: float = 0.1,
         dt: float = 0.05,
-        damping: float = 0.5,
+        damping: float = 4.0,
     ) -> None:
         self.distance_weight, self.ctrl_weight, self.bonus = distance_weight, ctrl_weight, bonus
         self.radius, self.dt, self.damping = radius, dt, damping
