@@ -18,13 +18,13 @@ a trained policy are pinned, two ways:
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
 import json
 import platform
 from pathlib import Path
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
-import mujoco
 import numpy as np
 import pytest
 import stable_baselines3
@@ -133,7 +133,7 @@ def fingerprint() -> str:
     parts = [
         platform.machine(),
         torch.__version__,
-        mujoco.__version__,
+        importlib.metadata.version("mujoco"),
         gym.__version__,
         stable_baselines3.__version__,
         np.__version__,

@@ -113,44 +113,47 @@ def _rows_at_0005(db: Database) -> tuple[int, int]:
     tables.reflect(db.engine, only=["studies", "trials", "measurements", "artifacts"])
     space = [{"name": "x", "type": "float", "min": 0.0, "max": 1.0, "scale": "linear"}]
     with db.engine.begin() as conn:
-        study = conn.execute(
-            insert(tables.tables["studies"]).values(
-                name="kept",
-                state="running",
-                goal="maximize",
-                metric="fitness",
-                algorithm="random",
-                parameters=space,
-                max_trials=3,
-                parallel_trials=10,
-                seed=0,
-                config={},
+
+        def insert_row(table: str, **values: object) -> int:
+            key = conn.execute(insert(tables.tables[table]).values(**values)).inserted_primary_key
+            assert key is not None
+            return int(key[0])
+
+        study = insert_row(
+            "studies",
+            name="kept",
+            state="running",
+            goal="maximize",
+            metric="fitness",
+            algorithm="random",
+            parameters=space,
+            max_trials=3,
+            parallel_trials=10,
+            seed=0,
+            config={},
+            created_at=now,
+            updated_at=now,
+        )
+        trial_ids = [
+            insert_row(
+                "trials",
+                study_id=study,
+                number=number,
+                state=state,
+                parameters={"x": 0.5},
+                is_seed=False,
+                worker_id="w",
+                attempt=1,
+                expirations=0,
+                lease_expires_at=now,
                 created_at=now,
-                updated_at=now,
+                started_at=now,
+                completed_at=now if state == "completed" else None,
+                metrics={"fitness": 1.0} if state == "completed" else None,
+                value=1.0 if state == "completed" else None,
             )
-        ).inserted_primary_key[0]
-        trial_ids = []
-        for number, state in enumerate(("completed", "active")):
-            trial_ids.append(
-                conn.execute(
-                    insert(tables.tables["trials"]).values(
-                        study_id=study,
-                        number=number,
-                        state=state,
-                        parameters={"x": 0.5},
-                        is_seed=False,
-                        worker_id="w",
-                        attempt=1,
-                        expirations=0,
-                        lease_expires_at=now,
-                        created_at=now,
-                        started_at=now,
-                        completed_at=now if state == "completed" else None,
-                        metrics={"fitness": 1.0} if state == "completed" else None,
-                        value=1.0 if state == "completed" else None,
-                    )
-                ).inserted_primary_key[0]
-            )
+            for number, state in enumerate(("completed", "active"))
+        ]
         done, active = trial_ids
         conn.execute(
             insert(tables.tables["measurements"]).values(
