@@ -15,10 +15,9 @@ from typing import Any
 
 import pytest
 from test_envs import PM_ENV, PM_ID, POINTMASS, PUSHER_ENV
-from test_worker import start_worker
+from test_worker import create, start_worker
 
 from autorl.client import Client
-from autorl.rl.studies import build_study_spec
 from autorl.worker.evaluation import evaluate
 from autorl.worker.loop import Worker, WorkerOptions
 from helpers import server_process
@@ -26,26 +25,12 @@ from helpers import server_process
 pytestmark = pytest.mark.slow
 
 
-def create(c: Client, task: str, env: dict[str, Any], **kw: Any) -> int:
-    args: dict[str, Any] = {
-        "task": task,
-        "algorithm": "ppo",
-        "search": "reward",
-        "objective": "task",
-        "train_steps": 256,
-        "eval_episodes": 2,
-        "eval_interval": 128,
-        "trials": 1,
-        "parallel": 1,
-        "hyperparameters": {"n_steps": 16, "batch_size": 64},
-        "env": env,
-        **kw,
-    }
-    spec, seeds = build_study_spec(**args)
-    study = c.create_study(spec)
-    for body in seeds:
-        c.add_trial(study.id, body["parameters"])
-    return study.id
+TINY: dict[str, Any] = {
+    "eval_interval": 128,
+    "trials": 1,
+    "parallel": 1,
+    "hyperparameters": {"n_steps": 16, "batch_size": 64},
+}
 
 
 def test_reward_studies_on_declared_envs_through_real_workers(
@@ -59,10 +44,10 @@ def test_reward_studies_on_declared_envs_through_real_workers(
     terms = {"distance": "reward_distance", "bonus": "reward_bonus"}
     partial = {**PM_ENV, "complete": False, "components": terms}
     with server_process(sqlite_url) as url, Client(url) as c:
-        pointmass = create(c, PM_ID, partial, trials=2, name="pointmass")
-        pusher = create(c, "Pusher-v5", PUSHER_ENV, name="pusher")
+        pointmass = create(url, **{**TINY, "trials": 2}, task=PM_ID, env=partial, name="pointmass")
+        pusher = create(url, **TINY, task="Pusher-v5", env=PUSHER_ENV, name="pusher")
         left_out = {**PUSHER_ENV, "components": {"dist": "reward_dist", "ctrl": "reward_ctrl"}}
-        incomplete = create(c, "Pusher-v5", left_out, name="pusher-incomplete")
+        incomplete = create(url, **TINY, task="Pusher-v5", env=left_out, name="incomplete")
 
         options = WorkerOptions(
             worker_id="without", device="cpu", exit_when_idle=True, outbox_root=tmp_path / "ob"

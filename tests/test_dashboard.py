@@ -394,6 +394,31 @@ def test_a_new_attempt_replaces_the_curve(browser: Any, tmp_path: Path) -> None:
     assert tab.errors == []
 
 
+def test_a_study_no_worker_can_serve_says_what_it_waits_for(browser: Any, tmp_path: Path) -> None:
+    with server_process(f"sqlite:///{tmp_path / 'autorl.db'}") as url:
+        with Client(url) as c:
+            sid = c.create_study(
+                {
+                    "name": "needs-my-envs",
+                    "algorithm": "random",
+                    "parameters": REWARD_PARAMS,
+                    "executor": "autorl-worker",
+                    "requires": ["package:my_envs"],
+                }
+            ).id
+            assert c.work("worker-without", ["autorl-worker"], capabilities=[]) is None
+        tab = Page(browser, url, viewport={"width": 1280, "height": 900})
+        try:
+            page = tab.open("#/")
+            row = page.locator(f"tr[data-study-id='{sid}']")
+            note = row.locator(".waiting")
+            note.wait_for()
+            assert note.inner_text() == "waiting for a worker with package:my_envs"
+        finally:
+            tab.close()
+    assert tab.errors == []
+
+
 def test_trial_page(tab: Page, site: tuple[str, dict[str, int]]) -> None:
     with Client(site[0]) as c:
         best = c.get_study(site[1]["hopper-reward"]).best_trial
