@@ -25,7 +25,20 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--host", help="address to listen on (AUTORL_HOST; default 127.0.0.1)")
     p.add_argument("--port", type=int, help="port (AUTORL_PORT; default 8765)")
     p.add_argument(
-        "--token", help="a secret every /api/v1 call must carry as a bearer token (AUTORL_TOKEN)"
+        "--token-file",
+        help="a file holding the secret every /api/v1 call must carry as a bearer token "
+        "(AUTORL_TOKEN_FILE; or the token itself in AUTORL_TOKEN)",
+    )
+    p.add_argument(
+        "--token",
+        help="the token itself: visible to every local user in the process list; prefer "
+        "--token-file or AUTORL_TOKEN",
+    )
+    p.add_argument(
+        "--allowed-host",
+        action="append",
+        help="a host name (the Host header) to answer to besides 127.0.0.1, localhost, ::1 and "
+        "--host; repeatable; '*' for any (AUTORL_ALLOWED_HOSTS, comma-separated)",
     )
     p.add_argument(
         "--lease-seconds",
@@ -61,6 +74,8 @@ def settings_from(args: argparse.Namespace) -> Any:
         "host": args.host,
         "port": args.port,
         "token": args.token,
+        "token_file": args.token_file,
+        "allowed_hosts": args.allowed_host,
         "lease_seconds": args.lease_seconds,
         "insecure": args.insecure or None,
     }
@@ -68,23 +83,37 @@ def settings_from(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    import uvicorn
     from pydantic import ValidationError
+
+    if args.token:
+        print(
+            "autorl server: warning: --token shows the token to every local user (ps, "
+            "/proc/PID/cmdline); use --token-file FILE or AUTORL_TOKEN",
+            file=sys.stderr,
+        )
+    try:
+        settings = settings_from(args)
+        settings.check_exposure()
+    except ValidationError as exc:
+        print(f"autorl server: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        print(f"autorl server: {exc}", file=sys.stderr)
+        return 2
+    # Only now: a refusal above then costs no import of the server (nor its log lines).
+    import uvicorn
 
     from autorl.server.app import create_app
     from autorl.server.errors import SchemaOutdatedError
 
-    try:
-        settings = settings_from(args)
-        settings.check_exposure()
-    except (ValidationError, ValueError) as exc:
-        print(f"autorl server: {exc}", file=sys.stderr)
-        return 2
+    _raise_open_files(settings.max_connections)
     common: dict[str, Any] = {
         "host": settings.host,
         "port": settings.port,
         "log_level": args.log_level,
         "timeout_graceful_shutdown": 10,
+        # Head deadlines and size, a connection cap (the limits come from the settings).
+        "http": "autorl.server.http:GuardedHTTP",
     }
     try:
         if args.workers > 1:
@@ -102,11 +131,45 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _raise_open_files(connections: int) -> None:
+    """Room in the open-files limit for `connections` and the rest (database, files): the soft
+    limit up to the hard one if need be, so that connections meet the 503 of the connection cap,
+    not a failed accept() that takes /healthz down with them."""
+    try:
+        import resource
+    except ImportError:  # not on this platform
+        return
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    want = connections + 256
+    if soft != resource.RLIM_INFINITY and soft < want:
+        new = want if hard == resource.RLIM_INFINITY else min(want, hard)
+        resource.setrlimit(resource.RLIMIT_NOFILE, (new, hard))
+        if new < want:
+            print(
+                f"autorl server: warning: the open-files limit ({hard}) is below "
+                f"AUTORL_MAX_CONNECTIONS + 256 ({want}); lower it, or raise the limit",
+                file=sys.stderr,
+            )
+
+
+def _one_line(exc: Any) -> str:
+    """A settings error as one line per problem: the field and what is wrong with it."""
+    parts = []
+    for e in exc.errors():
+        where = ".".join(map(str, e["loc"]))
+        msg = e["msg"].removeprefix("Value error, ")
+        parts.append(f"{where}: {msg}" if where else msg)
+    return "; ".join(parts)
+
+
 def _as_environment(settings: Any) -> dict[str, str]:
     env = {
         "AUTORL_DATABASE_URL": settings.database_url,
         "AUTORL_LEASE_SECONDS": str(settings.lease_seconds),
         "AUTORL_MAX_ATTEMPTS": str(settings.max_attempts),
+        # The names the parent knew from --host and --allowed-host (the children see no flags).
+        "AUTORL_HOST": settings.host,
+        "AUTORL_ALLOWED_HOSTS": ",".join(settings.allowed_hosts),
     }
     if settings.token is not None:
         env["AUTORL_TOKEN"] = settings.token.get_secret_value()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import hashlib
 import logging
 import random
 import ssl
@@ -14,7 +15,14 @@ import httpx
 from pydantic import BaseModel, ValidationError
 
 from . import models as m
-from ._errors import APIError, NotFound, ServerUnavailable, UnexpectedResponse, error_for
+from ._errors import (
+    APIError,
+    DigestMismatch,
+    NotFound,
+    ServerUnavailable,
+    UnexpectedResponse,
+    error_for,
+)
 
 log = logging.getLogger("autorl.client")
 T = TypeVar("T", bound=BaseModel)
@@ -210,17 +218,37 @@ class Client:
         return None if resp.status_code == 204 else _parse(m.Work, resp)
 
     def get_trial(self, trial_id: int) -> m.Trial:
+        """The trial with the first `CURVE_INLINE` points of its curve (`trial_curve`: all)."""
         return self._call("GET", f"/trials/{trial_id}", m.Trial)
 
-    def heartbeat(self, trial_id: int, worker_id: str) -> m.Lease:
-        return self._call(
-            "POST", f"/trials/{trial_id}/heartbeat", m.Lease, json={"worker_id": worker_id}
-        )
+    def trial_curve(self, trial_id: int, *, page_size: int = 1000) -> list[m.Measurement]:
+        """Every point of the trial's learning curve, in step order, a page at a time."""
+        points: list[m.Measurement] = []
+        while True:
+            after = points[-1].step if points else -1
+            params = {"after_step": after, "limit": page_size}
+            page = self._call("GET", f"/trials/{trial_id}/measurements", m.CurvePage, params=params)
+            points += page.measurements
+            if not page.more or not page.measurements:
+                return points
+
+    # `attempt` (the trial's `attempt` as leased) ties a call to that lease: once the trial has
+    # been leased again, to this worker id or another, the call is a Conflict. Workers send it.
+
+    def heartbeat(self, trial_id: int, worker_id: str, *, attempt: int | None = None) -> m.Lease:
+        body = _holder(worker_id, attempt)
+        return self._call("POST", f"/trials/{trial_id}/heartbeat", m.Lease, json=body)
 
     def add_measurement(
-        self, trial_id: int, worker_id: str, step: int, metrics: Mapping[str, float]
+        self,
+        trial_id: int,
+        worker_id: str,
+        step: int,
+        metrics: Mapping[str, float],
+        *,
+        attempt: int | None = None,
     ) -> m.Lease:
-        body = {"worker_id": worker_id, "step": step, "metrics": dict(metrics)}
+        body = {**_holder(worker_id, attempt), "step": step, "metrics": dict(metrics)}
         return self._call("POST", f"/trials/{trial_id}/measurements", m.Lease, json=body)
 
     def complete(
@@ -230,31 +258,57 @@ class Client:
         metrics: Mapping[str, float] | None = None,
         *,
         infeasible_reason: str | None = None,
+        attempt: int | None = None,
     ) -> m.Trial:
-        body: dict[str, Any] = {"worker_id": worker_id}
+        body: dict[str, Any] = _holder(worker_id, attempt)
         if metrics is not None:
             body["metrics"] = dict(metrics)
         if infeasible_reason is not None:
             body["infeasible_reason"] = infeasible_reason
         return self._call("POST", f"/trials/{trial_id}/complete", m.Trial, json=body)
 
-    def release(self, trial_id: int, worker_id: str) -> m.Trial:
-        return self._call(
-            "POST", f"/trials/{trial_id}/release", m.Trial, json={"worker_id": worker_id}
-        )
+    def release(self, trial_id: int, worker_id: str, *, attempt: int | None = None) -> m.Trial:
+        body = _holder(worker_id, attempt)
+        return self._call("POST", f"/trials/{trial_id}/release", m.Trial, json=body)
 
-    def upload_artifact(self, trial_id: int, worker_id: str, data: bytes) -> m.ArtifactInfo:
-        return self._call(
+    def upload_artifact(
+        self, trial_id: int, worker_id: str, data: bytes, *, attempt: int | None = None
+    ) -> m.ArtifactInfo:
+        """Store the trial's policy, before completing it (a finished trial's policy cannot
+        change: Conflict). The server checks the bytes against their digest, sent along."""
+        sha256 = hashlib.sha256(data).hexdigest()
+        info = self._call(
             "PUT",
             f"/trials/{trial_id}/artifact",
             m.ArtifactInfo,
-            params={"worker_id": worker_id},
+            params=_holder(worker_id, attempt),
             content=data,
-            headers={"Content-Type": "application/octet-stream"},
+            headers={
+                "Content-Type": "application/octet-stream",
+                "Repr-Digest": m.digest_header(sha256),
+            },
         )
+        if info.sha256 != sha256:
+            raise DigestMismatch(f"trial {trial_id}: the server stored {info.sha256}, not {sha256}")
+        return info
 
-    def download_artifact(self, trial_id: int) -> bytes:
-        return self._request("GET", f"{API}/trials/{trial_id}/artifact").content
+    def download_artifact(self, trial_id: int, *, sha256: str | None = None) -> bytes:
+        """The trial's policy, checked against the digest the server stored with it (and
+        against `sha256`, e.g. the trial's `artifact_sha256`, when given): DigestMismatch if the
+        bytes are not what was uploaded."""
+        resp = self._request("GET", f"{API}/trials/{trial_id}/artifact")
+        got = hashlib.sha256(resp.content).hexdigest()
+        header = resp.headers.get("repr-digest")
+        stored = m.digest_from_header(header)
+        if header is not None and stored is None:
+            raise DigestMismatch(f"trial {trial_id}: unreadable Repr-Digest {header!r:.100}")
+        for want, source in ((stored, "the server's Repr-Digest"), (sha256, "the one asked for")):
+            if want is not None and want != got:
+                raise DigestMismatch(
+                    f"trial {trial_id}: the policy downloaded has SHA-256 {got}, not {want} "
+                    f"({source}); it was changed or cut short: do not load it"
+                )
+        return resp.content
 
     # --- service ------------------------------------------------------------------------------
 
@@ -330,6 +384,15 @@ def walk_pages(fetch: Callable[[int], tuple[Sequence[X], int]]) -> Iterator[X]:
         offset += len(items)
         if not items or offset >= total:
             return
+
+
+def _holder(worker_id: str, attempt: int | None) -> dict[str, Any]:
+    """Who makes a call on a trial: the worker, and the attempt it holds when it says."""
+    return (
+        {"worker_id": worker_id}
+        if attempt is None
+        else {"worker_id": worker_id, "attempt": attempt}
+    )
 
 
 def _body(spec: BaseModel | Mapping[str, Any]) -> Any:

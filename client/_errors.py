@@ -3,9 +3,11 @@
 AutorlClientError
 ├── ServerUnavailable      the server could not be reached (after retries)
 ├── UnexpectedResponse     the server said yes, in a body that does not fit the wire models
+├── DigestMismatch         an artifact's bytes are not those whose SHA-256 was stored
 └── APIError               the server answered with an error status
-    ├── Invalid            400/413/422: the request is wrong; fix it
-    │   └── PayloadTooLarge 413
+    ├── Invalid            400/403/413/415/422: the request is wrong; fix it
+    │   ├── PayloadTooLarge 413
+    │   └── Forbidden      403: the server does not answer to this name, or to this page
     ├── Unauthorized       401
     ├── NotFound           404 (also a KeyError)
     ├── Conflict           409: contradicts the stored state (e.g. a lost lease)
@@ -51,6 +53,11 @@ class UnexpectedResponse(AutorlClientError):
         return f"{where}: {msg} (got {first.get('input')!r:.80})"
 
 
+class DigestMismatch(AutorlClientError):
+    """A downloaded (or stored) artifact whose SHA-256 is not the one recorded at upload: it
+    was changed or cut short on the way or at rest. Never load it."""
+
+
 class APIError(AutorlClientError):
     def __init__(self, status_code: int, message: str, code: str | None = None) -> None:
         super().__init__(f"{status_code}: {message}")
@@ -65,6 +72,11 @@ class Invalid(APIError, ValueError):
 
 class PayloadTooLarge(Invalid):
     pass
+
+
+class Forbidden(Invalid):
+    """The server refused the request for where it came from: a Host name it does not answer
+    to (add it with `autorl server --allowed-host`), or a page of another origin."""
 
 
 class Unauthorized(APIError):
@@ -94,6 +106,8 @@ def error_for(status_code: int, message: str, code: str | None) -> APIError:
         cls = Conflict
     elif status_code == 413:
         cls = PayloadTooLarge
+    elif status_code == 403:
+        cls = Forbidden
     elif 400 <= status_code < 500:
         cls = Invalid
     else:

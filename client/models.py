@@ -66,14 +66,23 @@ ShortName = Annotated[
 ]
 # A dict key: pydantic would publish a key pattern as patternProperties, which admits other keys.
 MetricName = Annotated[str, Field(min_length=1, max_length=200), _NameRule]
+# Metrics of one curve point or completion: every answer that carries them stays small (a point
+# is at most ~25 KiB, so a page of them is bounded too).
+MAX_METRICS = 100
 MetricsField = Field(
+    max_length=MAX_METRICS,
     json_schema_extra={
         "propertyNames": {"minLength": 1, "maxLength": 200, "pattern": NAME_PATTERN},
         "additionalProperties": {"type": "number"},
-    }
+    },
 )
 WORKER_ID_PATTERN = r"^[\w.@:/+-]+$"
 WorkerId = Annotated[str, Field(min_length=1, max_length=200, pattern=WORKER_ID_PATTERN)]
+# Which lease of a trial a worker's call belongs to (wire.Trial.attempt, as it was leased): a
+# call of an attempt whose lease has since passed to another is refused, so a trial's metrics,
+# curve and policy all come from the attempt that completed it. None: a worker from before
+# attempts were sent, matched by its worker id alone.
+Attempt = Annotated[int | None, Field(ge=1, le=2**31 - 1)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 SafeInt = Annotated[int, Field(ge=-SAFE_INT, le=SAFE_INT)]
 ParamValue = bool | SafeInt | FiniteFloat | str
@@ -158,6 +167,9 @@ class EarlyStopping(_Request):
         return self
 
 
+MAX_CONFIG_BYTES = 64 * 1024
+
+
 class StudySpec(_Request):
     name: Name
     goal: Literal["maximize", "minimize"] = "maximize"
@@ -170,6 +182,17 @@ class StudySpec(_Request):
     config: dict[str, Any] = Field(default_factory=dict)
     executor: ShortName | None = None
     early_stopping: EarlyStopping = Field(default_factory=EarlyStopping)
+
+    @field_validator("config")
+    @classmethod
+    def _small_config(cls, config: dict[str, Any]) -> dict[str, Any]:
+        import json
+
+        # Every study listing and every lease's answer carries it.
+        size = len(json.dumps(config))
+        if size > MAX_CONFIG_BYTES:
+            raise ValueError(f"config is {size} bytes of JSON; at most {MAX_CONFIG_BYTES}")
+        return config
 
     @field_validator("parameters")
     @classmethod
@@ -192,10 +215,12 @@ class SuggestRequest(_Request):
 
 class WorkerRequest(_Request):
     worker_id: WorkerId
+    attempt: Attempt = None
 
 
 class MeasurementRequest(_Request):
     worker_id: WorkerId
+    attempt: Attempt = None
     step: int = Field(ge=0, le=INT32_MAX)
     metrics: dict[MetricName, float] = MetricsField
 
@@ -229,12 +254,14 @@ class Outcome(_Request):
 
 class CompleteRequest(Outcome):
     worker_id: WorkerId
+    attempt: Attempt = None
 
 
 class FinishedTrial(Outcome):
     """The trial a worker finished, completed in the same round trip as its next lease."""
 
     trial_id: int = Field(ge=1, le=INT32_MAX)
+    attempt: Attempt = None
 
 
 class WorkRequest(_Request):
@@ -284,15 +311,35 @@ class Trial(BaseModel):
     worker_id: str | None = None
     attempt: int = 0
     lease_expires_at: datetime | None = None
+    # The lease's length while the trial is active: a worker heartbeats well within it, by its
+    # own clock (comparing lease_expires_at with a clock that is off would mislead it).
+    lease_seconds: float | None = None
     metrics: dict[str, float] | None = None
     value: float | None = None
     infeasible_reason: str | None = None
     failure_reason: str | None = None
     has_artifact: bool = False
+    # The stored policy's SHA-256 (hex), also sent with the download (Repr-Digest, ETag).
+    artifact_sha256: str | None = None
     created_at: datetime | None = None
     started_at: datetime | None = None
     completed_at: datetime | None = None
+    # The first CURVE_INLINE points by step; `measurements_more`: there are others (GET
+    # /trials/{id}/measurements pages through all of them; the SDK's Client.trial_curve).
     measurements: list[Measurement] = Field(default_factory=list)
+    measurements_more: bool = False
+
+
+# Points of a learning curve in one answer: GET /trials/{id} carries this many at most.
+CURVE_INLINE = 500
+
+
+class CurvePage(BaseModel):
+    """A page of one trial's learning curve, in step order: the points after `after_step`
+    (the previous page's last step; -1 for the first page). `more`: a page was full."""
+
+    measurements: list[Measurement]
+    more: bool
 
 
 class Study(BaseModel):
@@ -343,12 +390,38 @@ class Lease(BaseModel):
     # a server from before early stopping, which stopped trials only with their study).
     stop_reason: Literal["study_stopped", "early_stopped"] | None = None
     lease_expires_at: datetime | None = None
+    lease_seconds: float | None = None  # how long the lease now runs (None: an older server)
 
 
 class ArtifactInfo(BaseModel):
     trial_id: int
     size: int
     sha256: str
+
+
+def digest_header(sha256_hex: str) -> str:
+    """The Repr-Digest header (RFC 9530) of content with this SHA-256: `sha-256=:<base64>:`."""
+    import base64
+
+    return f"sha-256=:{base64.b64encode(bytes.fromhex(sha256_hex)).decode()}:"
+
+
+def digest_from_header(value: str | None) -> str | None:
+    """The SHA-256 (hex) a Repr-Digest header names; None when it names none (or is malformed,
+    which the caller then treats as a mismatch only if it required one)."""
+    import base64
+    import binascii
+
+    for part in (value or "").split(","):
+        algorithm, _, encoded = part.strip().partition("=")
+        if algorithm.strip().lower() != "sha-256":
+            continue
+        try:
+            raw = base64.b64decode(encoded.strip().strip(":"), validate=True)
+        except (binascii.Error, ValueError):
+            return None
+        return raw.hex() if len(raw) == 32 else None
+    return None
 
 
 class StudyStatus(BaseModel):

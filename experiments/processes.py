@@ -19,7 +19,14 @@ from typing import IO
 
 import httpx
 
-from autorl.server.process import free_port, server_command, spawn, stop_process, wait_http
+from autorl.server.process import (
+    free_port,
+    server_command,
+    server_env,
+    spawn,
+    stop_process,
+    wait_http,
+)
 
 log = logging.getLogger("autorl.experiments")
 
@@ -68,8 +75,7 @@ class LocalServer:
             f"sqlite:///{self.db_path.resolve()}", port=port, lease_seconds=self.lease_seconds
         )
         self._log = self.log_path.open("ab")
-        env = {k: v for k, v in os.environ.items() if k != "AUTORL_TOKEN"}
-        self.proc = _popen(cmd, self._log, env)
+        self.proc = _popen(cmd, self._log, server_env(None))  # on loopback, token-less
         self.url = f"http://127.0.0.1:{port}"
         self._wait_healthy(timeout)
         (self.run_dir / SERVER_FILE).write_text(json.dumps({"url": self.url, "pid": self.proc.pid}))

@@ -115,7 +115,7 @@ def fetch_study(client: Client, study: Study, arm: str, *, curves: str = "best")
     data = ArmData(arm, study, client.all_trials(study.id))
     wanted = data.completed if curves == "all" else data.completed[:1] if curves == "best" else []
     for t in wanted:
-        data.curves[t.id] = client.get_trial(t.id).measurements
+        data.curves[t.id] = client.trial_curve(t.id)
     return data
 
 

@@ -28,6 +28,10 @@ def run_migrations_online() -> None:
             compare_type=True,
         )
         with context.begin_transaction():
+            if connection.dialect.name == "postgresql":
+                # A migration may rewrite a big table: the requests' statement timeout (set
+                # per connection by autorl.server.db) is not for it. LOCAL: this transaction only.
+                connection.exec_driver_sql("SET LOCAL statement_timeout = 0")
             context.run_migrations()
 
 

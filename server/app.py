@@ -15,13 +15,14 @@ from contextlib import asynccontextmanager
 
 from fastapi import APIRouter, Depends, FastAPI
 
-from . import __version__
+from . import __version__, http
 from .api import errors
 from .api.deps import require_token
 from .api.limits import BodyLimitMiddleware
 from .api.routes import activity, status, studies, trials, work
+from .api.site import SiteGuardMiddleware
 from .config import Settings
-from .db import Database, ensure_schema
+from .db import Database, DatabaseClock, ensure_schema
 from .metrics import Metrics, MetricsMiddleware
 from .store import Store
 from .suggestions import Suggester, one_blas_thread
@@ -34,11 +35,27 @@ API_PREFIX = "/api/v1"
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
     one_blas_thread()
-    db = Database(settings.database_url)
+    # For the connections of this process (when served with server/http.py's protocol).
+    http.configure(
+        http.Limits(
+            header_timeout_s=settings.header_timeout_s,
+            max_header_bytes=settings.max_header_bytes,
+            max_connections=settings.max_connections,
+        )
+    )
+    db = Database(
+        settings.database_url,
+        pool_size=settings.db_pool_size,
+        connect_timeout=settings.db_connect_timeout_s,
+        statement_timeout=settings.db_statement_timeout_s,
+        pool_timeout=settings.db_pool_timeout_s,
+    )
     # Fail at start, not on the first request, when the schema is outdated.
     ensure_schema(db, auto_upgrade=settings.auto_upgrade)
 
-    suggester = Suggester(processes=settings.suggestion_processes)
+    suggester = Suggester(
+        processes=settings.suggestion_processes, timeout_s=settings.designer_timeout_s
+    )
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -65,7 +82,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.store = Store(
-        db, lease_seconds=settings.lease_seconds, max_attempts=settings.max_attempts
+        db,
+        lease_seconds=settings.lease_seconds,
+        max_attempts=settings.max_attempts,
+        clock=DatabaseClock(db),  # every server on the database judges leases by one clock
     )
     app.state.suggester = suggester
     app.state.started = time.monotonic()
@@ -77,14 +97,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             return settings.max_artifact_bytes
         return settings.max_body_bytes
 
-    app.add_middleware(BodyLimitMiddleware, limit_for=limit_for)
+    app.add_middleware(BodyLimitMiddleware, limit_for=limit_for, timeout_s=settings.body_timeout_s)
     errors.install(app)
+    # Before anything else reads the request: a page of another site gets nothing from it.
+    app.add_middleware(SiteGuardMiddleware, names=settings.host_names())
     app.add_middleware(MetricsMiddleware, metrics=metrics)  # outermost: sees every answer
     # Every API call can meet these, whatever the route (see api/errors.py).
     api = APIRouter(
         prefix=API_PREFIX,
         dependencies=[Depends(require_token)],
-        responses=errors.responses(401, 413, 503),
+        responses=errors.responses(401, 403, 413, 415, 503),
     )
     # The workers' routes first: a request is matched against the routes in order.
     for module in (work, trials, studies, status, activity):

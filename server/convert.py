@@ -48,7 +48,7 @@ def search_space(specs: Sequence[dict[str, Any] | wire.ParameterSpec]) -> Search
     return SearchSpace(tuple(params))
 
 
-def lease_out(held: Extended, *, early_stop: bool = False) -> wire.Lease:
+def lease_out(held: Extended, *, lease_seconds: float, early_stop: bool = False) -> wire.Lease:
     """The answer to a heartbeat or a curve point of the trial `held` (whose lease was just
     extended, so it is active)."""
     stop = held.study_state != StudyState.RUNNING.value
@@ -57,6 +57,7 @@ def lease_out(held: Extended, *, early_stop: bool = False) -> wire.Lease:
         should_stop=stop or early_stop,
         stop_reason=reason,  # type: ignore[arg-type]
         lease_expires_at=held.lease_expires_at,
+        lease_seconds=lease_seconds,
     )
 
 
@@ -105,9 +106,12 @@ def study_out(study: Study, *, counts: dict[str, int], best: wire.Trial | None) 
     )
 
 
-def trial_out(t: Trial, *, has_artifact: bool, curve: Sequence[Any] = ()) -> wire.Trial:
-    """`curve`: the learning curve's (step, metrics, created_at) rows (queries.curve), when the
-    answer includes it."""
+def trial_out(
+    t: Trial, *, artifact: str | None, lease_seconds: float, curve: Sequence[Any] = ()
+) -> wire.Trial:
+    """`artifact`: the stored policy's SHA-256, None if there is none; `lease_seconds`: the
+    store's lease length (shown while the trial is active); `curve`: the learning curve's
+    (step, metrics, created_at) rows (queries.curve), when the answer includes it."""
     return wire.Trial(
         id=t.id,
         study_id=t.study_id,
@@ -118,11 +122,13 @@ def trial_out(t: Trial, *, has_artifact: bool, curve: Sequence[Any] = ()) -> wir
         worker_id=t.worker_id,
         attempt=t.attempt,
         lease_expires_at=t.lease_expires_at,
+        lease_seconds=lease_seconds if t.state == ACTIVE else None,
         metrics=t.metrics,
         value=t.value,
         infeasible_reason=t.reason if t.state == TrialState.INFEASIBLE.value else None,
         failure_reason=t.reason if t.state == TrialState.FAILED.value else None,
-        has_artifact=has_artifact,
+        has_artifact=artifact is not None,
+        artifact_sha256=artifact,
         created_at=t.created_at,
         started_at=t.started_at,
         completed_at=t.completed_at,

@@ -10,9 +10,13 @@ a write transaction locks the rows it changes (SELECT ... FOR UPDATE in the stor
 from __future__ import annotations
 
 import logging
+import math
+import socket
 import threading
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from datetime import datetime, timedelta, timezone
 from pathlib import Path
 from typing import Any
 
@@ -22,13 +26,23 @@ from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
 from sqlalchemy import Engine, create_engine, event, inspect, text
 from sqlalchemy.exc import DBAPIError, OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeout
 from sqlalchemy.orm import Session
 
 from .errors import SchemaOutdatedError, UnavailableError
 
 log = logging.getLogger(__name__)
 
-SQLITE_BUSY_TIMEOUT_S = 30.0
+# Defaults of the database limits (Settings.db_*): how long to wait for a new connection, for
+# one statement (PostgreSQL's statement_timeout; on SQLite the busy timeout, how long a writer
+# waits for the file's lock), and for a free connection of the pool before answering 503.
+CONNECT_TIMEOUT_S = 5.0
+STATEMENT_TIMEOUT_S = 30.0
+POOL_TIMEOUT_S = 5.0
+# A frozen PostgreSQL (stopped, its host hung) enforces no statement_timeout and its kernel
+# still acknowledges every packet: the client would wait forever. A transaction still running
+# this long after its statement timeout has its socket shut down (see _Watchdog).
+WATCHDOG_GRACE_S = 2.0
 _PG_MIGRATION_LOCK = 0x6175746F726C  # "autorl": an advisory lock id for concurrent upgrades
 
 
@@ -42,14 +56,14 @@ def normalize_url(url: str) -> str:
     return url
 
 
-def _configure_sqlite(engine: Engine) -> None:
+def _configure_sqlite(engine: Engine, busy_timeout_s: float) -> None:
     @event.listens_for(engine, "connect")
     def _on_connect(dbapi_conn: Any, _record: Any) -> None:
         # Let SQLAlchemy's BEGIN below drive transactions instead of the sqlite3 module.
         dbapi_conn.isolation_level = None
         cur = dbapi_conn.cursor()
         cur.execute("PRAGMA journal_mode=WAL")
-        cur.execute(f"PRAGMA busy_timeout={int(SQLITE_BUSY_TIMEOUT_S * 1000)}")
+        cur.execute(f"PRAGMA busy_timeout={int(busy_timeout_s * 1000)}")
         cur.execute("PRAGMA foreign_keys=ON")
         cur.execute("PRAGMA synchronous=NORMAL")
         cur.close()
@@ -64,25 +78,45 @@ class Database:
     """An engine with one transaction helper: `with db.transaction(write=True) as session:`.
 
     The helper commits on success, rolls back on any exception, and turns driver errors that a
-    retry can cure (locks, lost connections) into UnavailableError, so no driver exception
-    crosses into the API layer.
+    retry can cure (locks, lost connections, a full pool, a statement past its timeout) into
+    UnavailableError, so no driver exception crosses into the API layer. Every wait is bounded
+    (see the *_TIMEOUT_S defaults above), so a database that is gone or frozen costs a request
+    seconds and a 503, never a thread for good.
     """
 
-    def __init__(self, url: str, *, pool_size: int = 10) -> None:
+    def __init__(
+        self,
+        url: str,
+        *,
+        pool_size: int = 10,
+        connect_timeout: float = CONNECT_TIMEOUT_S,
+        statement_timeout: float = STATEMENT_TIMEOUT_S,
+        pool_timeout: float = POOL_TIMEOUT_S,
+    ) -> None:
         self.url = normalize_url(url)
         self.backend = self.url.split(":", 1)[0].split("+", 1)[0]
-        kwargs: dict[str, Any] = {"pool_pre_ping": True}
+        self.statement_timeout = statement_timeout
+        self.pool_timeout = pool_timeout
+        kwargs: dict[str, Any] = {
+            "pool_pre_ping": True,
+            "pool_size": pool_size,
+            "max_overflow": 2 * pool_size,
+            "pool_timeout": pool_timeout,
+        }
         if self.backend == "sqlite":
-            kwargs["connect_args"] = {"timeout": SQLITE_BUSY_TIMEOUT_S, "check_same_thread": False}
-            kwargs.update(pool_size=pool_size, max_overflow=2 * pool_size)
+            kwargs["connect_args"] = {"timeout": statement_timeout, "check_same_thread": False}
             if self.url.rstrip("/") in ("sqlite:", "sqlite://") or ":memory:" in self.url:
                 raise ValueError("an in-memory SQLite database cannot be shared; give a file")
             Path(self.url.split("///", 1)[-1]).parent.mkdir(parents=True, exist_ok=True)
         else:
-            kwargs.update(pool_size=pool_size, max_overflow=2 * pool_size)
+            # libpq's connect_timeout is whole seconds, at least 2.
+            kwargs["connect_args"] = {
+                "connect_timeout": max(2, math.ceil(connect_timeout)),
+                "options": f"-c statement_timeout={int(statement_timeout * 1000)}",
+            }
         self.engine = create_engine(self.url, **kwargs)
         if self.backend == "sqlite":
-            _configure_sqlite(self.engine)
+            _configure_sqlite(self.engine, statement_timeout)
         self._writer = self.engine.execution_options(autorl_write=True)
         self._reader = self.engine.execution_options(autorl_write=False)
         # Statements that stand alone skip BEGIN and COMMIT on PostgreSQL: two round trips of
@@ -97,6 +131,11 @@ class Database:
         # leaves SQLite's busy timeout only for writers in other processes.
         self._write_lock = threading.Lock() if self.backend == "sqlite" else None
         self._checkpointer = _Checkpointer(self.engine) if self.backend == "sqlite" else None
+        self._watchdog = (
+            _Watchdog(statement_timeout + WATCHDOG_GRACE_S)
+            if self.backend == "postgresql"
+            else None
+        )
 
     @contextmanager
     def transaction(self, *, write: bool, single: bool = False) -> Iterator[Session]:
@@ -105,8 +144,18 @@ class Database:
         gains nothing from that and runs a transaction as usual)."""
         bind = self._autocommit if single else None  # None (the usual) on SQLite
         if write and self._write_lock is not None:
-            with self._write_lock, self._transaction(write=True) as session:
-                yield session
+            # Bounded like SQLite's own wait for the file: a writer stuck on a lock held
+            # elsewhere must not queue every other writer of this process behind it for good.
+            if not self._write_lock.acquire(timeout=self.statement_timeout):
+                raise UnavailableError(
+                    f"the database stayed locked for {self.statement_timeout:g} s (another "
+                    "process holds it); nothing was done"
+                )
+            try:
+                with self._transaction(write=True) as session:
+                    yield session
+            finally:
+                self._write_lock.release()
         else:
             with self._transaction(write=write, bind=bind) as session:
                 yield session
@@ -116,21 +165,156 @@ class Database:
         if bind is None:
             bind = self._writer if write else self._reader
         session = Session(bind=bind, expire_on_commit=False)
+        watched = None
         try:
             with session.begin():
+                if self._watchdog is not None:
+                    # The connection now (the first statement would take it anyway), so that
+                    # the watchdog knows its socket for the whole transaction.
+                    raw = session.connection().connection.dbapi_connection
+                    watched = self._watchdog.watch(raw)
                 yield session
+        except PoolTimeout as exc:
+            log.warning("database pool exhausted: %s", exc)
+            raise UnavailableError(
+                f"every database connection stayed busy for {self.pool_timeout:g} s; nothing "
+                "was done"
+            ) from exc
         except (OperationalError, DBAPIError) as exc:
             if isinstance(exc, OperationalError) or exc.connection_invalidated:
                 log.warning("database unavailable: %s", exc.orig)
                 raise UnavailableError(f"the database is busy or unreachable: {exc.orig}") from exc
             raise
         finally:
+            if watched is not None and self._watchdog is not None:
+                self._watchdog.forget(watched)
             session.close()
+
+    def ping(self) -> None:
+        """One round trip to the database (readiness); UnavailableError if it fails."""
+        with self.transaction(write=False) as s:
+            s.execute(text("SELECT 1"))
 
     def dispose(self) -> None:
         if self._checkpointer is not None:
             self._checkpointer.stop()
+        if self._watchdog is not None:
+            self._watchdog.stop()
         self.engine.dispose()
+
+
+class _Watchdog:
+    """Shuts down the socket of a PostgreSQL transaction that runs past `limit_s`.
+
+    statement_timeout is the server's to enforce; a server that is stopped (SIGSTOP, a hung VM,
+    a partition that keeps the TCP connection up) enforces nothing, and psycopg then waits on
+    the socket forever, holding the request's thread and a pool connection. Shutting the socket
+    down makes that wait end in an error (a lost connection: 503), and SQLAlchemy drops the
+    connection from the pool. One thread for all transactions, waking twice a second."""
+
+    TICK_S = 0.5
+
+    def __init__(self, limit_s: float) -> None:
+        self.limit_s = limit_s
+        self._lock = threading.Lock()
+        self._watched: dict[int, tuple[float, Any]] = {}  # token -> (deadline, DBAPI connection)
+        self._next = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="autorl-db-watchdog", daemon=True)
+        self._thread.start()
+
+    def watch(self, dbapi_conn: Any) -> int:
+        with self._lock:
+            self._next += 1
+            self._watched[self._next] = (time.monotonic() + self.limit_s, dbapi_conn)
+            return self._next
+
+    def forget(self, token: int) -> None:
+        with self._lock:
+            self._watched.pop(token, None)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.TICK_S):
+            now = time.monotonic()
+            with self._lock:
+                late = [t for t, (deadline, _) in self._watched.items() if deadline < now]
+                conns = [self._watched.pop(t)[1] for t in late]
+            for conn in conns:
+                _shut_down(conn)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+
+def _shut_down(dbapi_conn: Any) -> None:
+    """End the connection's socket under psycopg's feet (its blocked read then fails)."""
+    try:
+        fd = dbapi_conn.pgconn.socket
+        log.warning("a database transaction ran past its timeout; dropping its connection")
+        # fromfd duplicates the descriptor; shutdown acts on the socket both share.
+        with socket.fromfd(fd, socket.AF_INET, socket.SOCK_STREAM) as sock:
+            sock.shutdown(socket.SHUT_RDWR)
+    except (OSError, AttributeError, ValueError):  # closed meanwhile, or not psycopg's
+        log.debug("could not shut a database socket down", exc_info=True)
+
+
+def _wall() -> datetime:
+    return datetime.now(timezone.utc)
+
+
+class DatabaseClock:
+    """The store's clock: the database's time, carried forward on this process's monotonic
+    clock between readings, so that every server on one database judges leases by one clock
+    and a step of a server's wall clock (an NTP jump, a VM restored) moves no lease.
+
+    On PostgreSQL it reads `clock_timestamp()` at first use and every `RESYNC_S` after (one
+    query, by whichever request finds the reading stale; a failed one keeps the last). SQLite's
+    only clock is this machine's, the same for every process that can open the file: it is read
+    once, and carried forward from there on the monotonic clock."""
+
+    RESYNC_S = 60.0
+
+    def __init__(
+        self,
+        db: Database,
+        *,
+        wall: Callable[[], datetime] = _wall,
+        monotonic: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self._db, self._wall, self._monotonic = db, wall, monotonic
+        self._anchor: tuple[datetime, float] | None = None  # (time then, monotonic then)
+        self._lock = threading.Lock()
+
+    def __call__(self) -> datetime:
+        now = self._monotonic()
+        anchor = self._anchor
+        stale = anchor is None or (
+            self._db.backend == "postgresql" and now - anchor[1] >= self.RESYNC_S
+        )
+        # One reader at a time; the others go on with the last reading (the first ones wait).
+        if stale and self._lock.acquire(blocking=anchor is None):
+            try:
+                if self._anchor is anchor:  # nobody read it meanwhile
+                    self._anchor = self._read(anchor)
+            finally:
+                self._lock.release()
+            anchor = self._anchor
+        assert anchor is not None
+        at, then = anchor
+        return at + timedelta(seconds=now - then)
+
+    def _read(self, last: tuple[datetime, float] | None) -> tuple[datetime, float]:
+        if self._db.backend != "postgresql":
+            return last or (self._wall(), self._monotonic())
+        try:
+            before = self._monotonic()
+            with self._db.transaction(write=False) as s:
+                at = s.execute(text("SELECT clock_timestamp()")).scalar_one()
+            return at.astimezone(timezone.utc), (before + self._monotonic()) / 2
+        except Exception:  # the database is away: keep the last reading (or this machine's)
+            log.warning("cannot read the database's clock", exc_info=True)
+            return last or (self._wall(), self._monotonic())
 
 
 class _Checkpointer:

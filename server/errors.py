@@ -38,6 +38,12 @@ class PayloadTooLargeError(AutorlError):
     code = "too_large"
 
 
+class UnsupportedMediaTypeError(AutorlError):
+    """A body in a format the operation does not take (JSON operations take JSON only)."""
+
+    code = "unsupported_media_type"
+
+
 class UnauthorizedError(AutorlError):
     code = "unauthorized"
 

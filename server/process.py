@@ -25,6 +25,7 @@ import httpx
 __all__ = [
     "free_port",
     "server_command",
+    "server_env",
     "server_process",
     "spawn",
     "stop_process",
@@ -111,18 +112,24 @@ def server_command(
     *,
     port: int,
     lease_seconds: float | None = None,
-    token: str | None = None,
     log_level: str = "warning",
     extra: Sequence[str] = (),
 ) -> list[str]:
-    """The command line of `autorl server` on 127.0.0.1:`port`, run by this interpreter."""
+    """The command line of `autorl server` on 127.0.0.1:`port`, run by this interpreter. It holds
+    no token: that goes in the child's environment (`server_env`), not in the process list."""
     cmd = [sys.executable, "-m", "autorl.cli.main", "server", "--db", db_url]
     cmd += ["--host", "127.0.0.1", "--port", str(port), "--log-level", log_level]
     if lease_seconds is not None:
         cmd += ["--lease-seconds", str(lease_seconds)]
-    if token:
-        cmd += ["--token", token]
     return [*cmd, *extra]
+
+
+def server_env(token: str | None, env: Mapping[str, str] | None = None) -> dict[str, str]:
+    """This process's environment with `env` added and the server's token (or none) set."""
+    out = {**os.environ, **(env or {})}
+    out.pop("AUTORL_TOKEN_FILE", None)
+    out["AUTORL_TOKEN"] = token or ""
+    return out
 
 
 @contextlib.contextmanager
@@ -142,8 +149,8 @@ def server_process(
     if it does not exit in 20 s) however the block ends.
     """
     port = port or free_port()
-    cmd = server_command(db_url, port=port, lease_seconds=lease_seconds, token=token, extra=extra)
-    proc = spawn(cmd, env={**os.environ, **(env or {})})
+    cmd = server_command(db_url, port=port, lease_seconds=lease_seconds, extra=extra)
+    proc = spawn(cmd, env=server_env(token, env))
     url = f"http://127.0.0.1:{port}"
     try:
         wait_http(url + "/healthz", proc=proc, timeout=timeout)

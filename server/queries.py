@@ -5,6 +5,7 @@ reads its history incrementally (`History`, `read_finished`)."""
 
 from __future__ import annotations
 
+import bisect
 import math
 import threading
 import time
@@ -84,13 +85,14 @@ _TRIAL_AND_STUDY_LOCKED = (
     .where(Trial.id == bindparam("id"))
     .with_for_update(of=Trial)  # the trial's row only: completions never queue on the study
 )
-_ARTIFACT_IDS = select(Artifact.trial_id).where(
+_ARTIFACT_DIGESTS = select(Artifact.trial_id, Artifact.sha256).where(
     Artifact.trial_id.in_(bindparam("ids", expanding=True))
 )
 _CURVE = (
     select(Measurement.step, Measurement.metrics, Measurement.created_at)
-    .where(Measurement.trial_id == bindparam("trial_id"))
+    .where(Measurement.trial_id == bindparam("trial_id"), Measurement.step > bindparam("after"))
     .order_by(Measurement.step)
+    .limit(bindparam("limit"))
 )
 
 
@@ -229,15 +231,19 @@ def best_trial(s: Session, study: Study) -> Trial | None:
     )
 
 
-def artifact_ids(s: Session, trial_ids: list[int]) -> set[int]:
+def artifact_digests(s: Session, trial_ids: list[int]) -> dict[int, str]:
+    """The SHA-256 of the policy of each of these trials that has one."""
     if not trial_ids:
-        return set()
-    return set(s.connection().execute(_ARTIFACT_IDS, {"ids": trial_ids}).scalars())
+        return {}
+    rows = s.connection().execute(_ARTIFACT_DIGESTS, {"ids": trial_ids})
+    return {trial_id: sha for trial_id, sha in rows}
 
 
-def curve(s: Session, trial_id: int) -> list[Any]:
-    """The trial's learning curve, (step, metrics, created_at) rows in step order."""
-    return list(s.connection().execute(_CURVE, {"trial_id": trial_id}))
+def curve(s: Session, trial_id: int, *, limit: int, after_step: int = -1) -> list[Any]:
+    """The trial's learning curve after `after_step`, at most `limit` (step, metrics,
+    created_at) rows in step order."""
+    params = {"trial_id": trial_id, "after": after_step, "limit": limit}
+    return list(s.connection().execute(_CURVE, params))
 
 
 def read_finished(s: Session, study: Study, history: History) -> list[Observation]:
@@ -298,39 +304,129 @@ def _merge(history: History, rows: Sequence[Any]) -> list[int]:
     return added
 
 
-def early_stop(s: Session, trial_id: int, study: Study, step: int) -> bool:
+# How often the cached curves of a study are checked against the database's count of its
+# points (a point this process missed: another server's, committed out of id order, or
+# deleted with an earlier attempt), which reloads them all when they differ.
+CURVES_CHECK_S = 5.0
+
+
+@dataclass
+class Curves:
+    """A study's learning curves as its stopping rule needs them, read incrementally: each
+    post reads the points added since the last one (an id range) and its own trial's curve, not
+    every point of the study (a 10,000-point flood made each post re-read them all)."""
+
+    metric: str = ""  # the judged metric the values are of (another: read everything again)
+    values: dict[int, dict[int, float | None]] = field(default_factory=dict)  # trial->step->v
+    max_id: int = 0
+    checked_at: float = -math.inf
+    # Per trial, its steps in order and the best (sign-adjusted) value up to each: a rule asks
+    # for the best up to a step of each trial that reached it.
+    _prefix: dict[int, tuple[list[int], list[float | None]]] = field(default_factory=dict)
+    _sign: float = 1.0
+    rows_read: int = 0  # points read from the database so far (a figure for tests and benches)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def forget(self, trial_id: int) -> None:
+        """Drop a trial's points (a new attempt starts its curve afresh)."""
+        with self.lock:
+            self.values.pop(trial_id, None)
+            self._prefix.pop(trial_id, None)
+
+    def _clear(self, metric: str, sign: float) -> None:
+        self.values.clear()
+        self._prefix.clear()
+        self.metric, self._sign, self.max_id = metric, sign, 0
+
+    def _merge(self, rows: Sequence[Any]) -> None:
+        self.rows_read += len(rows)
+        for mid, tid, step, value in rows:
+            self.values.setdefault(tid, {})[step] = None if value is None else float(value)
+            self._prefix.pop(tid, None)
+            self.max_id = max(self.max_id, mid)
+
+    def others(self, own: int, step: int) -> list[Curve]:
+        """The other trials that have reached `step`, each as its best value up to it."""
+        out = []
+        for tid, points in self.values.items():
+            if tid == own or not points:
+                continue
+            steps, best = self._prefix_of(tid, points)
+            if steps[-1] < step:
+                continue
+            b = best[bisect.bisect_right(steps, step) - 1]
+            if b is not None:  # the rule's best_up_to on one point: the best itself
+                out.append(Curve([(step, self._sign * b)], steps[-1]))
+        return out
+
+    def _prefix_of(
+        self, tid: int, points: dict[int, float | None]
+    ) -> tuple[list[int], list[float | None]]:
+        cached = self._prefix.get(tid)
+        if cached is None:
+            steps = sorted(points)
+            best: list[float | None] = []
+            top: float | None = None
+            for st in steps:
+                v = points[st]
+                if v is not None and (top is None or self._sign * v > top):
+                    top = self._sign * v
+                best.append(top)
+            cached = self._prefix[tid] = (steps, best)
+        return cached
+
+
+def _points_query(study_id: int, value: Any, after_id: int) -> Any:
+    return (
+        select(Measurement.id, Measurement.trial_id, Measurement.step, value)
+        .join(Trial, Trial.id == Measurement.trial_id)
+        .where(Trial.study_id == study_id, Measurement.id > after_id)
+    )
+
+
+def _refresh_curves(s: Session, study: Study, curves: Curves, metric: str, sign: float) -> None:
+    """Bring `curves` up to date: the points with an id past the last one read, and all of
+    them again when the count says some were missed (see CURVES_CHECK_S)."""
+    value = Measurement.metrics[metric].as_float()
+    if curves.metric != metric or curves._sign != sign:
+        curves._clear(metric, sign)
+    curves._merge(s.execute(_points_query(study.id, value, curves.max_id)).all())
+    now = time.monotonic()
+    if now - curves.checked_at >= CURVES_CHECK_S:
+        curves.checked_at = now
+        total = s.scalar(
+            select(func.count(Measurement.id))
+            .join(Trial, Trial.id == Measurement.trial_id)
+            .where(Trial.study_id == study.id)
+        )
+        if total != sum(len(v) for v in curves.values.values()):
+            curves._clear(metric, sign)
+            curves._merge(s.execute(_points_query(study.id, value, 0)).all())
+
+
+def early_stop(s: Session, trial_id: int, study: Study, step: int, curves: Curves) -> bool:
     """The study's early-stopping rule on the point just posted at `step`.
 
-    One query, bounded by the step: the judged metric of every point up to `step` of this
-    trial and of the study's trials that have reached `step` (the only ones the rules count).
-    """
+    The trial's own curve up to `step` is read afresh (an index range); the others' come from
+    `curves`, the study's cache, fed with the points posted since the last call."""
     spec = wire.EarlyStopping.model_validate(study.early_stopping or {})
     if spec.rule == "none" or study.state != StudyState.RUNNING.value:
         return False
-    value = Measurement.metrics[spec.metric or study.metric].as_float()
-    reached = (
-        select(Measurement.trial_id, func.max(Measurement.step).label("reached"))
-        .join(Trial, Trial.id == Measurement.trial_id)
-        .where(Trial.study_id == study.id)
-        .group_by(Measurement.trial_id)
-        .subquery()
-    )
-    rows = s.execute(
-        select(Measurement.trial_id, Measurement.step, value, reached.c.reached)
-        .join(reached, reached.c.trial_id == Measurement.trial_id)
-        .where(
-            Measurement.step <= step,
-            (reached.c.reached >= step) | (Measurement.trial_id == trial_id),
-            value.is_not(None),
-        )
-    ).all()
-    points: dict[int, list[tuple[int, float]]] = {}
-    last_step: dict[int, int] = {}
-    for tid, at, v, last in rows:
-        points.setdefault(tid, []).append((at, float(v)))
-        last_step[tid] = last
-    own = points.pop(trial_id, [])
-    others = [Curve(pts, last_step[tid]) for tid, pts in points.items()]
+    metric = spec.metric or study.metric
+    sign = 1.0 if study.goal == "maximize" else -1.0
+    value = Measurement.metrics[metric].as_float()
+    own = [
+        (at, float(v))
+        for at, v in s.execute(
+            select(Measurement.step, value).where(
+                Measurement.trial_id == trial_id, Measurement.step <= step, value.is_not(None)
+            )
+        ).all()
+    ]
+    with curves.lock:
+        _refresh_curves(s, study, curves, metric, sign)
+        others = curves.others(trial_id, step)
+    curves.rows_read += len(own)
     rule = StoppingRule(
         rule=spec.rule,
         grace_steps=spec.grace_steps,

@@ -60,8 +60,6 @@ from .models import (
 log = logging.getLogger(__name__)
 
 ACTIVE, QUEUED = TrialState.ACTIVE.value, TrialState.QUEUED.value
-# A finished trial's policy may still be uploaded by the worker that ran it, unless stopped.
-WITH_POLICY = wire.FINISHED_STATES - {TrialState.STOPPED.value}
 
 
 @dataclass(frozen=True)
@@ -143,6 +141,7 @@ _MAX_TOUCHED = 10_000
 # study another server has just created is not missed (a second's staleness only orders leases).
 RUNNING_TTL_S = 1.0
 _MAX_RUNNING_KEYS = 1000  # executor sets remembered (workers name a few)
+_MAX_CURVES = 256  # studies whose learning curves this process keeps for early stopping
 
 
 class Store:
@@ -156,10 +155,12 @@ class Store:
     ) -> None:
         self.db = db
         self.lease_duration = timedelta(seconds=lease_seconds)
+        self._lease_s = float(lease_seconds)
         self.max_attempts = max_attempts
         self.clock = clock
         self._histories: dict[tuple[int, datetime | None], q.History] = {}
         self._histories_lock = threading.Lock()
+        self._curves: dict[tuple[int, datetime | None], q.Curves] = {}  # for early stopping
         self._touched: dict[str, tuple[int | None, datetime]] = {}  # worker -> trial, when
         self._touched_lock = threading.Lock()
         self._running: dict[tuple[str, ...] | None, tuple[float, list[int]]] = {}
@@ -169,7 +170,14 @@ class Store:
     # --- studies ------------------------------------------------------------------------------
 
     def create_study(self, spec: wire.StudySpec) -> wire.Study:
-        """Raises ConflictError when the name is taken."""
+        """Raises ConflictError when the name is taken, InvalidArgumentError when the study's
+        designer cannot take its space."""
+        from .designers.registry import check_space  # scipy's import, paid at the server's start
+
+        try:
+            check_space(spec.algorithm, convert.search_space(spec.parameters))
+        except SpaceError as exc:
+            raise InvalidArgumentError(str(exc)) from exc
         with self.db.transaction(write=True) as s:
             if s.scalar(select(Study.id).where(Study.name == spec.name)) is not None:
                 raise ConflictError(f"a study named {spec.name!r} exists already")
@@ -288,6 +296,16 @@ class Store:
         with self.db.transaction(write=False) as s:
             return self._trial_out(s, q.trial(s, trial_id), measurements=True)
 
+    def trial_curve(
+        self, trial_id: int, *, after_step: int = -1, limit: int = 1000
+    ) -> wire.CurvePage:
+        """A page of the trial's learning curve: the points after `after_step`, in step order."""
+        with self.db.transaction(write=False) as s:
+            q.trial(s, trial_id)
+            rows = q.curve(s, trial_id, limit=limit + 1, after_step=after_step)
+            points = [wire.Measurement(step=st, metrics=m, created_at=at) for st, m, at in rows]
+            return wire.CurvePage(measurements=points[:limit], more=len(points) > limit)
+
     def list_trials(
         self, study_id: int, *, state: str | None = None, offset: int = 0, limit: int = 100
     ) -> wire.TrialPage:
@@ -305,9 +323,9 @@ class Store:
         rows = s.scalars(
             select(Trial).where(*where).order_by(Trial.number).offset(offset).limit(limit)
         ).all()
-        with_artifact = q.artifact_ids(s, [t.id for t in rows])
+        digests = q.artifact_digests(s, [t.id for t in rows])
         return wire.TrialPage(
-            trials=[self._trial_out(s, t, has_artifact=t.id in with_artifact) for t in rows],
+            trials=[self._trial_out(s, t, artifact=digests.get(t.id)) for t in rows],
             total=total,
             offset=offset,
             limit=limit,
@@ -408,14 +426,12 @@ class Store:
                     if got or ask.touch_empty
                 ],
             )
-            # Only an earlier attempt can have left a policy (its holder uploads it).
-            again = [t.id for got in shares for t in got if t.attempt > 1]
-            with_artifact = q.artifact_ids(s, again)
-        # The answers are built once the study's lock is released.
+        # The answers are built once the study's lock is released. (A trial just leased has no
+        # policy: an earlier attempt's went with its curve.)
         return [
             _Leased(
                 study,
-                [convert.trial_out(t, has_artifact=t.id in with_artifact) for t in got],
+                [convert.trial_out(t, artifact=None, lease_seconds=self._lease_s) for t in got],
                 short=short and len(got) < ask.count,
             )
             for ask, got in zip(asks, shares, strict=True)
@@ -441,20 +457,27 @@ class Store:
                 )
                 return Snapshot(self._definition(s, study), completed, pending)
 
-    def heartbeat(self, trial_id: int, *, worker_id: str) -> wire.Lease:
-        """Extend the lease. Raises ConflictError when the lease has passed to another worker."""
+    def heartbeat(self, trial_id: int, *, worker_id: str, attempt: int | None = None) -> wire.Lease:
+        """Extend the lease. Raises ConflictError when the lease has passed to another worker
+        (or to another attempt: `attempt`, when given, is the one the caller holds)."""
         # One statement (and a worker touch every WORKER_TOUCH): no transaction around them.
         with self.db.transaction(write=True, single=True) as s:
-            held = self._held_trial(s, trial_id, worker_id)
+            held = self._held_trial(s, trial_id, worker_id, attempt)
             self._touch_worker(s, worker_id, held.id)
-            return convert.lease_out(held)
+            return convert.lease_out(held, lease_seconds=self._lease_s)
 
     def add_measurement(
-        self, trial_id: int, *, worker_id: str, step: int, metrics: dict[str, float]
+        self,
+        trial_id: int,
+        *,
+        worker_id: str,
+        step: int,
+        metrics: dict[str, float],
+        attempt: int | None = None,
     ) -> wire.Lease:
         """Record a point of the learning curve (a repeat of the same step replaces it)."""
         with self.db.transaction(write=True) as s:
-            held = self._held_trial(s, trial_id, worker_id)
+            held = self._held_trial(s, trial_id, worker_id, attempt)
             study = q.study(s, held.study_id)
             # After the trial's compare-and-set, which holds its row until commit: a curve point
             # is only ever written for the attempt that holds the lease.
@@ -467,7 +490,8 @@ class Store:
                 at=self.clock(),
             )
             self._touch_worker(s, worker_id, held.id)
-            return convert.lease_out(held, early_stop=q.early_stop(s, held.id, study, step))
+            stop = q.early_stop(s, held.id, study, step, self._curves_of(study))
+            return convert.lease_out(held, lease_seconds=self._lease_s, early_stop=stop)
 
     def complete(
         self,
@@ -476,13 +500,17 @@ class Store:
         worker_id: str,
         metrics: dict[str, float] | None = None,
         infeasible_reason: str | None = None,
+        attempt: int | None = None,
     ) -> wire.Trial:
         """Finish a trial with its metrics (the objective among them) or as infeasible.
 
         Repeating the same completion returns the trial unchanged; a different outcome for a
-        finished trial, or a completion by a worker that no longer holds it, is a ConflictError.
+        finished trial, or a completion by a worker that no longer holds it (or of an `attempt`
+        whose lease has passed), is a ConflictError.
         """
-        _, out = self._complete(trial_id, worker_id, metrics, infeasible_reason, answer=True)
+        _, out = self._complete(
+            trial_id, worker_id, metrics, infeasible_reason, attempt, answer=True
+        )
         assert out is not None
         return out
 
@@ -493,11 +521,14 @@ class Store:
         worker_id: str,
         metrics: dict[str, float] | None = None,
         infeasible_reason: str | None = None,
+        attempt: int | None = None,
     ) -> int:
         """`complete`, answering only the trial's study id: for POST /work, which then leases
         the worker's next trial and answers with that. It skips what that answer does not need:
         reading the learning curve and the artifact, and touching the worker (the lease does)."""
-        study_id, _ = self._complete(trial_id, worker_id, metrics, infeasible_reason, answer=False)
+        study_id, _ = self._complete(
+            trial_id, worker_id, metrics, infeasible_reason, attempt, answer=False
+        )
         return study_id
 
     def _complete(
@@ -506,17 +537,18 @@ class Store:
         worker_id: str,
         metrics: dict[str, float] | None,
         infeasible_reason: str | None,
+        attempt: int | None,
         *,
         answer: bool,
     ) -> tuple[int, wire.Trial | None]:
         with self.db.transaction(write=True) as s:
             trial, study, next_number = q.locked_trial_and_study(s, trial_id)
             if trial.state in wire.FINISHED_STATES:
-                if self._same_outcome(trial, worker_id, metrics, infeasible_reason):
+                if self._same_outcome(trial, worker_id, metrics, infeasible_reason, attempt):
                     same = self._trial_out(s, trial, measurements=True) if answer else None
                     return study.id, same
                 raise ConflictError(f"trial {trial.id} is {trial.state} already")
-            self._check_holder(trial, worker_id, allow_requeued=True)
+            self._check_holder(trial, worker_id, allow_requeued=True, attempt=attempt)
             if metrics is not None and study.metric not in metrics:
                 raise InvalidArgumentError(
                     f"metrics lack the study's objective {study.metric!r} (got {sorted(metrics)})"
@@ -542,11 +574,11 @@ class Store:
                 self._maybe_finish_study(s, q.study(s, study.id, lock=True))
         return study.id, out
 
-    def release(self, trial_id: int, *, worker_id: str) -> wire.Trial:
+    def release(self, trial_id: int, *, worker_id: str, attempt: int | None = None) -> wire.Trial:
         """Give a held trial back to the queue now (a worker shutting down)."""
         with self.db.transaction(write=True) as s:
             trial, study, _ = q.locked_trial_and_study(s, trial_id)
-            self._check_holder(trial, worker_id, allow_requeued=False)
+            self._check_holder(trial, worker_id, allow_requeued=False, attempt=attempt)
             running = study.state == StudyState.RUNNING.value
             released = transitions.release(
                 s, transitions.Seen.of(trial), self.clock(), running=running
@@ -558,13 +590,35 @@ class Store:
 
     # --- artifacts ----------------------------------------------------------------------------
 
-    def put_artifact(self, trial_id: int, *, worker_id: str, content: bytes) -> wire.ArtifactInfo:
-        """Store the trained policy of a trial this worker holds or completed."""
+    def put_artifact(
+        self,
+        trial_id: int,
+        *,
+        worker_id: str,
+        content: bytes,
+        attempt: int | None = None,
+        sha256: str | None = None,
+    ) -> wire.ArtifactInfo:
+        """Store the trained policy of a trial this worker holds (in `attempt`, when given): it
+        is active under its name, or back in the queue after its lease expired with nobody
+        holding it since (its completion is still welcome then, and so is its policy).
+
+        A finished trial's policy never changes: ConflictError. `sha256` (hex), when the
+        uploader sent one, must be the content's: InvalidArgumentError otherwise."""
+        digest = hashlib.sha256(content).hexdigest()
+        if sha256 is not None and sha256 != digest:
+            raise InvalidArgumentError(
+                f"the body's SHA-256 is {digest}, not the {sha256} its Repr-Digest names: it "
+                "changed on the way; upload it again"
+            )
         with self.db.transaction(write=True) as s:
             trial = q.trial(s, trial_id, lock=True)
-            if trial.state not in WITH_POLICY or trial.worker_id != worker_id:
-                self._check_holder(trial, worker_id, allow_requeued=False)
-            digest = hashlib.sha256(content).hexdigest()
+            if trial.state in wire.FINISHED_STATES:
+                raise ConflictError(
+                    f"trial {trial.id} is {trial.state}: a finished trial's policy cannot "
+                    "change (upload it before completing the trial)"
+                )
+            self._check_holder(trial, worker_id, allow_requeued=True, attempt=attempt)
             art = s.get(Artifact, trial.id)
             if art is None:
                 art = Artifact(trial_id=trial.id, content=content, worker_id=worker_id)
@@ -574,6 +628,7 @@ class Store:
             return wire.ArtifactInfo(trial_id=trial.id, size=len(content), sha256=digest)
 
     def get_artifact(self, trial_id: int) -> tuple[bytes, str]:
+        """The policy's bytes and their SHA-256 (hex), as stored with them at upload."""
         with self.db.transaction(write=False) as s:
             q.trial(s, trial_id)
             art = s.get(Artifact, trial_id)
@@ -648,12 +703,15 @@ class Store:
 
     # --- internals ----------------------------------------------------------------------------
 
-    def _held_trial(self, s: Session, trial_id: int, worker_id: str) -> transitions.Extended:
+    def _held_trial(
+        self, s: Session, trial_id: int, worker_id: str, attempt: int | None
+    ) -> transitions.Extended:
         """The trial this worker holds, its lease extended (heartbeats and measurements)."""
-        extended = transitions.extend(s, trial_id, worker_id, self.clock() + self.lease_duration)
+        expires = self.clock() + self.lease_duration
+        extended = transitions.extend(s, trial_id, worker_id, expires, attempt)
         if extended is None:  # absent, or not this worker's: read it to say which
             trial = q.trial(s, trial_id)
-            self._check_holder(trial, worker_id, allow_requeued=False)
+            self._check_holder(trial, worker_id, allow_requeued=False, attempt=attempt)
             raise self._lost(s, trial_id, worker_id)
         return extended
 
@@ -667,10 +725,19 @@ class Store:
             return exc
         return ConflictError(f"trial {trial_id} changed concurrently; retry")
 
-    def _check_holder(self, trial: Trial, worker_id: str, *, allow_requeued: bool) -> None:
+    def _check_holder(
+        self, trial: Trial, worker_id: str, *, allow_requeued: bool, attempt: int | None = None
+    ) -> None:
         """The worker holds the trial: it is active under its name (an expired lease that
         nobody took over still counts), or, for a completion, it was put back in the queue
-        after this worker's lease expired and nobody has taken it since."""
+        after this worker's lease expired and nobody has taken it since. With `attempt`, in
+        that attempt: one worker id can run two attempts (two processes, or a restart), and
+        only the latest may write."""
+        if attempt is not None and attempt != trial.attempt:
+            raise ConflictError(
+                f"trial {trial.id} is in attempt {trial.attempt}; attempt {attempt}, of this "
+                "request, lost its lease: stop working on it"
+            )
         if trial.worker_id == worker_id and (
             trial.state == ACTIVE or (allow_requeued and trial.state == QUEUED)
         ):
@@ -686,9 +753,13 @@ class Store:
 
     @staticmethod
     def _same_outcome(
-        trial: Trial, worker_id: str, metrics: dict[str, float] | None, reason: str | None
+        trial: Trial,
+        worker_id: str,
+        metrics: dict[str, float] | None,
+        reason: str | None,
+        attempt: int | None,
     ) -> bool:
-        if trial.worker_id != worker_id:
+        if trial.worker_id != worker_id or attempt not in (None, trial.attempt):
             return False
         if trial.state == TrialState.COMPLETED.value:
             return metrics is not None and trial.metrics == metrics
@@ -784,8 +855,10 @@ class Store:
             )
             if got is None:
                 continue
-            if got.attempt > 1:  # a new attempt starts its learning curve afresh
+            if got.attempt > 1:  # a new attempt starts afresh: its own curve, its own policy
                 s.execute(delete(Measurement).where(Measurement.trial_id == got.id))
+                s.execute(delete(Artifact).where(Artifact.trial_id == got.id))
+                self._curves_of(study).forget(got.id)
             shares[holder].append(got)
             given += 1
         # New trials are born leased, their first attempt: no row existed to compare and set.
@@ -827,6 +900,16 @@ class Store:
             num_trials=q.next_number(s, study.id) if num_trials is None else num_trials,
             created_at=study.created_at,
         )
+
+    def _curves_of(self, study: Study) -> q.Curves:
+        key = (study.id, study.created_at)
+        with self._histories_lock:
+            curves = self._curves.get(key)
+            if curves is None:
+                if len(self._curves) >= _MAX_CURVES:  # the least recently made goes
+                    self._curves.pop(next(iter(self._curves)))
+                curves = self._curves[key] = q.Curves()
+            return curves
 
     def _history(self, study: Study) -> q.History:
         key = (study.id, study.created_at)
@@ -912,12 +995,22 @@ class Store:
         t: Trial,
         *,
         measurements: bool = False,
-        has_artifact: bool | None = None,
+        artifact: str | bool | None = True,
     ) -> wire.Trial:
-        if has_artifact is None:
-            has_artifact = bool(q.artifact_ids(s, [t.id]))
-        curve = q.curve(s, t.id) if measurements else ()
-        return convert.trial_out(t, has_artifact=has_artifact, curve=curve)
+        """`artifact`: the policy's SHA-256 when the caller read it, None when there is none,
+        True to look it up here."""
+        if artifact is True:
+            artifact = q.artifact_digests(s, [t.id]).get(t.id)
+        # One point more than is shown tells whether there are more.
+        curve = q.curve(s, t.id, limit=wire.CURVE_INLINE + 1) if measurements else []
+        out = convert.trial_out(
+            t,
+            artifact=artifact or None,
+            lease_seconds=self._lease_s,
+            curve=curve[: wire.CURVE_INLINE],
+        )
+        out.measurements_more = len(curve) > wire.CURVE_INLINE
+        return out
 
     # --- dashboard reads (appended: incremental views for pages that poll) -------------------
 

@@ -49,6 +49,15 @@ class ServerClosing(Exception):
     """The designer process was shut down (the server is stopping) while a batch was made."""
 
 
+class DesignerTooSlow(Exception):
+    """A batch took the designer process longer than its time limit (the process was
+    replaced, so the studies after it are not kept waiting)."""
+
+
+# The longest one batch may take in the designer process (Settings.designer_timeout_s).
+DESIGNER_TIMEOUT_S = 60.0
+
+
 _LATENCY_WINDOW = 1000
 AHEAD_MIN = 8
 # A batch is made when the one before is half used, so it must last longer than a computation
@@ -144,8 +153,12 @@ class Suggester:
     `background=False` makes suggestions only on demand (tests that want every call to happen
     in the calling thread)."""
 
-    def __init__(self, *, background: bool = True, processes: int = 0) -> None:
-        self._pool = _DesignerPool() if processes > 0 else None
+    def __init__(
+        self, *, background: bool = True, processes: int = 0, timeout_s: float = DESIGNER_TIMEOUT_S
+    ) -> None:
+        self._pool = _DesignerPool(timeout_s) if processes > 0 else None
+        # Designs (see _design) whose batch passed the time limit: random from then on.
+        self._too_slow: set[tuple[Any, ...]] = set()
         self._designers: OrderedDict[tuple[Any, ...], Designer] = OrderedDict()
         self._batches: OrderedDict[_Key, _Batch] = OrderedDict()
         self._paces: OrderedDict[_Key, _Pace] = OrderedDict()
@@ -307,6 +320,10 @@ class Suggester:
             # cheap, so made here, and a fresh server's first leases never wait for the child.
             # (Counted up to two: a count of the whole history grew with the study.)
             feasible = len(list(islice((o for o in snap.completed if o.value is not None), 2)))
+            with self._lock:
+                slow = (study.id, *_design(study)) in self._too_slow
+            if slow:
+                raise DesignerTooSlow("it passed the time limit before")
             if self._pool is not None and study.algorithm != "random" and feasible >= 2:
                 out, stats = self._pool.suggest(snap, count)
                 designer.stats.fits, designer.stats.fit_failures = stats
@@ -314,12 +331,26 @@ class Suggester:
                 out = _run(designer, snap, count)
         except ServerClosing:
             raise
-        except Exception:
-            log.exception(
-                "designer %s failed on study %d; suggesting at random", study.algorithm, study.id
-            )
+        except Exception as exc:
+            key = (study.id, *_design(study))
             with self._lock:
                 self.designer_errors += 1
+                new = key not in self._too_slow
+                if isinstance(exc, DesignerTooSlow):
+                    self._too_slow.add(key)
+            if not isinstance(exc, DesignerTooSlow):
+                log.exception(
+                    "designer %s failed on study %d; suggesting at random",
+                    study.algorithm,
+                    study.id,
+                )
+            elif new:
+                log.warning(
+                    "designer %s on study %d: %s; its suggestions are random from now on",
+                    study.algorithm,
+                    study.id,
+                    exc,
+                )
             from .designers.registry import make_designer
 
             fallback = make_designer(
@@ -376,9 +407,10 @@ class _DesignerPool:
     `Suggester._designer`), fed snapshots by pickle. A child that died (killed for memory,
     say) is replaced on the next call: the study keeps its GP, not random points from then on."""
 
-    def __init__(self) -> None:
+    def __init__(self, timeout_s: float = DESIGNER_TIMEOUT_S) -> None:
         self._lock = threading.Lock()
         self._closed = False
+        self.timeout_s = timeout_s
         self._executor = self._start()
 
     @staticmethod
@@ -421,9 +453,25 @@ class _DesignerPool:
         except RuntimeError as exc:  # "cannot schedule new futures after shutdown"
             raise ServerClosing from exc
         try:
-            return future.result()
+            return future.result(timeout=self.timeout_s)
         except CancelledError as exc:  # cancelled by close()
             raise ServerClosing from exc
+        except TimeoutError as exc:
+            self._replace(executor)
+            raise DesignerTooSlow(f"one batch took over {self.timeout_s:g} s") from exc
+
+    def _replace(self, executor: Any) -> None:
+        """End the child that is stuck on a batch and start another for the studies after it
+        (the stuck one would otherwise run to its end, with everyone's batches queued)."""
+        with self._lock:
+            if self._closed or self._executor is not executor:
+                return
+            self._executor = self._start()
+        # The executor keeps its processes in a private dict; terminating them is the only way
+        # to end a call under way (shutdown waits for it).
+        for proc in list(getattr(executor, "_processes", {}).values()):
+            proc.terminate()
+        executor.shutdown(wait=False, cancel_futures=True)
 
     def warm_up(self) -> None:
         try:
@@ -495,18 +543,23 @@ def _warm_up() -> None:
 
 
 class _Refresher:
-    """One thread that remakes the batches of studies asked for, each once however often it
+    """A few threads that remake the batches of studies asked for, each once however often it
     was asked since (a hundred completions in a burst cost one computation, on fresh data),
     the one due first first: a study whose batch runs low at once, one whose results arrived
-    when its last computation has been paid for (`_Pace.next_refresh`)."""
+    when its last computation has been paid for (`_Pace.next_refresh`). More than one thread,
+    never two on one study: a study whose batch takes long (a GP in the designer process)
+    holds one thread, and the others go on making other studies' batches."""
+
+    THREADS = 3
 
     def __init__(self, suggester: Suggester) -> None:
         self._suggester = suggester
         # (store id, study id) -> the store, and when the batch is due (monotonic)
         self._wanted: dict[tuple[int, int], tuple[Store, float]] = {}
+        self._busy: set[tuple[int, int]] = set()  # studies a thread is making a batch for
         self._cond = threading.Condition()
         self._stopped = False
-        self._thread: threading.Thread | None = None
+        self._threads: list[threading.Thread] = []
 
     def request(self, store: Store, study_id: int, due: float) -> None:
         with self._cond:
@@ -516,31 +569,32 @@ class _Refresher:
             if key in self._wanted:
                 due = min(due, self._wanted[key][1])
             self._wanted[key] = (store, due)
-            if self._thread is None:
-                self._thread = threading.Thread(
-                    target=self._run, name="autorl-suggestions", daemon=True
-                )
-                self._thread.start()
+            if len(self._threads) < min(self.THREADS, len(self._wanted) + len(self._busy)):
+                thread = threading.Thread(target=self._run, name="autorl-suggestions", daemon=True)
+                self._threads.append(thread)
+                thread.start()
             self._cond.notify()
 
     def stop(self) -> None:
         with self._cond:
             self._stopped = True
-            self._cond.notify()
-        if self._thread is not None:
-            self._thread.join(timeout=10)
+            self._cond.notify_all()
+        for thread in self._threads:
+            thread.join(timeout=10)
 
-    def _next(self) -> tuple[Store, int] | None:
-        """The study due first, once it is due; None when stopped."""
+    def _next(self) -> tuple[Store, int, tuple[int, int]] | None:
+        """The study due first that no other thread is on, once it is due; None when stopped."""
         with self._cond:
             while not self._stopped:
-                if self._wanted:
-                    key = min(self._wanted, key=lambda k: self._wanted[k][1])
+                free = [k for k in self._wanted if k not in self._busy]
+                if free:
+                    key = min(free, key=lambda k: self._wanted[k][1])
                     store, due = self._wanted[key]
                     wait = due - time.monotonic()
                     if wait <= 0:
                         del self._wanted[key]
-                        return store, key[1]
+                        self._busy.add(key)
+                        return store, key[1], key
                     self._cond.wait(wait)
                 else:
                     self._cond.wait()
@@ -548,10 +602,14 @@ class _Refresher:
 
     def _run(self) -> None:
         while (job := self._next()) is not None:
-            store, study_id = job
+            store, study_id, key = job
             try:
                 self._suggester.make(store, study_id)
             except (NotFoundError, ServerClosing):
                 pass  # deleted meanwhile, or the server is shutting down
             except Exception:  # the database is away, say: waiting leases try again
                 log.warning("background suggestions for study %d failed", study_id, exc_info=True)
+            finally:
+                with self._cond:
+                    self._busy.discard(key)
+                    self._cond.notify_all()  # a request for it may have come meanwhile

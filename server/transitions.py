@@ -121,32 +121,40 @@ class Extended:
 
 # The study's state comes back with the row (a stopped study tells its workers to stop), so a
 # heartbeat is this one statement: no read of the trial before it, nor of the study after.
-_EXTEND = (
-    update(Trial)
-    .where(
-        Trial.id == bindparam("b_id"),
-        Trial.state == ACTIVE,
-        Trial.worker_id == bindparam("b_worker"),
+def _extend_statement(*where: Any) -> Any:
+    return (
+        update(Trial)
+        .where(
+            Trial.id == bindparam("b_id"),
+            Trial.state == ACTIVE,
+            Trial.worker_id == bindparam("b_worker"),
+            *where,
+        )
+        .values(lease_expires_at=bindparam("b_expires"))
+        .returning(
+            Trial.id,
+            Trial.study_id,
+            Trial.lease_expires_at,
+            select(Study.state).where(Study.id == Trial.study_id).scalar_subquery(),
+        )
     )
-    .values(lease_expires_at=bindparam("b_expires"))
-    .returning(
-        Trial.id,
-        Trial.study_id,
-        Trial.lease_expires_at,
-        select(Study.state).where(Study.id == Trial.study_id).scalar_subquery(),
-    )
-)
 
 
-def extend(s: Session, trial_id: int, worker_id: str, expires: datetime) -> Extended | None:
+_EXTEND = _extend_statement()
+_EXTEND_ATTEMPT = _extend_statement(Trial.attempt == bindparam("b_attempt"))
+
+
+def extend(
+    s: Session, trial_id: int, worker_id: str, expires: datetime, attempt: int | None = None
+) -> Extended | None:
     """active -> active with a later lease (a heartbeat or a measurement), if `worker_id` holds
-    it: the one transition that needs no read first, since any attempt the worker holds may
-    be extended (a worker runs one attempt at a time). None when it does not hold it."""
-    row = (
-        s.connection()
-        .execute(_EXTEND, {"b_id": trial_id, "b_worker": worker_id, "b_expires": expires})
-        .one_or_none()
-    )
+    it (in `attempt`, when given): the one transition that needs no read first. None when it
+    does not hold it."""
+    params: dict[str, Any] = {"b_id": trial_id, "b_worker": worker_id, "b_expires": expires}
+    if attempt is not None:
+        params["b_attempt"] = attempt
+    stmt = _EXTEND if attempt is None else _EXTEND_ATTEMPT
+    row = s.connection().execute(stmt, params).one_or_none()
     return None if row is None else Extended(*row)
 
 

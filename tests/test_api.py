@@ -7,19 +7,15 @@ from __future__ import annotations
 import subprocess
 import sys
 from collections.abc import Iterator
-from contextlib import ExitStack
-from functools import partial
 from itertools import count
 from pathlib import Path
-from typing import Any
 
 import httpx
 import pytest
-from anyio.from_thread import start_blocking_portal
 from threadpoolctl import threadpool_limits
 
 from autorl.client import Client, Conflict, Invalid, NotFound, PayloadTooLarge, Unauthorized
-from helpers import ROOT, server_process
+from helpers import ROOT, InProcess, server_process
 
 TOKEN = "test-token-0123456789abcdef"
 _names = count()
@@ -51,35 +47,6 @@ def http(api_url: str) -> Iterator[httpx.Client]:
         yield c
 
 
-class InProcess:
-    """The app in this process through httpx.ASGITransport (no socket, no server process), with
-    a sync face like httpx.Client's: for the many request-validation cases, which need the
-    real app and database but not a real server. The live-process tests keep what does."""
-
-    def __init__(self, app: object) -> None:
-        self._stack = ExitStack()
-        self._portal = self._stack.enter_context(start_blocking_portal())
-        transport = httpx.ASGITransport(app=app)  # type: ignore[arg-type]
-        self._client = httpx.AsyncClient(
-            transport=transport,
-            base_url="http://in-process/api/v1",
-            headers={"Authorization": f"Bearer {TOKEN}"},
-        )
-
-    def request(self, method: str, url: str, **kw: Any) -> httpx.Response:
-        return self._portal.call(partial(self._client.request, method, url, **kw))
-
-    def get(self, url: str, **kw: Any) -> httpx.Response:
-        return self.request("GET", url, **kw)
-
-    def post(self, url: str, **kw: Any) -> httpx.Response:
-        return self.request("POST", url, **kw)
-
-    def close(self) -> None:
-        self._portal.call(self._client.aclose)
-        self._stack.close()
-
-
 @pytest.fixture(scope="module", params=["sqlite", "postgresql"])
 def app_http(
     request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
@@ -94,7 +61,7 @@ def app_http(
     settings = Settings(database_url=url, token=TOKEN, max_body_bytes=65536, suggestion_processes=0)
     with threadpool_limits(limits=None):  # create_app pins BLAS to one thread for good
         app = create_app(settings)
-    client = InProcess(app)
+    client = InProcess(app, token=TOKEN)
     yield client
     client.close()
     app.state.suggester.close()
@@ -617,8 +584,8 @@ def test_delete_study(server: str, db_url: str, capsys: pytest.CaptureFixture[st
         study = c.create_study(study_body())
         done, active = c.suggest(study.id, "w1", 2)
         c.add_measurement(done.id, "w1", 10, {"fitness": 0.5})
-        c.complete(done.id, "w1", {"fitness": 1.0})
         c.upload_artifact(done.id, "w1", b"policy")
+        c.complete(done.id, "w1", {"fitness": 1.0})
         c.add_measurement(active.id, "w1", 10, {"fitness": 0.1})
         ids = [done.id, active.id]
         assert _rows(db_url, ids) == {"trials": 2, "measurements": 2, "artifacts": 1}

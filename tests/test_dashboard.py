@@ -58,6 +58,7 @@ def _curve(c: Client, trial_id: int, worker: str, final: float, points: int) -> 
 def _finish(c: Client, trial: Any, worker: str) -> None:
     f = _fitness(trial.parameters)
     _curve(c, trial.id, worker, f, 4)
+    c.upload_artifact(trial.id, worker, b"policy-bytes")  # before: a finished trial's is fixed
     metrics = {
         "fitness": f,
         "task_objective_mean": f,
@@ -97,9 +98,7 @@ def populate(url: str, token: str | None = None) -> dict[str, int]:
     ids: dict[str, int] = {}
     with Client(url, token=token) as c:
         ids["hopper-reward"] = make_reward_study(c, "hopper-reward", completed=10, active=2)
-        best = c.get_study(ids["hopper-reward"]).best_trial
-        assert best is not None
-        c.upload_artifact(best.id, "worker-a", b"policy-bytes")
+        assert c.get_study(ids["hopper-reward"]).best_trial is not None
         arms = {
             "ht": [],
             "hp": [{"name": "learning_rate", "type": "float", "min": 1e-5, "max": 1e-2}],

@@ -301,11 +301,10 @@ def test_artifacts(store: Store) -> None:
     info = store.put_artifact(t.id, worker_id="w1", content=b"policy-bytes")
     assert info.size == 12
     store.complete(t.id, worker_id="w1", metrics={"fitness": 1.0})
-    store.put_artifact(
-        t.id, worker_id="w1", content=b"policy-bytes-2"
-    )  # the completing worker may replace it
+    with pytest.raises(ConflictError, match="cannot change"):  # not even its own worker
+        store.put_artifact(t.id, worker_id="w1", content=b"policy-bytes-2")
     content, sha = store.get_artifact(t.id)
-    assert content == b"policy-bytes-2" and len(sha) == 64
+    assert content == b"policy-bytes" and len(sha) == 64
     assert store.get_trial(t.id).has_artifact
 
 

@@ -264,13 +264,15 @@ class FakeClient:
         expires = datetime.now(timezone.utc) + timedelta(seconds=2)
         return Lease(should_stop=self.stop, lease_expires_at=expires)
 
-    def heartbeat(self, trial_id: int, worker_id: str) -> Lease:
+    def heartbeat(self, trial_id: int, worker_id: str, **kw: Any) -> Lease:
         return self._call("heartbeat", trial_id)
 
-    def add_measurement(self, trial_id: int, worker_id: str, step: int, metrics: Any) -> Lease:
+    def add_measurement(
+        self, trial_id: int, worker_id: str, step: int, metrics: Any, **kw: Any
+    ) -> Lease:
         return self._call(f"measurement {step}", trial_id)
 
-    def upload_artifact(self, trial_id: int, worker_id: str, data: bytes) -> None:
+    def upload_artifact(self, trial_id: int, worker_id: str, data: bytes, **kw: Any) -> None:
         if self.artifact_needs_completion and trial_id not in self.completed:
             raise Conflict(409, "trial is queued, not leased to you")
         self._call("upload", trial_id)

@@ -123,7 +123,7 @@ class _Follower(threading.Thread):
         self.steps = 0  # written by the training thread (on_step), read here
         self.total_steps = total_steps
         self.progress_every_s = progress_every_s
-        self.interval = _heartbeat_interval(trial.lease_expires_at)
+        self.interval = _heartbeat_interval(trial.lease_seconds, trial.lease_expires_at)
         self._pending: list[tuple[Point, Path | None]] = []
         self._failing = False
         self._unreadable = False
@@ -166,6 +166,7 @@ class _Follower(threading.Thread):
                 self.worker_id,
                 point.step,
                 point.metrics,
+                attempt=point.attempt,
             ):
                 return False
             self._pending.pop(0)
@@ -180,13 +181,15 @@ class _Follower(threading.Thread):
         return True
 
     def _heartbeat(self) -> bool:
-        return self._post(self.client.heartbeat, self.trial.id, self.worker_id)
+        return self._post(
+            self.client.heartbeat, self.trial.id, self.worker_id, attempt=self.trial.attempt
+        )
 
-    def _post(self, call: Callable[..., Lease], *args: Any) -> bool:
+    def _post(self, call: Callable[..., Lease], *args: Any, **kw: Any) -> bool:
         """One call that renews the lease; True if the server took it. Never raises: this thread
         must go on heartbeating whatever one call met."""
         try:
-            lease = call(*args)
+            lease = call(*args, **kw)
         except UnexpectedResponse as exc:
             if not self._unreadable:
                 log.warning("trial %d: %s; training goes on", self.trial.id, exc)
@@ -215,7 +218,7 @@ class _Follower(threading.Thread):
             self.stop_reason = lease.stop_reason
             log.info("trial %d: the server asked to stop (%s)", self.trial.id, lease.stop_reason)
             self.should_stop.set()
-        self.interval = _heartbeat_interval(lease.lease_expires_at)
+        self.interval = _heartbeat_interval(lease.lease_seconds, lease.lease_expires_at)
         return True
 
     # --- the training hooks (called on the training thread: flags and local disk, no network) --
@@ -230,7 +233,7 @@ class _Follower(threading.Thread):
         # The one write the training thread makes: a small file on local disk, once per
         # evaluation (which takes far longer), so that the point is kept before training goes
         # on, whatever then happens to the process. The network is the follower's.
-        point = Point(self.trial.id, self.worker_id, num_timesteps, metrics)
+        point = Point(self.trial.id, self.worker_id, num_timesteps, metrics, self.trial.attempt)
         try:
             path: Path | None = self.outbox.put_point(point)
         except OSError as exc:  # a full disk must not stop the run: the point stays in memory
@@ -267,9 +270,12 @@ def first_beat(interval: float) -> float:
     return interval * (1.0 - random.random())
 
 
-def _heartbeat_interval(expires: datetime | None) -> float:
-    """A quarter of what is left of the lease (three more tries before it runs out), at most
-    30 s, so a worker clock somewhat behind the server's still beats in time."""
+def _heartbeat_interval(lease_seconds: float | None, expires: datetime | None) -> float:
+    """A quarter of the lease (three more tries before it runs out), at most 30 s. From the
+    lease's length, which needs no clock; only a server from before it (no `lease_seconds`)
+    leaves the worker to compare its clock with the lease's end."""
+    if lease_seconds is not None:
+        return min(30.0, max(0.5, lease_seconds / 4))
     if expires is None:
         return 10.0
     remaining = (expires - datetime.now(timezone.utc)).total_seconds()
@@ -407,6 +413,7 @@ class Worker:
         interrupted: Interrupted | None = None
         try:
             result, artifact = self._train(trial, study, follower)
+            result.attempt = trial.attempt  # the server takes it only from this attempt
             if not follower.lost.is_set():
                 # On disk first, before anything else can go wrong: the server may be down.
                 self.outbox.put(result, artifact)
@@ -518,7 +525,7 @@ class Worker:
 
     def _release(self, trial: Trial) -> None:
         try:
-            self.client.release(trial.id, self.opts.worker_id)
+            self.client.release(trial.id, self.opts.worker_id, attempt=trial.attempt)
         except UnexpectedResponse:
             pass  # given back; only the answer was unreadable
         except (ServerUnavailable, APIError) as exc:

@@ -45,6 +45,7 @@ class Result:
     worker_id: str
     metrics: dict[str, float] | None = None
     infeasible_reason: str | None = None
+    attempt: int | None = None  # the lease it was made in (None: a file from before attempts)
 
 
 @dataclass
@@ -55,6 +56,7 @@ class Point:
     worker_id: str
     step: int
     metrics: dict[str, float]
+    attempt: int | None = None
 
 
 class OutboxInUse(RuntimeError):
@@ -167,6 +169,7 @@ class Outbox:
                     point.worker_id,
                     point.step,
                     point.metrics,
+                    attempt=point.attempt,
                 )
             except (Conflict, NotFound) as exc:
                 log.warning("the server refused step %d of trial %d: %s", point.step, trial_id, exc)
@@ -186,7 +189,11 @@ class Outbox:
             # the policy goes up after the completion.
             try:
                 _send(
-                    client.upload_artifact, result.trial_id, result.worker_id, artifact.read_bytes()
+                    client.upload_artifact,
+                    result.trial_id,
+                    result.worker_id,
+                    artifact.read_bytes(),
+                    attempt=result.attempt,
                 )
                 uploaded = True
             except Conflict:
@@ -197,9 +204,16 @@ class Outbox:
             result.worker_id,
             result.metrics,
             infeasible_reason=result.infeasible_reason,
+            attempt=result.attempt,
         )
         if not uploaded:
-            _send(client.upload_artifact, result.trial_id, result.worker_id, artifact.read_bytes())
+            _send(
+                client.upload_artifact,
+                result.trial_id,
+                result.worker_id,
+                artifact.read_bytes(),
+                attempt=result.attempt,
+            )
         log.info("delivered the result of trial %d", result.trial_id)
 
 

@@ -6,7 +6,9 @@ server really answers.
 
 from __future__ import annotations
 
+import json
 import logging
+from collections.abc import Sequence
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -26,6 +28,7 @@ from ..errors import (
     SchemaOutdatedError,
     UnauthorizedError,
     UnavailableError,
+    UnsupportedMediaTypeError,
 )
 
 log = logging.getLogger(__name__)
@@ -35,6 +38,7 @@ STATUS = {
     ConflictError: 409,
     InvalidArgumentError: 422,
     PayloadTooLargeError: 413,
+    UnsupportedMediaTypeError: 415,
     UnauthorizedError: 401,
     UnavailableError: 503,
     SchemaOutdatedError: 503,
@@ -43,10 +47,13 @@ STATUS = {
 
 _WHEN = {
     401: "the bearer token is missing or wrong",
+    403: "the Host names a site this server does not answer to, or a page of another origin "
+    "asked for a change (see the README's security section)",
     404: "no such study or trial",
     409: "the request contradicts the stored state (a taken name, a lease held elsewhere, "
     "a stopped or full study, active trials)",
     413: "the request body is over the server's limit",
+    415: "a JSON operation was sent a body that is not `Content-Type: application/json`",
     422: "the request is malformed; `detail` names each bad field",
     503: "the database is busy or unreachable, or its schema is outdated; nothing was done, "
     "retry (see Retry-After)",
@@ -63,6 +70,26 @@ def responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
 
 def _body(code: str, message: str, **extra: object) -> dict[str, object]:
     return {"detail": message, "code": code, **extra}
+
+
+async def send_error(
+    send: Send,
+    status: int,
+    code: str,
+    message: str,
+    *,
+    close: bool = False,
+    headers: Sequence[tuple[bytes, bytes]] = (),
+) -> None:
+    """The same error body, sent by a middleware that answers before any route does (a body over
+    the limit, a refused site, a body that never came). `close`: end the connection after it
+    (the rest of the request body is not read)."""
+    body = json.dumps(_body(code, message)).encode()
+    raw = [(b"content-type", b"application/json"), *headers]
+    if close:
+        raw.append((b"connection", b"close"))
+    await send({"type": "http.response.start", "status": status, "headers": raw})
+    await send({"type": "http.response.body", "body": body})
 
 
 async def _domain_error(_req: Request, exc: Exception) -> JSONResponse:

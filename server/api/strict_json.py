@@ -16,11 +16,19 @@ from email.message import Message
 from typing import Any
 
 from fastapi import Request, Response
+from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from fastapi.routing import APIRoute
 
+from ..errors import UnsupportedMediaTypeError
+
 # Deeper bodies are refused: json and pydantic recurse, and no request of this API nests deep.
 MAX_DEPTH = 64
+# Bodies above this are parsed and checked on a worker thread, not on the event loop: a 1 MiB
+# body took 151 ms to check, during which no other request of the process was read or
+# answered (32 clients posting such bodies pushed /healthz to 3.5 s). Below it the hop to a
+# thread costs more than the check.
+OFFLOAD_BYTES = 32 * 1024
 _MAX_REPORTED = 10
 
 
@@ -92,8 +100,9 @@ def problems(document: Any) -> list[dict[str, Any]]:
     return sorted(found, key=lambda e: [str(p) for p in e["loc"]])
 
 
-def check_body(body: bytes) -> None:
-    """Raise RequestValidationError unless `body` is standard JSON with finite numbers."""
+def check_body(body: bytes) -> Any:
+    """The parsed document; RequestValidationError unless `body` is standard JSON with finite
+    numbers (then it equals what json.loads makes of it)."""
     try:
         document = json.loads(body, parse_constant=_constant, parse_float=_float)
     except json.JSONDecodeError as exc:
@@ -111,6 +120,7 @@ def check_body(body: bytes) -> None:
     found = problems(document)
     if found:
         raise RequestValidationError(found)
+    return document
 
 
 class StrictJSONRoute(APIRoute):
@@ -120,9 +130,19 @@ class StrictJSONRoute(APIRoute):
         handler = super().get_route_handler()
 
         async def strict_handler(request: Request) -> Response:
-            if self.body_field is not None and _is_json(request):
+            if self.body_field is not None:
                 body = await request.body()  # cached: the handler reads it again for free
-                if body:
+                if body and not _is_json(request):
+                    # A page of another site can send text/plain without asking first (CORS);
+                    # JSON it must ask for, and this server never says yes.
+                    raise UnsupportedMediaTypeError(
+                        "send the body as JSON, with Content-Type: application/json"
+                    )
+                if len(body) > OFFLOAD_BYTES:
+                    # FastAPI takes the parsed body from Starlette's cache of request.json(), so
+                    # a large body is parsed once, here, off the event loop.
+                    request._json = await run_in_threadpool(check_body, body)
+                elif body:
                     check_body(body)
             return await handler(request)
 

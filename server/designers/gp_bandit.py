@@ -148,6 +148,12 @@ class GPBanditDesigner:
     the next call cheap, and it may serve concurrent calls.
     """
 
+    # The widest encoding it takes (registry.check_space refuses wider studies at creation):
+    # its fit optimizes a length scale per dimension and its memory grows with the width; a
+    # study of 21 categoricals of 1000 values (21000 wide) held the designer process for
+    # seconds per batch at 2.7 GiB, and kept every other study's batches waiting.
+    MAX_DIM = 100
+
     def __init__(
         self,
         space: SearchSpace,

@@ -6,10 +6,25 @@ from __future__ import annotations
 from .base import USES_HISTORY, Designer
 from .gp_bandit import GPBanditDesigner
 from .random_search import RandomDesigner
-from .space import Goal, SearchSpace
+from .space import Goal, SearchSpace, SpaceError
 
 ALGORITHMS = ("gp_bandit", "random")
 assert set(ALGORITHMS) >= USES_HISTORY
+
+
+# Each algorithm's designer class; `MAX_DIM` (if it has one) bounds the encoded width it takes.
+_CLASSES: dict[str, type] = {"gp_bandit": GPBanditDesigner, "random": RandomDesigner}
+
+
+def check_space(algorithm: str, space: SearchSpace) -> None:
+    """SpaceError if the algorithm's designer cannot take this space (known at creation)."""
+    limit = getattr(_CLASSES.get(algorithm), "MAX_DIM", None)
+    if limit is not None and space.dim > limit:
+        raise SpaceError(
+            f"algorithm {algorithm!r} takes at most {limit} dimensions (a categorical counts one "
+            f"per value); these parameters make {space.dim}: use fewer values, or algorithm "
+            "'random'"
+        )
 
 
 def make_designer(

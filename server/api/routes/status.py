@@ -2,11 +2,14 @@ from __future__ import annotations
 
 import time
 
+import anyio
+import anyio.to_thread
 from fastapi import APIRouter, Depends, Request, Response
 
 from autorl.client import models as wire
 
 from ... import __version__
+from ...errors import UnavailableError
 from ...metrics import CONTENT_TYPE
 from ..deps import SettingsDep, StoreDep, SuggesterDep, require_token
 from ..errors import responses
@@ -18,10 +21,32 @@ metrics_router = APIRouter(
 )
 
 
+# How long /readyz waits for the database's answer, and the threads it may hold: its own, so
+# that it answers (503) while every other thread waits on a database that does not.
+READY_TIMEOUT_S = 2.0
+_ready_threads: anyio.CapacityLimiter | None = None
+
+
 @health_router.get("/healthz")
-def healthz() -> dict[str, str]:
-    """Liveness; no auth."""
+async def healthz() -> dict[str, str]:
+    """Liveness; no auth. Never touches the database nor waits for a thread: it answers while
+    the process runs, whatever the database does (readiness is /readyz)."""
     return {"status": "ok"}
+
+
+@health_router.get("/readyz", responses=responses(503))
+async def readyz(store: StoreDep) -> dict[str, str]:
+    """Readiness; no auth: the database answers a query within 2 s (503 otherwise)."""
+    global _ready_threads
+    if _ready_threads is None:  # made on first use: it belongs to the running event loop
+        _ready_threads = anyio.CapacityLimiter(2)
+    with anyio.move_on_after(READY_TIMEOUT_S) as scope:
+        await anyio.to_thread.run_sync(
+            store.db.ping, limiter=_ready_threads, abandon_on_cancel=True
+        )
+    if scope.cancelled_caught:
+        raise UnavailableError(f"the database did not answer within {READY_TIMEOUT_S:g} s")
+    return {"status": "ready"}
 
 
 @metrics_router.get(

@@ -3,14 +3,16 @@ from __future__ import annotations
 from functools import partial
 from typing import Annotated
 
-from fastapi import APIRouter, Query, Request, Response
+from fastapi import APIRouter, Header, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 
 from autorl.client import models as wire
+from autorl.client.models import INT32_MAX
 
+from ...errors import InvalidArgumentError
 from ..deps import StoreDep, SuggesterDep
 from ..errors import responses
-from ..params import TrialId
+from ..params import Limit, TrialId
 from ..strict_json import StrictJSONRoute
 
 router = APIRouter(prefix="/trials", tags=["trials"], route_class=StrictJSONRoute)
@@ -23,10 +25,25 @@ def get_trial(trial_id: TrialId, store: StoreDep) -> wire.Trial:
     return store.get_trial(trial_id)
 
 
+@router.get(
+    "/{trial_id}/measurements", response_model=wire.CurvePage, responses=responses(404, 422)
+)
+def trial_curve(
+    trial_id: TrialId,
+    store: StoreDep,
+    after_step: Annotated[int, Query(ge=-1, le=INT32_MAX)] = -1,
+    limit: Limit = 1000,
+) -> wire.CurvePage:
+    """The trial's learning curve a page at a time, in step order: the points after
+    `after_step` (the last step of the page before; -1 to start). GET /trials/{id} carries
+    only the first 500."""
+    return store.trial_curve(trial_id, after_step=after_step, limit=limit)
+
+
 @router.post("/{trial_id}/heartbeat", response_model=wire.Lease, responses=HELD)
 def heartbeat(trial_id: TrialId, body: wire.WorkerRequest, store: StoreDep) -> wire.Lease:
     """Extend the lease; 409 when it has passed to another worker."""
-    return store.heartbeat(trial_id, worker_id=body.worker_id)
+    return store.heartbeat(trial_id, worker_id=body.worker_id, attempt=body.attempt)
 
 
 @router.post("/{trial_id}/measurements", response_model=wire.Lease, responses=HELD)
@@ -35,7 +52,11 @@ def add_measurement(
 ) -> wire.Lease:
     """A point of the learning curve; extends the lease."""
     return store.add_measurement(
-        trial_id, worker_id=body.worker_id, step=body.step, metrics=body.metrics
+        trial_id,
+        worker_id=body.worker_id,
+        step=body.step,
+        metrics=body.metrics,
+        attempt=body.attempt,
     )
 
 
@@ -49,6 +70,7 @@ def complete(
         worker_id=body.worker_id,
         metrics=body.metrics,
         infeasible_reason=body.infeasible_reason,
+        attempt=body.attempt,
     )
     suggester.refresh_later(store, trial.study_id)  # a result arrived: the next batch uses it
     return trial
@@ -57,7 +79,7 @@ def complete(
 @router.post("/{trial_id}/release", response_model=wire.Trial, responses=HELD)
 def release(trial_id: TrialId, body: wire.WorkerRequest, store: StoreDep) -> wire.Trial:
     """Give the trial back to the queue now, for another worker (a worker shutting down)."""
-    return store.release(trial_id, worker_id=body.worker_id)
+    return store.release(trial_id, worker_id=body.worker_id, attempt=body.attempt)
 
 
 @router.put(
@@ -78,12 +100,27 @@ async def put_artifact(
     request: Request,
     store: StoreDep,
     worker_id: Annotated[str, Query(min_length=1, max_length=200, pattern=wire.WORKER_ID_PATTERN)],
+    attempt: Annotated[int | None, Query(ge=1, le=INT32_MAX)] = None,
+    repr_digest: Annotated[str | None, Header(max_length=200)] = None,
 ) -> wire.ArtifactInfo:
-    """Upload the trained policy (the raw bytes as the body; size-limited)."""
+    """Upload the trained policy of the trial's current attempt (the raw bytes as the body;
+    size-limited), before completing it: a finished trial's policy never changes (409). A
+    `Repr-Digest: sha-256=:<base64>:` header is checked against the body (422 if it differs)."""
+    sha256 = None
+    if repr_digest is not None:
+        sha256 = wire.digest_from_header(repr_digest)
+        if sha256 is None:
+            raise InvalidArgumentError("Repr-Digest: expected sha-256=:<base64 of 32 bytes>:")
     content = await request.body()
-    return await run_in_threadpool(
-        partial(store.put_artifact, trial_id, worker_id=worker_id, content=content)
+    put = partial(
+        store.put_artifact,
+        trial_id,
+        worker_id=worker_id,
+        content=content,
+        attempt=attempt,
+        sha256=sha256,
     )
+    return await run_in_threadpool(put)
 
 
 @router.get(
@@ -106,6 +143,7 @@ def get_artifact(trial_id: TrialId, store: StoreDep) -> Response:
         media_type="application/octet-stream",
         headers={
             "ETag": f'"{sha256}"',
+            "Repr-Digest": wire.digest_header(sha256),  # the SDK checks the bytes against it
             "Content-Disposition": f'attachment; filename="trial-{trial_id}.zip"',
         },
     )

@@ -36,8 +36,20 @@ export function unmount(st) {
   if (st.chart) st.chart.destroy();
 }
 
+// The rest of a curve longer than what GET /trials/{id} carries, a page at a time.
+async function wholeCurve(id, points) {
+  const out = [...points];
+  for (;;) {
+    const after = out.length ? out[out.length - 1].step : -1;
+    const page = await get(`/trials/${id}/measurements`, { after_step: after, limit: 1000 });
+    out.push(...page.measurements);
+    if (!page.more || page.measurements.length === 0) return out;
+  }
+}
+
 export async function refresh(st) {
   const trial = await get(`/trials/${st.id}`);
+  if (trial.measurements_more) trial.measurements = await wholeCurve(st.id, trial.measurements);
   if (!st.study) st.study = await get(`/studies/${trial.study_id}`);
   const changed = JSON.stringify(trial) !== JSON.stringify(st.trial);
   st.trial = trial;
