@@ -17,7 +17,6 @@ from pydantic import ValidationError
 from sqlalchemy import insert
 
 from autorl.client import models as wire
-from autorl.server.db import Database, ensure_schema
 from autorl.server.designers.stopping import Curve, StoppingRule, should_stop
 from autorl.server.errors import InvalidArgumentError
 from autorl.server.models import Measurement
@@ -123,14 +122,6 @@ def test_large_bodies_are_checked_alike(live: str) -> None:
 
 
 # --- answers and reads bounded ----------------------------------------------------------------
-
-
-@pytest.fixture
-def store(db_url: str) -> Iterator[Store]:
-    db = Database(db_url)
-    ensure_schema(db)
-    yield Store(db, lease_seconds=600)
-    db.dispose()
 
 
 def _spec(**kw: Any) -> wire.StudySpec:

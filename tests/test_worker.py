@@ -271,7 +271,7 @@ class FakeClient:
         self.invalid = False
         # 200s whose answer does not fit, one per completion: "html", or the JSON object.
         self.odd_answer: list[object] = []
-        self.artifact_needs_completion = False  # the lease expired and went back to the queue
+        self.refuses_artifact = False  # the server will not take the policy (see Outbox._post)
         self.conflict_on_complete = False  # another worker took the trial over
         self.calls: list[tuple[str, int]] = []
         self.completed: set[int] = set()
@@ -309,8 +309,8 @@ class FakeClient:
         return self._call(f"measurement {step}", trial_id)
 
     def upload_artifact(self, trial_id: int, worker_id: str, data: bytes, **kw: Any) -> None:
-        if self.artifact_needs_completion and trial_id not in self.completed:
-            raise Conflict(409, "trial is queued, not leased to you")
+        if self.refuses_artifact:
+            raise Conflict(409, "trial 1 is completed: a finished trial's policy cannot change")
         self._call("upload", trial_id)
 
     def complete(self, trial_id: int, worker_id: str, metrics: Any, **kw: Any) -> None:
@@ -335,9 +335,9 @@ def test_the_outbox_keeps_results_until_the_server_takes_them(tmp_path: Path) ->
         box.deliver(FakeClient(down=99))  # type: ignore[arg-type]
     assert len(box.pending()) == 2
     back = FakeClient()
-    back.artifact_needs_completion = True
+    back.refuses_artifact = True  # a policy refused: the completion still goes, alone
     assert box.deliver(back) == 2  # type: ignore[arg-type]
-    assert back.calls == [("complete", 1), ("upload", 1), ("complete", 2)]
+    assert back.calls == [("complete", 1), ("complete", 2)]
     assert [p.name for p in box.dir.iterdir()] == [".lock"]
 
     box.put(Result(3, "w", metrics={"nope": 1.0}), None)
@@ -374,13 +374,13 @@ def test_a_result_rides_on_the_next_lease_and_stays_until_acknowledged(tmp_path:
     assert back.calls == [("measurement 100", 1), ("upload", 1), ("work+complete", 1)]
     assert [p.name for p in box.dir.iterdir()] == [".lock"]
 
-    # The lease expired and the trial is back in the queue: the completion alone (the policy
-    # after it), then a plain lease.
+    # The policy refused (the trial finished, or went to another attempt): the completion alone,
+    # which says why (never a policy after it), then a plain lease.
     late = FakeClient()
-    late.artifact_needs_completion = True
+    late.refuses_artifact = True
     second = box.put(Result(2, "w", metrics={"fitness": 2.0}), b"policy")
     assert box.deliver_then_lease(late, second, lease(late)) == "next trial"  # type: ignore[arg-type]
-    assert late.calls == [("complete", 2), ("upload", 2), ("work", 0)]
+    assert late.calls == [("complete", 2), ("work", 0)]
 
     # Refused as malformed: kept aside, and the next trial asked for without it.
     third = box.put(Result(3, "w", metrics={"nope": 1.0}), None)

@@ -161,8 +161,7 @@ class Outbox:
         artifact = path.with_suffix(".artifact")
         try:
             if artifact.exists() and not self._upload_first(client, result, artifact):
-                # The lease expired and the trial went back to the queue: the completion is
-                # still welcome, the policy only after it (deliver's path), then a lease alone.
+                # Refused: the completion alone says why (deliver's path), then a lease alone.
                 self._post(client, result, artifact)
                 self._acknowledged(path)
                 return lease(None)
@@ -250,10 +249,9 @@ class Outbox:
 
     @staticmethod
     def _upload_first(client: Client, result: Result, artifact: Path) -> bool:
-        """The policy before the completion, so that a finished trial has its policy at once;
-        but the server takes it only from the lease holder, and a lease that expired while the
-        server was away may already be back in the queue, where the completion is still
-        welcome: False then (the policy goes up after the completion)."""
+        """The policy, before the completion: the server takes it only from the trial's holder
+        and never once the trial is finished. False if it refused it (the lease passed to
+        another attempt, or the trial is finished: the completion then says which)."""
         try:
             _send(
                 client.upload_artifact,
@@ -268,7 +266,8 @@ class Outbox:
 
     @staticmethod
     def _post(client: Client, result: Result, artifact: Path) -> None:
-        uploaded = not artifact.exists() or Outbox._upload_first(client, result, artifact)
+        if artifact.exists():
+            Outbox._upload_first(client, result, artifact)
         _send(
             client.complete,
             result.trial_id,
@@ -277,14 +276,6 @@ class Outbox:
             infeasible_reason=result.infeasible_reason,
             attempt=result.attempt,
         )
-        if not uploaded:
-            _send(
-                client.upload_artifact,
-                result.trial_id,
-                result.worker_id,
-                artifact.read_bytes(),
-                attempt=result.attempt,
-            )
         log.info("delivered the result of trial %d", result.trial_id)
 
 
