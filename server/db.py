@@ -131,11 +131,10 @@ class Database:
         # leaves SQLite's busy timeout only for writers in other processes.
         self._write_lock = threading.Lock() if self.backend == "sqlite" else None
         self._checkpointer = _Checkpointer(self.engine) if self.backend == "sqlite" else None
-        self._watchdog = (
-            _Watchdog(statement_timeout + WATCHDOG_GRACE_S)
-            if self.backend == "postgresql"
-            else None
-        )
+        self._watchdog: _Watchdog | None = None
+        if self.backend == "postgresql":
+            self._watchdog = _Watchdog(statement_timeout + WATCHDOG_GRACE_S)
+            _watch_pings(self.engine, self._watchdog)
 
     @contextmanager
     def transaction(self, *, write: bool, single: bool = False) -> Iterator[Session]:
@@ -186,9 +185,9 @@ class Database:
                 raise UnavailableError(f"the database is busy or unreachable: {exc.orig}") from exc
             raise
         finally:
+            session.close()  # its reset (a rollback) is a round trip too: still watched
             if watched is not None and self._watchdog is not None:
                 self._watchdog.forget(watched)
-            session.close()
 
     def ping(self) -> None:
         """One round trip to the database (readiness); UnavailableError if it fails."""
@@ -245,6 +244,22 @@ class _Watchdog:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
+
+
+def _watch_pings(engine: Engine, watchdog: _Watchdog) -> None:
+    """The pool's ping of a connection it hands out (pool_pre_ping) runs before the transaction
+    has the connection to watch, and on a frozen server it would wait forever too: it is
+    watched the same way."""
+    ping = engine.dialect.do_ping
+
+    def watched_ping(dbapi_conn: Any) -> bool:
+        token = watchdog.watch(dbapi_conn)
+        try:
+            return ping(dbapi_conn)
+        finally:
+            watchdog.forget(token)
+
+    engine.dialect.do_ping = watched_ping  # type: ignore[method-assign]
 
 
 def _shut_down(dbapi_conn: Any) -> None:

@@ -76,8 +76,8 @@ def test_ids_are_never_reused_and_the_upgrade_keeps_every_row(db_url: str) -> No
     kept = store.create_study(spec("kept"))
     done, active = store.lease(kept.id, worker_id="w", count=2, source=source)
     store.add_measurement(done.id, worker_id="w", step=1, metrics={"fitness": 0.5})
-    store.complete(done.id, worker_id="w", metrics={"fitness": 1.0})
     store.put_artifact(done.id, worker_id="w", content=b"policy")
+    store.complete(done.id, worker_id="w", metrics={"fitness": 1.0})
     rows = ("studies", "trials", "measurements", "artifacts")
 
     def counts() -> dict[str, int]:
