@@ -21,6 +21,7 @@ from typing import Any
 from rich.table import Table
 
 from autorl.client import formatting as fmt
+from autorl.rl.algorithms import ALGORITHMS
 
 from .console import console
 
@@ -99,7 +100,9 @@ def add_experiment_options(p: argparse.ArgumentParser) -> None:
     """The flags of `autorl study create`, defining (or overriding) the experiment."""
     p.add_argument("--name", default=None, help="experiment name (names the studies and folder)")
     p.add_argument("--task", default=None, help="default Walker2d-v5")
-    p.add_argument("--algorithm", choices=["sac", "ppo"], default=None, help="default ppo")
+    p.add_argument(
+        "--algorithm", choices=list(ALGORITHMS), default=None, help="default ppo (docs/rl.md)"
+    )
     p.add_argument("--objective", choices=["task", "standard"], default=None, help="default task")
     p.add_argument("--train-steps", type=int, default=None, help="per trial (default 30000)")
     p.add_argument("--eval-episodes", type=int, default=None, help="per policy (default 5)")
@@ -352,9 +355,11 @@ def best_cmd(args: argparse.Namespace) -> int:
             note = ""
             if s["stopped_early"]:
                 note = f", stopped early at {s['train_steps']:.0f} of {s['budget_steps']} steps"
+            if "sb3_model" in s:  # built here from the safe parts, for SB3's own tools
+                note += f"; SB3's own format (pickles): {s['sb3_model']}"
             console.print(
-                f"{s['study']}: trial {s['trial_id']} (fitness {fmt.number(s['fitness'])}{note}) "
-                f"-> {s['policy']}"
+                f"{s['study']}: trial {s['trial_id']} (fitness {fmt.number(s['fitness'])}) "
+                f"-> {s['policy']}{note}"
             )
     return 0
 
@@ -369,7 +374,7 @@ def video_cmd(args: argparse.Namespace) -> int:
     with client_for(args) as c:
         trial = resolve_trial(c, args.trial)
         study = c.get_study(trial.study_id)
-        policy = load_policy(download_policy(c, trial))
+        policy = load_policy(download_policy(c, trial), study.config, trial.parameters)
     try:
         result = record(
             policy,
