@@ -259,7 +259,7 @@ def _watch_pings(engine: Engine, watchdog: _Watchdog) -> None:
         finally:
             watchdog.forget(token)
 
-    engine.dialect.do_ping = watched_ping  # type: ignore[method-assign]
+    engine.dialect.do_ping = watched_ping  # type: ignore[method-assign,assignment]
 
 
 def _shut_down(dbapi_conn: Any) -> None:
