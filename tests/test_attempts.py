@@ -7,6 +7,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Iterator
 from datetime import datetime, timedelta, timezone
+from typing import Any
 
 import httpx
 import pytest
@@ -65,7 +66,7 @@ def _second_attempt(store: Store, clock: Clock) -> tuple[wire.Trial, wire.Trial]
 def test_a_stale_attempt_writes_nothing(store: Store, clock: Clock) -> None:
     first, second = _second_attempt(store, clock)
     tid = first.id
-    stale = {"worker_id": "w", "attempt": first.attempt}
+    stale: dict[str, Any] = {"worker_id": "w", "attempt": first.attempt}
     for call in (
         lambda: store.heartbeat(tid, **stale),
         lambda: store.add_measurement(tid, step=10, metrics={"fitness": 1.0}, **stale),
@@ -77,7 +78,7 @@ def test_a_stale_attempt_writes_nothing(store: Store, clock: Clock) -> None:
         with pytest.raises(ConflictError, match="attempt 1, of this request, lost its lease"):
             call()
     # The attempt that holds the trial writes its own curve, policy and metrics.
-    own = {"worker_id": "w", "attempt": second.attempt}
+    own: dict[str, Any] = {"worker_id": "w", "attempt": second.attempt}
     store.add_measurement(tid, step=10, metrics={"fitness": 2.0}, **own)
     store.put_artifact(tid, content=b"policy of attempt 2", **own)
     done = store.complete(tid, metrics={"fitness": 2.0}, **own)

@@ -14,6 +14,7 @@ from typing import Any
 
 import httpx
 import pytest
+from pydantic import SecretStr
 from threadpoolctl import threadpool_limits
 
 from autorl.client import Client, Forbidden, Invalid
@@ -138,10 +139,10 @@ def test_host_names_follow_the_listening_address() -> None:
 
     assert Settings(host="127.0.0.1").host_names() == {"127.0.0.1", "localhost", "::1"}
     assert Settings(allowed_hosts=["*"]).host_names() is None  # any name
-    assert "10.0.0.5" in (Settings(host="10.0.0.5", token=TOKEN).host_names() or set())
+    assert "10.0.0.5" in (Settings(host="10.0.0.5", token=SecretStr(TOKEN)).host_names() or set())
     # All addresses: the names are not known here; the token guards it (see the README).
-    assert Settings(host="0.0.0.0", token=TOKEN).host_names() is None
-    env = Settings(host="0.0.0.0", token=TOKEN, allowed_hosts="a.test, b.test")  # type: ignore[arg-type]
+    assert Settings(host="0.0.0.0", token=SecretStr(TOKEN)).host_names() is None
+    env = Settings(host="0.0.0.0", token=SecretStr(TOKEN), allowed_hosts="a.test, b.test")  # type: ignore[arg-type]
     assert env.host_names() == {"127.0.0.1", "localhost", "::1", "a.test", "b.test"}
 
 
