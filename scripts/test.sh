@@ -13,4 +13,11 @@ fi
 .venv/bin/mypy  # the installed package, autorl.* ([tool.mypy] packages)
 .venv/bin/mypy tests bench  # files, apart: one run takes packages or files, not both
 export MUJOCO_GL=${MUJOCO_GL:-egl}
+# The suggestion algorithms' tests once more on another BLAS kernel: OpenBLAS's Sandybridge (AVX,
+# no FMA, no AVX-512) rounds differently from the kernels of the processors developers and CI
+# run, so a test whose outcome hangs on this processor's last bits fails here, not on the next.
+if [ "$(uname -m)" = x86_64 ]; then
+  OPENBLAS_CORETYPE=Sandybridge .venv/bin/python -m pytest -q -p no:cacheprovider \
+    tests/test_designers.py tests/test_suggestions.py::test_a_batch_is_a_function_of_the_history
+fi
 .venv/bin/python -m pytest "$@"

@@ -2,7 +2,9 @@
 
 Property tests draw random spaces (float, int, log and categorical parameters) and random
 histories; the rest pins down the GP maths, the Sobol seed phase, batch spreading, the caches'
-independence from call history, and the fit-failure fallbacks. Nothing here depends on timing.
+independence from call history, and the fit-failure fallbacks. Nothing here depends on timing or
+on the processor: results of two paths are compared bit for bit only where both run the same
+arithmetic, and scripts/test.sh runs this file again on another BLAS kernel to keep it so.
 """
 
 from __future__ import annotations
@@ -392,29 +394,37 @@ def mixed(p: dict[str, Value]) -> float:
 
 
 def test_long_lived_and_fresh_designers_agree() -> None:
-    """Caches are keyed on data, so call history does not change the answers."""
+    """Caches are keyed on data, so call history does not change the answers, to the last bit.
+
+    Exact equality on purpose: both designers run the same arithmetic on the same bits, on any
+    processor, so any tolerance here would hide a cache that depends on the call history (the
+    factor grown row by row did, and passed with 1e-6 on one processor and not on another).
+    The history passes FACTOR_BLOCK trials, so a reused head and a new one are both exercised.
+    """
     space = SearchSpace(
         (FloatParam("a", 0.0, 1.0), FloatParam("b", 1e-3, 1.0, "log"), IntParam("c", 0, 4))
     )
     long_lived = GPBanditDesigner(space, num_seed_trials=4, seed=3)
     done = history(space, 4, seed=0, f=mixed)
-    for step in range(30):
+    for step in range(gp.FACTOR_BLOCK + 4):
         rng_seed = 100 + step
         ours = long_lived.suggest(done, [], 1, np.random.default_rng(rng_seed))
         fresh = GPBanditDesigner(space, num_seed_trials=4, seed=3).suggest(
             done, [], 1, np.random.default_rng(rng_seed)
         )
-        np.testing.assert_allclose(encoded(space, ours), encoded(space, fresh), atol=1e-6)
+        assert ours == fresh
         p = ours[0]
         done.append(Observation(p, mixed(p)))
     assert long_lived.stats.extra["factor_rows_reused"] > 0
-    assert long_lived.stats.fits < 30
+    assert long_lived.stats.fits < gp.FACTOR_BLOCK + 4
 
 
 def test_one_designer_serves_concurrent_calls() -> None:
     space = float_space(3)
     shared = GPBanditDesigner(space, num_seed_trials=2, seed=1)
-    histories = [history(space, n, seed=n) for n in (18, 19, 20, 21, 22, 23)]
+    # prefixes of one history, on both sides of FACTOR_BLOCK: the threads hand heads on
+    whole = history(space, 40, seed=0)
+    histories = [whole[:n] for n in (20, 31, 33, 34, 37, 40)]
 
     def ask(done: list[Observation]) -> np.ndarray:
         return encoded(space, shared.suggest(done, [], 2, np.random.default_rng(len(done))))
@@ -424,7 +434,7 @@ def test_one_designer_serves_concurrent_calls() -> None:
     for done, answer in zip(histories * 2, answers, strict=True):
         fresh = GPBanditDesigner(space, num_seed_trials=2, seed=1)
         expected = encoded(space, fresh.suggest(done, [], 2, np.random.default_rng(len(done))))
-        np.testing.assert_allclose(answer, expected, atol=1e-6)
+        np.testing.assert_array_equal(answer, expected)  # whichever thread's memo came first
 
 
 def test_refit_schedule_is_a_function_of_n() -> None:
@@ -478,20 +488,35 @@ def test_fit_recovers_a_short_and_a_long_length_scale() -> None:
     assert short < 0.5 < long
 
 
-def test_extended_and_memoized_factors_equal_a_fresh_one() -> None:
+def test_memoized_factors_are_a_fresh_one_to_the_last_bit() -> None:
+    """However the memo got there, the factor is the same bits as a fresh memo's.
+
+    Bit for bit, not within a tolerance: the acquisition's climb amplifies a last-bit difference
+    into a different suggestion, so this is what keeps long-lived and fresh designers equal.
+    """
     rng = np.random.default_rng(3)
-    x = rng.random((40, 3))
+    x = rng.random((100, 3))
     params = gp.GPParams.default(3)
-    full = gp.cholesky(gp.kernel(x, x, params) + params.noise_variance * np.eye(40))
+
+    def fresh(rows: np.ndarray) -> np.ndarray:
+        return gp.FactorMemo().factor(rows, params)
+
     memo = gp.FactorMemo()
-    memo.factor(x[:25], params)
-    np.testing.assert_allclose(memo.factor(x, params), full, atol=1e-10)
-    assert memo.reused_rows == 25
-    changed = x.copy()
-    changed[30] += 0.01  # a change in the middle reuses the common prefix only
-    fresh = gp.cholesky(gp.kernel(changed, changed, params) + params.noise_variance * np.eye(40))
-    np.testing.assert_allclose(memo.factor(changed, params), fresh, atol=1e-10)
-    assert memo.reused_rows == 25 + 30
+    for n in [*range(1, 70), 69, 100, 40, 75]:  # grown one row at a time, repeated, jumps, back
+        lower = memo.factor(x[:n], params)
+        np.testing.assert_array_equal(lower, fresh(x[:n]))
+    assert memo.reused_rows > 32 * 30  # the heads were reused, not refactored
+    k = gp.kernel(x[:75], x[:75], params) + params.noise_variance * np.eye(75)
+    np.testing.assert_allclose(lower @ lower.T, k, atol=1e-12)
+    changed = x[:75].copy()
+    changed[50] += 0.01  # a change in the tail keeps the head; one in the head does not
+    np.testing.assert_array_equal(memo.factor(changed, params), fresh(changed))
+    changed[10] += 0.01
+    np.testing.assert_array_equal(memo.factor(changed, params), fresh(changed))
+    other = gp.GPParams((math.log(0.2),) * 3, 0.0, math.log(1e-4))
+    np.testing.assert_array_equal(
+        memo.factor(changed, other), gp.FactorMemo().factor(changed, other)
+    )
 
 
 def test_conditioning_on_pending_points_matches_refactoring() -> None:

@@ -6,7 +6,7 @@ length scale per input dimension (ARD), as in Vizier's GP-UCB-PE.
 
 Kept apart from the designer (as Optuna keeps `_gp/gp.py` apart from its sampler) so the maths
 can be tested on its own: log marginal likelihood and its gradient, the hyperparameter fit, and
-a Cholesky factor that grows by appended rows instead of being recomputed.
+a Cholesky factor that grows by appended rows instead of being recomputed, to the same bits.
 """
 
 from __future__ import annotations
@@ -287,56 +287,77 @@ class Posterior:
         return k.T @ self.alpha, np.maximum(var, 0.0)
 
 
-class FactorMemo:
-    """Remembers the Cholesky factor of the last training inputs so appended points are cheap.
+# The factor of n training inputs is a plain Cholesky factorization of the first
+# n - n % FACTOR_BLOCK of them (the head), extended by the rest (see FactorMemo). 32 balances a
+# new head every 32 trials against a solve with up to 31 right-hand sides on every call.
+FACTOR_BLOCK = 32
 
-    Keyed on the data, not on the call history: the leading block of a Cholesky factor is the
-    factor of the leading block, so the longest common prefix of the remembered inputs and the
-    new ones is reused and only the remaining rows are factored. A fresh memo and a long-lived
-    one therefore give the same factor up to rounding. The remembered state is one tuple,
-    replaced whole, so threads sharing a memo never see a torn one.
+
+def head_rows(n: int) -> int:
+    """How many leading rows of an n-row factor come from one plain factorization."""
+    return n - n % FACTOR_BLOCK
+
+
+def training_factor(
+    x: np.ndarray, params: GPParams, head: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Cholesky factor of k(x, x) + noise * I, always computed the same way for the same inputs.
+
+    The first `head_rows(n)` rows are factored at once (or taken from `head`, which must be that
+    factor for the same leading inputs and params), the remaining ones are appended to it; where
+    appending fails for rounding, the whole matrix is factored at once. Returns the factor and
+    the head (None below FACTOR_BLOCK rows). Raises numpy's LinAlgError if no factor is found.
+    """
+    n, m = x.shape[0], head_rows(x.shape[0])
+    noise = params.noise_variance
+    if head is None and m:
+        head = cholesky(kernel(x[:m], x[:m], params) + noise * np.eye(m))
+    if head is None or m == n:
+        whole = head if head is not None else cholesky(kernel(x, x, params) + noise * np.eye(n))
+        return whole, head
+    tail = x[m:]
+    k_tail = kernel(tail, tail, params) + noise * np.eye(n - m)
+    try:
+        return extend_cholesky(head, kernel(x[:m], tail, params), k_tail)[0], head
+    except np.linalg.LinAlgError:
+        return cholesky(kernel(x, x, params) + noise * np.eye(n)), head
+
+
+class FactorMemo:
+    """Remembers the last training factor so that the next one, with appended points, is cheap.
+
+    The factor is a function of the data alone, bit for bit: `training_factor` builds the same
+    head and the same appended rows for the same inputs, and the memo only hands it a head
+    factored for the same leading inputs and params. A factor grown row by row would differ from
+    a fresh one in the last bits, and the acquisition's L-BFGS-B climb turns that into
+    suggestions that differ in the fifth digit, so a long-lived designer would disagree with a
+    fresh one. In the service's steady state (one trial appended per call) a call solves for at
+    most FACTOR_BLOCK - 1 rows, and every FACTOR_BLOCK trials factors a new head. The
+    remembered state is one tuple, replaced whole, so threads sharing a memo never see a torn
+    one.
     """
 
     def __init__(self) -> None:
-        self._state: tuple[np.ndarray, GPParams, np.ndarray] | None = None
+        # inputs, params, factor, head
+        self._state: tuple[np.ndarray, GPParams, np.ndarray, np.ndarray | None] | None = None
         self.reused_rows = 0
         self.factored_rows = 0
 
     def factor(self, x: np.ndarray, params: GPParams) -> np.ndarray:
         """Cholesky factor of k(x, x) + noise * I."""
+        n, m = x.shape[0], head_rows(x.shape[0])
         state = self._state
-        keep = _common_prefix(state, x, params)
-        lower = None
-        if state is not None and keep == x.shape[0]:
-            lower = np.asfortranarray(state[2][:keep, :keep])
-        elif state is not None and keep:
-            lower = self._extend(state[2][:keep, :keep], x[:keep], x[keep:], params)
-        if lower is None:
-            keep = 0
-            lower = cholesky(kernel(x, x, params) + params.noise_variance * np.eye(x.shape[0]))
-        self.reused_rows += keep
-        self.factored_rows += x.shape[0] - keep
-        self._state = (x.copy(), params, lower)
+        if state is not None and state[1] == params and np.array_equal(state[0], x):
+            self.reused_rows += n
+            return state[2]
+        head = None
+        if state is not None and state[3] is not None and state[1] == params:
+            old_x = state[0]
+            if head_rows(old_x.shape[0]) == m and np.array_equal(old_x[:m], x[:m]):
+                head = state[3]
+        lower, new_head = training_factor(x, params, head)
+        reused = m if head is not None else 0
+        self.reused_rows += reused
+        self.factored_rows += n - reused
+        self._state = (x.copy(), params, lower, new_head)
         return lower
-
-    @staticmethod
-    def _extend(
-        head_lower: np.ndarray, head: np.ndarray, tail: np.ndarray, params: GPParams
-    ) -> np.ndarray | None:
-        """The factor grown by the `tail` rows, or None if rounding breaks the update."""
-        k_new = kernel(tail, tail, params) + params.noise_variance * np.eye(tail.shape[0])
-        try:
-            return extend_cholesky(head_lower, kernel(head, tail, params), k_new)[0]
-        except np.linalg.LinAlgError:
-            return None
-
-
-def _common_prefix(
-    state: tuple[np.ndarray, GPParams, np.ndarray] | None, x: np.ndarray, params: GPParams
-) -> int:
-    """How many leading rows of `x` the remembered factor covers (0 if the params differ)."""
-    if state is None or state[1] != params or state[0].shape[1] != x.shape[1]:
-        return 0
-    m = min(state[0].shape[0], x.shape[0])
-    same = np.all(state[0][:m] == x[:m], axis=1)
-    return m if bool(same.all()) else int(np.argmin(same))

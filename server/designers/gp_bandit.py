@@ -7,15 +7,22 @@ fitted noise. The acquisition (GP-UCB-PE, a trust region for the first trials, c
 L-BFGS-B) is in acquisition.py, the GP maths in gp.py.
 
 Reproducibility with caches: every cached quantity is a function of the data it was computed
-from, never of the call history, so a fresh designer and a long-lived one give the same
-suggestions (up to floating-point noise in the Cholesky factor).
+from, bit for bit, never of the call history, so a fresh designer and a long-lived one give the
+same suggestions to the last bit, in any process that runs the same numpy, scipy and BLAS on
+the same kind of processor with the same number of BLAS threads (the service runs designers
+with one). Another processor or BLAS build rounds differently, and nothing is promised across
+them: the acquisition's L-BFGS-B climb turns differences in the last bits into ones of about
+1e-5 in the unit cube (2e-5 seen between two x86 processors), and where two candidates score
+equally up to rounding, into another pick.
 
 - Hyperparameters are refitted only when the number n of feasible completed trials reaches a
   point of a fixed schedule (every n up to `refit_every_until`, then geometrically with ratio
   `refit_growth`), on a deterministic subset (at most `max_fit_points`, evenly spaced in trial
   order) of the first `refit_size(n)` trials, and memoized on those bytes. Between refits they
   are reused.
-- The Cholesky factor of the training covariance is extended by appended rows (FactorMemo).
+- The Cholesky factor of the training covariance is extended by appended rows (FactorMemo),
+  always from a head factored at once for the same leading trials, so that it does not depend
+  on how many calls it took to get there.
 
 Infeasible trials (value None, or a non-finite value) carry no objective, so the GP never sees
 them; they are conditioned on like pending points (the most recent `MAX_CONDITIONING` of them),
