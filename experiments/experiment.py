@@ -240,10 +240,10 @@ class Experiment(BaseModel):
 # `autorl run` without a file (examples/quick.toml says the same). Hopper-v5 with PPO at 100k
 # steps is the smallest budget at which agents visibly learn on a laptop (the hand-tuned agent
 # starts to hop between 100k and 150k steps: docs/results/hopper-ppo-laptop/); 2 + 4 + 4 trials
-# and one re-training seed per arm take about ten minutes on 2 cores.
+# and one re-training seed per arm take about 13 minutes on 2 quiet cores (docs/experiments.md).
 QUICK = Experiment(
     name="hopper-ppo-quick",
-    description="HT vs HP vs AutoRL on Hopper-v5 with PPO, 100k steps (~10 min on 2 cores)",
+    description="HT vs HP vs AutoRL on Hopper-v5 with PPO, 100k steps (~13 min on 2 cores)",
     task="Hopper-v5",
     train_steps=100_000,
     eval_interval=10_000,
