@@ -21,6 +21,7 @@ from typing import Any
 from rich.table import Table
 
 from autorl.client import formatting as fmt
+from autorl.experiments.launchers import add_launcher_arguments, launcher_from_args
 
 from .console import console
 
@@ -34,14 +35,24 @@ def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], No
         "Running the same command again resumes.",
     )
     run.add_argument("experiment", nargs="?", help="experiment TOML file (default: the quick one)")
-    run.add_argument("--workers", type=int, default=None, help="local workers (default: cores)")
+    run.add_argument(
+        "--workers", type=int, default=None, help="how many workers (default: this machine's cores)"
+    )
     run.add_argument("--server", default=None, help="create the studies on this server instead")
     run.add_argument("--token", default=os.environ.get("AUTORL_TOKEN"), help="(AUTORL_TOKEN)")
     run.add_argument("--detach", action="store_true", help="with --server: create and return")
     run.add_argument("--out", type=Path, default=None, help="run folder (./autorl-runs/<name>)")
     run.add_argument("--top", type=int, default=5, help="the report's top-k trials")
     run.add_argument("--plain", action="store_true", help="plain progress lines, no live table")
+    run.add_argument(
+        "--listen",
+        default=None,
+        metavar="HOST",
+        help="the embedded server's address, as the workers reach it (default: loopback; with "
+        "--launcher slurm this host's name, and a token of its own)",
+    )
     add_experiment_options(run)
+    add_launcher_arguments(run)
     run.set_defaults(func=run_cmd)
 
     rep = sub.add_parser("report", help="an experiment's comparison tables, JSON and plots")
@@ -197,7 +208,9 @@ def run_cmd(args: argparse.Namespace) -> int:
         detach=args.detach,
         top=args.top,
         live=False if args.plain else None,
+        listen=args.listen,
     )
+    opts.launcher, opts.launcher_options = launcher_from_args(args)
     previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)  # stop as on Ctrl-C
     try:
         return run_experiment(experiment, opts, console)

@@ -16,13 +16,15 @@ import os
 import sys
 from collections.abc import Sequence
 
-from . import db_cmds, experiment_cmds, server_cmds, study_cmds
+from . import db_cmds, experiment_cmds, server_cmds, study_cmds, worker_cmds
 
 EXAMPLES = """examples:
   autorl server --db sqlite:///autorl.db         the service on 127.0.0.1:8765
   autorl run examples/quick.toml --workers 2     an experiment with a local service and workers
   autorl report autorl-runs/walker2d-ppo-quick   its tables, report.json and plots
   autorl study list --server http://HOST:8765    the studies of a service
+  autorl workers launch -n 8 --launcher slurm --server http://HOST:8765
+                                                 8 workers as a Slurm array job
 
 `autorl COMMAND --help` describes each command."""
 
@@ -57,6 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     # No import guard: experiment_cmds imports the worker's and report's libraries only inside
     # the command that needs them, so the module itself always imports.
     experiment_cmds.add_parsers(sub, _client_options)
+    worker_cmds.add_parsers(sub, _client_options)
     return parser
 
 

@@ -15,11 +15,13 @@ import sys
 import time
 import uuid
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import httpx
 
 from autorl.server.process import free_port, server_command, spawn, stop_process, wait_http
+
+from .launchers import Launcher, WorkerSpec
 
 log = logging.getLogger("autorl.experiments")
 
@@ -51,11 +53,22 @@ def _popen(cmd: list[str], out: IO[bytes], env: dict[str, str]) -> subprocess.Po
 class LocalServer:
     """`autorl server` on `<run>/autorl.db`, on a free loopback port."""
 
-    def __init__(self, run_dir: Path, *, lease_seconds: float = 120.0) -> None:
+    def __init__(
+        self,
+        run_dir: Path,
+        *,
+        lease_seconds: float = 120.0,
+        host: str = "127.0.0.1",
+        token: str | None = None,
+    ) -> None:
         self.run_dir = run_dir
         self.db_path = run_dir / "autorl.db"
         self.log_path = run_dir / "logs" / "server.log"
         self.lease_seconds = lease_seconds
+        # Another address than loopback: workers on other machines (a Slurm job) reach it, and
+        # then every call must carry `token`.
+        self.host = host
+        self.token = token
         self.proc: subprocess.Popen[bytes] | None = None
         self.url = ""
         self._log: IO[bytes] | None = None
@@ -65,17 +78,22 @@ class LocalServer:
         port = free_port()
         # Short leases: a trial held by a worker that was killed outright comes back soon.
         cmd = server_command(
-            f"sqlite:///{self.db_path.resolve()}", port=port, lease_seconds=self.lease_seconds
+            f"sqlite:///{self.db_path.resolve()}",
+            port=port,
+            lease_seconds=self.lease_seconds,
+            host=self.host,
         )
         self._log = self.log_path.open("ab")
         env = {k: v for k, v in os.environ.items() if k != "AUTORL_TOKEN"}
+        if self.token:  # in its environment, not on its command line (which ps shows)
+            env["AUTORL_TOKEN"] = self.token
         self.proc = _popen(cmd, self._log, env)
-        self.url = f"http://127.0.0.1:{port}"
+        self.url = f"http://{_url_host(self.host)}:{port}"
         self._wait_healthy(timeout)
         (self.run_dir / SERVER_FILE).write_text(json.dumps({"url": self.url, "pid": self.proc.pid}))
         return self.url
 
-    def _wait_healthy(self, timeout: float) -> None:
+    def _wait_healthy(self, timeout: float) -> None:  # /healthz needs no token
         assert self.proc is not None
         try:
             wait_http(self.url + "/healthz", timeout=timeout, proc=self.proc)
@@ -108,6 +126,10 @@ class LocalServer:
         self.stop()
 
 
+def _url_host(host: str) -> str:
+    return f"[{host}]" if ":" in host else host
+
+
 def running_server_url(run_dir: Path) -> str | None:
     """The URL of the run's server if one is up now (a run in progress), else None."""
     try:
@@ -119,29 +141,23 @@ def running_server_url(run_dir: Path) -> str | None:
     return None
 
 
-class WorkerPool:
-    """N `autorl-worker` processes against one server, replaced if one dies, stopped together.
+class WorkerPool(Launcher):
+    """N `autorl-worker` processes on this machine against one server, replaced if one dies
+    (up to 3 restarts per worker), stopped together: the `local` launcher.
 
     Workers share the run's outbox folder: a result that could not be delivered before a worker
     stopped is delivered by the next one (and never to another run's server).
     """
 
-    def __init__(
-        self,
-        server_url: str,
-        count: int,
-        run_dir: Path,
-        *,
-        token: str | None = None,
-        max_restarts: int | None = None,
-        poll_max_s: float = 5.0,
-    ) -> None:
-        self.server_url = server_url
-        self.count = count
-        self.run_dir = run_dir
-        self.token = token
-        self.max_restarts = 3 * count if max_restarts is None else max_restarts
-        self.poll_max_s = poll_max_s
+    name = "local"
+
+    def __init__(self, spec: WorkerSpec, options: Any = None) -> None:
+        self.server_url = spec.server_url
+        self.count = spec.count
+        self.run_dir = spec.run_dir
+        self.token = spec.token
+        self.max_restarts = 3 * spec.count
+        self.poll_max_s = spec.poll_max_s
         self.restarts = 0
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self._logs: dict[str, IO[bytes]] = {}
@@ -192,6 +208,9 @@ class WorkerPool:
 
     def alive(self) -> list[str]:
         return [w for w, p in self.procs.items() if p.poll() is None]
+
+    def describe(self) -> str:
+        return f"{self.count} local workers"
 
     def stop(self, timeout: float = 60.0) -> None:
         """SIGTERM: each worker gives its trial back to the queue and exits. A second Ctrl-C

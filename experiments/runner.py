@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import json
 import logging
+import secrets
+import socket
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,8 +26,10 @@ from rich.console import Console
 
 from autorl.client import Client, ServerUnavailable
 from autorl.client.models import ParameterSpec, Study
+from autorl.server.process import is_loopback
 
 from .experiment import ARMS, Experiment, ExperimentError
+from .launchers import Launcher, WorkerSpec
 from .processes import LocalServer, ProcessError, WorkerPool, running_server_url
 from .progress import LiveView, PlainView, Snapshot, Tracker
 from .report import ArmData, build_report, fetch_experiment, print_report
@@ -49,6 +53,11 @@ class RunOptions:
     poll_s: float = 2.0
     plain_every_s: float = 30.0
     live: bool | None = None  # None: a live table on a terminal, plain lines elsewhere
+    launcher: type[Launcher] = WorkerPool  # where the workers run (experiments/launchers.py)
+    launcher_options: Any = None  # its own options (Launcher.from_args)
+    # The embedded server's address. None: loopback, or this host's name when the launcher's
+    # workers run elsewhere (then with a token of its own).
+    listen: str | None = None
 
 
 # --- the run folder and the studies -----------------------------------------------------------
@@ -142,7 +151,7 @@ def watch(
     opts: RunOptions,
     *,
     title: str,
-    pool: WorkerPool | None = None,
+    pool: Launcher | None = None,
     server: LocalServer | None = None,
 ) -> Snapshot:
     """Show progress until every arm is done (or stopped)."""
@@ -244,6 +253,15 @@ def _finish(client: Client, experiment: Experiment, opts: RunOptions, console: C
 # --- the two modes ----------------------------------------------------------------------------
 
 
+def _local_server(opts: RunOptions) -> LocalServer:
+    """The embedded server, where the launcher's workers reach it: on another address than
+    loopback it has a fresh token (handed to the workers, never shown)."""
+    remote = opts.launcher.remote
+    host = opts.listen or (socket.getfqdn() if remote else "127.0.0.1")
+    token = secrets.token_urlsafe(32) if remote or not is_loopback(host) else None
+    return LocalServer(opts.run_dir, host=host, token=token)
+
+
 def run_local(experiment: Experiment, opts: RunOptions, console: Console) -> int:
     other = running_server_url(opts.run_dir)
     if other is not None:
@@ -252,11 +270,11 @@ def run_local(experiment: Experiment, opts: RunOptions, console: Console) -> int
             "stop it first, or watch it with: autorl run ... --server " + other
         )
     resuming = prepare_run_dir(experiment, opts.run_dir)
-    server = LocalServer(opts.run_dir)
-    pool: WorkerPool | None = None
+    server = _local_server(opts)
+    pool: Launcher | None = None
     try:
         url = server.start()
-        with Client(url, retries=2) as client:
+        with Client(url, token=server.token, retries=2) as client:
             studies, _ = ensure_studies(client, experiment)
             orphans = release_orphans(client, studies)
             done = sum(s.counts.get("completed", 0) for s in studies.values())
@@ -266,19 +284,18 @@ def run_local(experiment: Experiment, opts: RunOptions, console: Console) -> int
                     f"resuming {experiment.name} in {opts.run_dir}: {done} trials done"
                     + (f", {orphans} given back" if orphans else ""),
                 )
-            where = f"{opts.workers} local workers"
             for phase in ("search", "retrain"):
-                if phase == "search":
-                    title = _title(experiment, where)
-                else:  # the search is done: its best configurations are known
+                if phase == "retrain":  # the search is done: its best configurations are known
                     studies = ensure_retrain_studies(client, experiment)
                     if pool is None:  # no live worker yet: any leased trial is an orphan
                         release_orphans(client, studies)
-                    title = _retrain_title(experiment, where)
                 if any(s.state == "running" for s in studies.values()):
                     if pool is None:
-                        pool = WorkerPool(url, opts.workers, opts.run_dir)
+                        spec = WorkerSpec(url, opts.workers, opts.run_dir, token=server.token)
+                        pool = opts.launcher(spec, opts.launcher_options)
                         pool.start()
+                    titled = _title if phase == "search" else _retrain_title
+                    title = titled(experiment, pool.describe())
                     watch(client, studies, console, opts, title=title, pool=pool, server=server)
             if pool is not None:
                 pool.stop()  # before the report: the workers are done
@@ -290,7 +307,7 @@ def run_local(experiment: Experiment, opts: RunOptions, console: Console) -> int
             "\nstopping: the workers give their trials back; run the same command to resume",
         )
         return 130
-    finally:  # WorkerPool.stop is idempotent
+    finally:  # Launcher.stop is idempotent
         if pool is not None:
             pool.stop()
         server.stop()
@@ -299,7 +316,7 @@ def run_local(experiment: Experiment, opts: RunOptions, console: Console) -> int
 def run_remote(experiment: Experiment, opts: RunOptions, console: Console) -> int:
     assert opts.server is not None
     prepare_run_dir(experiment, opts.run_dir)
-    pool: WorkerPool | None = None
+    pool: Launcher | None = None
     with Client(opts.server, token=opts.token) as client:
         studies, created = ensure_studies(client, experiment)
         for arm, study in studies.items():
@@ -314,7 +331,8 @@ def run_remote(experiment: Experiment, opts: RunOptions, console: Console) -> in
             return 0
         try:
             if opts.workers > 0:
-                pool = WorkerPool(opts.server, opts.workers, opts.run_dir, token=opts.token)
+                spec = WorkerSpec(opts.server, opts.workers, opts.run_dir, token=opts.token)
+                pool = opts.launcher(spec, opts.launcher_options)
                 pool.start()
             watch(client, studies, console, opts, title=_title(experiment, opts.server), pool=pool)
             # Workers started with --exit-when-idle may have left by now: start them again.

@@ -4,9 +4,14 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-# The dashboard tests drive Debian's chromium (never a browser that Playwright downloads).
-if [ ! -x /usr/bin/chromium ]; then
-  apt-get update -qq && apt-get install -y -qq chromium
+# The dashboard tests drive Debian's chromium (never a browser that Playwright downloads);
+# tests/test_slurm.py starts a single-node Slurm cluster of its own (Debian's slurm-wlm, munge).
+missing=()
+[ -x /usr/bin/chromium ] || missing+=(chromium)
+[ -x /usr/sbin/slurmctld ] && [ -x /usr/sbin/slurmd ] || missing+=(slurm-wlm)
+[ -x /usr/sbin/munged ] || missing+=(munge)
+if [ ${#missing[@]} -gt 0 ]; then
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}"
 fi
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import ipaddress
 from pathlib import Path
 
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from .process import is_loopback
 
 DEFAULT_PORT = 8765
 DEFAULT_DB_FILE = "autorl.db"
@@ -54,12 +55,3 @@ class Settings(BaseSettings):
             f"refusing to listen on {self.host} without a token: set AUTORL_TOKEN / --token, "
             "or pass --insecure if the network is trusted"
         )
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import ipaddress
 import os
 import signal
 import socket
@@ -24,12 +25,23 @@ import httpx
 
 __all__ = [
     "free_port",
+    "is_loopback",
     "server_command",
     "server_process",
     "spawn",
     "stop_process",
     "wait_http",
 ]
+
+
+def is_loopback(host: str) -> bool:
+    """Whether `host` (a name or an address) is this machine's loopback."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def free_port() -> int:
@@ -114,10 +126,11 @@ def server_command(
     token: str | None = None,
     log_level: str = "warning",
     extra: Sequence[str] = (),
+    host: str = "127.0.0.1",
 ) -> list[str]:
-    """The command line of `autorl server` on 127.0.0.1:`port`, run by this interpreter."""
+    """The command line of `autorl server` on `host`:`port`, run by this interpreter."""
     cmd = [sys.executable, "-m", "autorl.cli.main", "server", "--db", db_url]
-    cmd += ["--host", "127.0.0.1", "--port", str(port), "--log-level", log_level]
+    cmd += ["--host", host, "--port", str(port), "--log-level", log_level]
     if lease_seconds is not None:
         cmd += ["--lease-seconds", str(lease_seconds)]
     if token:
