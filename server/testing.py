@@ -41,11 +41,15 @@ def _pg_bin(name: str) -> str:
 
 class PostgresCluster:
     """A throw-away PostgreSQL cluster. As root it runs as the `postgres` user, which PostgreSQL
-    insists on."""
+    insists on. It listens on `host` (loopback by default), in the network namespace `netns` if
+    one is given (tests/test_network.py); databases are created through its Unix socket, which
+    every namespace reaches."""
 
-    def __init__(self) -> None:
+    def __init__(self, *, host: str = "127.0.0.1", netns: str | None = None) -> None:
         self.dir = Path(tempfile.mkdtemp(prefix="autorl-pg-"))
         self.port = free_port()
+        self.host = host
+        self._netns = ["ip", "netns", "exec", netns] if netns else []
         self._as_postgres = os.geteuid() == 0
         if self._as_postgres:
             shutil.chown(self.dir, "postgres")
@@ -54,14 +58,17 @@ class PostgresCluster:
 
     def _run(self, *cmd: str) -> None:
         prefix = ["runuser", "-u", "postgres", "--"] if self._as_postgres else []
-        subprocess.run([*prefix, *cmd], check=True, capture_output=True, cwd="/tmp")
+        subprocess.run([*self._netns, *prefix, *cmd], check=True, capture_output=True, cwd="/tmp")
 
     def start(self) -> None:
         self._run(
             _pg_bin("initdb"), "-D", str(self.data), "-U", "postgres", "--auth=trust", "-E", "UTF8"
         )
+        if self.host != "127.0.0.1":  # initdb trusts loopback only: the namespaces' subnet too
+            with (self.data / "pg_hba.conf").open("a") as f:
+                f.write("host all all samenet trust\n")
         opts = (
-            f"-p {self.port} -k {self.dir} -c listen_addresses=127.0.0.1 -c fsync=off "
+            f"-p {self.port} -k {self.dir} -c listen_addresses={self.host} -c fsync=off "
             "-c synchronous_commit=off -c full_page_writes=off -c max_connections=400"
         )
         self._run(
@@ -86,7 +93,7 @@ class PostgresCluster:
 
     @property
     def admin_url(self) -> str:
-        return f"postgresql+psycopg://postgres@127.0.0.1:{self.port}/postgres"
+        return f"postgresql+psycopg://postgres@{self.host}:{self.port}/postgres"
 
     def new_database(self) -> str:
         import psycopg
@@ -94,10 +101,10 @@ class PostgresCluster:
         self._n += 1
         name = f"autorl_test_{os.getpid()}_{self._n}"
         with psycopg.connect(
-            f"host=127.0.0.1 port={self.port} user=postgres", autocommit=True
+            f"host={self.dir} port={self.port} user=postgres", autocommit=True
         ) as conn:
             conn.execute(f'CREATE DATABASE "{name}"')
-        return f"postgresql+psycopg://postgres@127.0.0.1:{self.port}/{name}"
+        return f"postgresql+psycopg://postgres@{self.host}:{self.port}/{name}"
 
 
 @contextlib.contextmanager
