@@ -134,7 +134,9 @@ def running_server_url(run_dir: Path) -> str | None:
     """The URL of the run's server if one is up now (a run in progress), else None."""
     try:
         url = json.loads((run_dir / SERVER_FILE).read_text())["url"]
-        if httpx.get(url + "/healthz", timeout=1.0).status_code == 200:
+        # Seconds, not one: a server on a busy machine answered /healthz in 1.05 s, and a run
+        # folder whose run goes on must not be started a second time.
+        if httpx.get(url + "/healthz", timeout=5.0).status_code == 200:
             return str(url)
     except (OSError, ValueError, KeyError, httpx.HTTPError):
         pass

@@ -303,6 +303,9 @@ class FakeClient:
     def heartbeat(self, trial_id: int, worker_id: str) -> Lease:
         return self._call("heartbeat", trial_id)
 
+    def release(self, trial_id: int, worker_id: str) -> Lease:
+        return self._call("release", trial_id)
+
     def add_measurement(self, trial_id: int, worker_id: str, step: int, metrics: Any) -> Lease:
         return self._call(f"measurement {step}", trial_id)
 
@@ -479,14 +482,18 @@ def test_an_outbox_belongs_to_one_process_and_orphans_are_adopted(tmp_path: Path
 def test_the_follower_relays_stop_lost_and_shutdown(tmp_path: Path) -> None:
     shutdown = threading.Event()
     box = Outbox(tmp_path / "box")
-    stopping = _Follower(FakeClient(stop=True), _trial(), "w", shutdown, box)  # type: ignore[arg-type]
+    client = FakeClient(stop=True)
+    stopping = _Follower(client, _trial(), "w", shutdown, box)  # type: ignore[arg-type]
     stopping.start()
     wait_for(stopping.should_stop.is_set, timeout=5, what="should_stop")
     assert stopping.on_step(10) is False
     shutdown.set()
+    # The follower gives the trial back at once, whatever the training thread is doing.
+    stopping.join(timeout=5)
+    assert not stopping.is_alive() and stopping.given_back
+    assert client.calls[-1] == ("release", 7)
     with pytest.raises(Interrupted, match="shutdown"):
         stopping.on_step(11)
-    stopping.done.set()
 
     lost = _Follower(FakeClient(taken=True), _trial(), "w", threading.Event(), box)  # type: ignore[arg-type]
     lost.start()

@@ -120,6 +120,7 @@ class _Follower(threading.Thread):
         self.should_stop = threading.Event()  # the server asked the trial to stop
         self.stop_reason: str | None = None  # why (wire.Lease.stop_reason), set before the flag
         self.lost = threading.Event()  # the lease passed to another worker (or the trial went)
+        self.given_back = False  # released on a shutdown, by this thread
         self.steps = 0  # written by the training thread (on_step), read here
         self.total_steps = total_steps
         self.progress_every_s = progress_every_s
@@ -133,6 +134,12 @@ class _Follower(threading.Thread):
         next_beat = last_log + first_beat(self.interval)
         while not self.lost.is_set():
             finishing = self.done.is_set()
+            if self.shutdown.is_set() and not finishing:
+                # At once, from here: the training thread may be deep in a call that checks no
+                # flag (setting up the run on a busy node took 30 s in the Slurm tests), and
+                # Slurm's SIGKILL follows its SIGTERM by KillWait (30 s by default).
+                self._give_back()
+                break
             with contextlib.suppress(queue.Empty):
                 self._pending.append(self.measurements.get(timeout=0 if finishing else 0.5))
             ok = True
@@ -178,6 +185,21 @@ class _Follower(threading.Thread):
                 fmt.metrics(point.metrics, _LOGGED_METRICS),
             )
         return True
+
+    def _give_back(self) -> None:
+        log.info("trial %d: giving it back (shutdown)", self.trial.id)
+        try:
+            self.client.release(self.trial.id, self.worker_id)
+        except UnexpectedResponse:
+            pass  # given back; only the answer was unreadable
+        except (Conflict, NotFound) as exc:
+            log.warning("trial %d: %s", self.trial.id, exc)
+            self.lost.set()
+            return
+        except Exception as exc:  # the server is away: the worker tries once more as it leaves
+            log.warning("trial %d: could not give it back yet (%s)", self.trial.id, exc)
+            return
+        self.given_back = True
 
     def _heartbeat(self) -> bool:
         return self._post(self.client.heartbeat, self.trial.id, self.worker_id)
@@ -437,9 +459,12 @@ class Worker:
             self.outbox.drop_points(trial.id)
             return
         if interrupted is not None:
-            log.info("trial %d interrupted (%s): giving it back", trial.id, interrupted)
             self.outbox.drop_points(trial.id)  # its next attempt draws its own curve
-            self._release(trial)
+            if follower.given_back:
+                log.info("trial %d interrupted (%s); it was given back", trial.id, interrupted)
+            else:
+                log.info("trial %d interrupted (%s): giving it back", trial.id, interrupted)
+                self._release(trial)
             return
         # Posted with the next request for work (or by _drain_outbox if there is none).
         self._just_done = kept
