@@ -24,11 +24,11 @@ from typing import Any
 import pytest
 from slurm_cluster import KILL_WAIT_S, SlurmCluster, missing
 from test_experiment import trials_by_study, write_tiny
+from test_worker import create
 
 from autorl.client import Client
 from autorl.experiments.launchers import WorkerSpec
 from autorl.experiments.slurm import SlurmLauncher, SlurmOptions
-from autorl.rl.studies import build_study_spec
 from helpers import ROOT, server_process
 
 pytestmark = pytest.mark.slow
@@ -66,25 +66,8 @@ def wait_for(what: str, predicate: Callable[[], Any], timeout: float = 120) -> A
 
 
 def reward_study(url: str, **kw: Any) -> int:
-    args: dict[str, Any] = {
-        "task": "Hopper-v5",
-        "algorithm": "ppo",
-        "search": "reward",
-        "objective": "task",
-        "train_steps": 256,
-        "eval_episodes": 2,
-        "trials": 2,
-        "parallel": 2,
-        "seed": 0,
-        "hyperparameters": {"n_steps": 16, "batch_size": 64},
-    }
-    args.update(kw)
-    spec, seeds = build_study_spec(**args)
-    with Client(url, token=TOKEN) as c:
-        study = c.create_study(spec)
-        for body in seeds:
-            c.add_trial(study.id, body["parameters"])
-        return study.id
+    """A tiny reward study (a few hundred PPO steps per trial) on the token's server."""
+    return create(url, TOKEN, **{"hyperparameters": {"n_steps": 16, "batch_size": 64}, **kw})
 
 
 def job_states(cluster: SlurmCluster, job: str) -> dict[str, str]:

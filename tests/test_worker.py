@@ -29,7 +29,8 @@ from helpers import ROOT, free_port, server_process, stop_process
 pytestmark = pytest.mark.slow
 
 
-def create(url: str, **kw: Any) -> int:
+def create(url: str, token: str | None = None, **kw: Any) -> int:
+    """A reward study on Hopper with a tiny budget (`kw` overrides), with its seed trials."""
     args: dict[str, Any] = {
         "task": "Hopper-v5",
         "algorithm": "ppo",
@@ -43,7 +44,7 @@ def create(url: str, **kw: Any) -> int:
     }
     args.update(kw)
     spec, seeds = build_study_spec(**args)
-    with Client(url) as c:
+    with Client(url, token=token) as c:
         study = c.create_study(spec)
         for body in seeds:
             c.add_trial(study.id, body["parameters"])
