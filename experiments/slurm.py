@@ -176,7 +176,8 @@ class SlurmLauncher(Launcher):
     def sbatch_command(self, indices: list[int]) -> list[str]:
         o = self.opts
         cmd = ["sbatch", "--parsable", f"--array={_ranges(indices)}"]
-        cmd += [f"--job-name=autorl-{self.spec.run_dir.name}"]
+        name = self.spec.run_dir.resolve().name
+        cmd += [f"--job-name={name if name.startswith('autorl') else f'autorl-{name}'}"]
         logs = (self.spec.run_dir / "logs").resolve()
         cmd += [f"--output={logs}/slurm-%A_%a.log", "--open-mode=append"]
         cmd += [f"--cpus-per-task={o.cpus_per_task}", "--ntasks=1"]

@@ -315,3 +315,36 @@ def _stamp(log: str, text: str) -> float:
 
     line = next(line for line in log.splitlines() if text in line)
     return datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
+
+
+def test_what_sbatch_refuses_is_one_line_and_nothing_is_left(
+    slurm: SlurmCluster, tmp_path: Path
+) -> None:
+    db = f"sqlite:///{tmp_path / 'autorl.db'}"
+    with server_process(db, env={"AUTORL_TOKEN": TOKEN}) as url:
+        study = reward_study(url, trials=1, parallel=1)
+        launch = [sys.executable, "-m", "autorl.cli.main", "workers", "launch", "--server", url]
+        env = {**os.environ, "AUTORL_TOKEN": TOKEN}
+        out = subprocess.run(
+            [*launch, "-n", "2", "--launcher", "slurm", "--partition", "nosuch"],
+            cwd=tmp_path,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert out.returncode == 2
+        assert out.stderr.startswith("autorl workers launch: sbatch refused the workers: ")
+        assert "invalid partition" in out.stderr and "Traceback" not in out.stderr
+        none = subprocess.run(
+            [*launch, "-n", "0", "--launcher", "slurm"],
+            cwd=tmp_path,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert none.returncode == 2 and "-n must be at least 1" in none.stderr
+        with Client(url, token=TOKEN) as c:
+            assert c.get_study(study).counts == {"queued": 1}
+    assert not slurm.run("squeue", "--noheader", "--name=autorl-workers").stdout.strip()
