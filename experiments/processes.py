@@ -19,7 +19,14 @@ from typing import IO, Any
 
 import httpx
 
-from autorl.server.process import free_port, server_command, spawn, stop_process, wait_http
+from autorl.server.process import (
+    free_port,
+    server_command,
+    server_env,
+    spawn,
+    stop_process,
+    wait_http,
+)
 
 from .launchers import Launcher, WorkerSpec
 
@@ -84,10 +91,9 @@ class LocalServer:
             host=self.host,
         )
         self._log = self.log_path.open("ab")
-        env = {k: v for k, v in os.environ.items() if k != "AUTORL_TOKEN"}
-        if self.token:  # in its environment, not on its command line (which ps shows)
-            env["AUTORL_TOKEN"] = self.token
-        self.proc = _popen(cmd, self._log, env)
+        # The token (with --listen elsewhere than loopback) in its environment, not on its
+        # command line (which ps shows).
+        self.proc = _popen(cmd, self._log, server_env(self.token))
         self.url = f"http://{_url_host(self.host)}:{port}"
         self._wait_healthy(timeout)
         (self.run_dir / SERVER_FILE).write_text(json.dumps({"url": self.url, "pid": self.proc.pid}))
