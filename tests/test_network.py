@@ -29,7 +29,7 @@ import pytest
 
 from autorl.client import Client
 from autorl.rl.studies import build_study_spec
-from autorl.server.process import server_command, spawn, stop_process, wait_http
+from autorl.server.process import server_command, server_env, spawn, stop_process, wait_http
 from helpers import ROOT, PostgresCluster
 
 pytestmark = pytest.mark.slow
@@ -161,7 +161,7 @@ def test_a_partitioned_worker_is_taken_over_and_nothing_is_lost_or_doubled(
             db, port=PORT, lease_seconds=LEASE_S, host=ADDRESSES["server"], extra=["--insecure"]
         )
         server_log = (tmp_path / "server.log").open("wb")
-        procs.append(spawn(network.run_in("server", cmd), out=server_log))
+        procs.append(spawn(network.run_in("server", cmd), out=server_log, env=server_env(None)))
         url = f"http://{ADDRESSES['server']}:{PORT}"
         wait_http(url + "/healthz", timeout=180, proc=procs[0])
         _run(network, procs, url, tmp_path)
