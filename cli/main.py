@@ -16,7 +16,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-from . import db_cmds, experiment_cmds, server_cmds, study_cmds, task_cmds
+from . import db_cmds, experiment_cmds, server_cmds, study_cmds, task_cmds, worker_cmds
 
 EXAMPLES = """examples:
   autorl server --db sqlite:///autorl.db         the service on 127.0.0.1:8765
@@ -24,6 +24,8 @@ EXAMPLES = """examples:
   autorl report autorl-runs/walker2d-ppo-quick   its tables, report.json and plots
   autorl study list --server http://HOST:8765    the studies of a service
   autorl task check Pusher-v5                    an env's info keys, reward terms, objectives
+  autorl workers launch -n 8 --launcher slurm --server http://HOST:8765
+                                                 8 workers as a Slurm array job
 
 `autorl COMMAND --help` describes each command."""
 
@@ -59,6 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     # No import guard: experiment_cmds imports the worker's and report's libraries only inside
     # the command that needs them, so the module itself always imports.
     experiment_cmds.add_parsers(sub, _client_options)
+    worker_cmds.add_parsers(sub, _client_options)
     return parser
 
 

@@ -15,7 +15,7 @@ import sys
 import time
 import uuid
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import httpx
 
@@ -27,6 +27,8 @@ from autorl.server.process import (
     stop_process,
     wait_http,
 )
+
+from .launchers import Launcher, WorkerSpec
 
 log = logging.getLogger("autorl.experiments")
 
@@ -58,11 +60,22 @@ def _popen(cmd: list[str], out: IO[bytes], env: dict[str, str]) -> subprocess.Po
 class LocalServer:
     """`autorl server` on `<run>/autorl.db`, on a free loopback port."""
 
-    def __init__(self, run_dir: Path, *, lease_seconds: float = 120.0) -> None:
+    def __init__(
+        self,
+        run_dir: Path,
+        *,
+        lease_seconds: float = 120.0,
+        host: str = "127.0.0.1",
+        token: str | None = None,
+    ) -> None:
         self.run_dir = run_dir
         self.db_path = run_dir / "autorl.db"
         self.log_path = run_dir / "logs" / "server.log"
         self.lease_seconds = lease_seconds
+        # Another address than loopback: workers on other machines (a Slurm job) reach it, and
+        # then every call must carry `token`.
+        self.host = host
+        self.token = token
         self.proc: subprocess.Popen[bytes] | None = None
         self.url = ""
         self._log: IO[bytes] | None = None
@@ -72,16 +85,21 @@ class LocalServer:
         port = free_port()
         # Short leases: a trial held by a worker that was killed outright comes back soon.
         cmd = server_command(
-            f"sqlite:///{self.db_path.resolve()}", port=port, lease_seconds=self.lease_seconds
+            f"sqlite:///{self.db_path.resolve()}",
+            port=port,
+            lease_seconds=self.lease_seconds,
+            host=self.host,
         )
         self._log = self.log_path.open("ab")
-        self.proc = _popen(cmd, self._log, server_env(None))  # on loopback, token-less
-        self.url = f"http://127.0.0.1:{port}"
+        # The token (with --listen elsewhere than loopback) in its environment, not on its
+        # command line (which ps shows).
+        self.proc = _popen(cmd, self._log, server_env(self.token))
+        self.url = f"http://{_url_host(self.host)}:{port}"
         self._wait_healthy(timeout)
         (self.run_dir / SERVER_FILE).write_text(json.dumps({"url": self.url, "pid": self.proc.pid}))
         return self.url
 
-    def _wait_healthy(self, timeout: float) -> None:
+    def _wait_healthy(self, timeout: float) -> None:  # /healthz needs no token
         assert self.proc is not None
         try:
             wait_http(self.url + "/healthz", timeout=timeout, proc=self.proc)
@@ -114,40 +132,40 @@ class LocalServer:
         self.stop()
 
 
+def _url_host(host: str) -> str:
+    return f"[{host}]" if ":" in host else host
+
+
 def running_server_url(run_dir: Path) -> str | None:
     """The URL of the run's server if one is up now (a run in progress), else None."""
     try:
         url = json.loads((run_dir / SERVER_FILE).read_text())["url"]
-        if httpx.get(url + "/healthz", timeout=1.0).status_code == 200:
+        # Seconds, not one: a server on a busy machine answered /healthz in 1.05 s, and a run
+        # folder whose run goes on must not be started a second time.
+        if httpx.get(url + "/healthz", timeout=5.0).status_code == 200:
             return str(url)
     except (OSError, ValueError, KeyError, httpx.HTTPError):
         pass
     return None
 
 
-class WorkerPool:
-    """N `autorl-worker` processes against one server, replaced if one dies, stopped together.
+class WorkerPool(Launcher):
+    """N `autorl-worker` processes on this machine against one server, replaced if one dies
+    (up to 3 restarts per worker), stopped together: the `local` launcher.
 
     Workers share the run's outbox folder: a result that could not be delivered before a worker
     stopped is delivered by the next one (and never to another run's server).
     """
 
-    def __init__(
-        self,
-        server_url: str,
-        count: int,
-        run_dir: Path,
-        *,
-        token: str | None = None,
-        max_restarts: int | None = None,
-        poll_max_s: float = 5.0,
-    ) -> None:
-        self.server_url = server_url
-        self.count = count
-        self.run_dir = run_dir
-        self.token = token
-        self.max_restarts = 3 * count if max_restarts is None else max_restarts
-        self.poll_max_s = poll_max_s
+    name = "local"
+
+    def __init__(self, spec: WorkerSpec, options: Any = None) -> None:
+        self.server_url = spec.server_url
+        self.count = spec.count
+        self.run_dir = spec.run_dir
+        self.token = spec.token
+        self.max_restarts = 3 * spec.count
+        self.poll_max_s = spec.poll_max_s
         self.restarts = 0
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self._logs: dict[str, IO[bytes]] = {}
@@ -198,6 +216,9 @@ class WorkerPool:
 
     def alive(self) -> list[str]:
         return [w for w, p in self.procs.items() if p.poll() is None]
+
+    def describe(self) -> str:
+        return f"{self.count} local workers"
 
     def stop(self, timeout: float = 60.0) -> None:
         """SIGTERM: each worker gives its trial back to the queue and exits. A second Ctrl-C
