@@ -21,8 +21,10 @@ from typing import Any
 from rich.table import Table
 
 from autorl.client import formatting as fmt
+from autorl.experiments.launchers import add_launcher_arguments, launcher_from_args
 from autorl.rl.algorithms import ALGORITHMS
 
+from . import task_cmds
 from .console import console
 
 
@@ -35,14 +37,24 @@ def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], No
         "Running the same command again resumes.",
     )
     run.add_argument("experiment", nargs="?", help="experiment TOML file (default: the quick one)")
-    run.add_argument("--workers", type=int, default=None, help="local workers (default: cores)")
+    run.add_argument(
+        "--workers", type=int, default=None, help="how many workers (default: this machine's cores)"
+    )
     run.add_argument("--server", default=None, help="create the studies on this server instead")
     run.add_argument("--token", default=os.environ.get("AUTORL_TOKEN"), help="(AUTORL_TOKEN)")
     run.add_argument("--detach", action="store_true", help="with --server: create and return")
     run.add_argument("--out", type=Path, default=None, help="run folder (./autorl-runs/<name>)")
     run.add_argument("--top", type=int, default=5, help="the report's top-k trials")
     run.add_argument("--plain", action="store_true", help="plain progress lines, no live table")
+    run.add_argument(
+        "--listen",
+        default=None,
+        metavar="HOST",
+        help="the embedded server's address, as the workers reach it (default: loopback; with "
+        "--launcher slurm this host's name, and a token of its own)",
+    )
     add_experiment_options(run)
+    add_launcher_arguments(run)
     run.set_defaults(func=run_cmd)
 
     rep = sub.add_parser("report", help="an experiment's comparison tables, JSON and plots")
@@ -99,7 +111,11 @@ def _run_option(p: argparse.ArgumentParser) -> None:
 def add_experiment_options(p: argparse.ArgumentParser) -> None:
     """The flags of `autorl study create`, defining (or overriding) the experiment."""
     p.add_argument("--name", default=None, help="experiment name (names the studies and folder)")
-    p.add_argument("--task", default=None, help="default Walker2d-v5")
+    p.add_argument(
+        "--task",
+        default=None,
+        help="default Hopper-v5; any gymnasium env id declared with --component (env flags)",
+    )
     p.add_argument(
         "--algorithm", choices=list(ALGORITHMS), default=None, help="default ppo (docs/rl.md)"
     )
@@ -127,6 +143,7 @@ def add_experiment_options(p: argparse.ArgumentParser) -> None:
         default=None,
         help="the paper's protocol: no seed trials, the first n_mc trials quasi-random",
     )
+    task_cmds.add_env_options(p)
 
 
 # --- run --------------------------------------------------------------------------------------
@@ -150,6 +167,7 @@ def experiment_from_args(args: argparse.Namespace) -> Any:
         "early_stopping": args.early_stopping,
         "preset": args.preset,
         "quasi_random_start": args.quasi_random_start,
+        "env": task_cmds.env_from_args(args),
     }
     base = load_experiment(args.experiment) if args.experiment else QUICK
     base = base.with_overrides(**overrides)
@@ -177,10 +195,14 @@ def run_cmd(args: argparse.Namespace) -> int:
     from autorl.experiments.experiment import ExperimentError
     from autorl.experiments.processes import ProcessError
     from autorl.experiments.runner import RunOptions, run_experiment
+    from autorl.rl.spec import validate_config
+    from autorl.rl.tasks import InvalidConfig
 
     try:
         experiment = experiment_from_args(args)
-    except ExperimentError as exc:
+        config = validate_config(experiment.arm_spec("autorl")[0]["config"])
+        task_cmds.check_declared(config.resolved_task, skip=args.no_check)
+    except (ExperimentError, InvalidConfig) as exc:
         print(f"autorl run: {fmt.text(exc)}", file=sys.stderr)
         return 2
     workers = args.workers
@@ -200,7 +222,9 @@ def run_cmd(args: argparse.Namespace) -> int:
         detach=args.detach,
         top=args.top,
         live=False if args.plain else None,
+        listen=args.listen,
     )
+    opts.launcher, opts.launcher_options = launcher_from_args(args)
     previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)  # stop as on Ctrl-C
     try:
         return run_experiment(experiment, opts, console)
@@ -370,6 +394,7 @@ def video_cmd(args: argparse.Namespace) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     from autorl.experiments.artifacts import download_policy, resolve_trial
     from autorl.experiments.video import record
+    from autorl.rl.spec import validate_config
     from autorl.worker.evaluation import load_policy
 
     with client_for(args) as c:
@@ -379,7 +404,7 @@ def video_cmd(args: argparse.Namespace) -> int:
     try:
         result = record(
             policy,
-            study.config["task"],
+            validate_config(study.config).resolved_task,
             args.out,
             frames=args.frames,
             every=args.every,

@@ -4,13 +4,25 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-# The dashboard tests drive Debian's chromium (never a browser that Playwright downloads).
-if [ ! -x /usr/bin/chromium ]; then
-  apt-get update -qq && apt-get install -y -qq chromium
+# The dashboard tests drive Debian's chromium (never a browser that Playwright downloads);
+# tests/test_slurm.py starts a single-node Slurm cluster of its own (Debian's slurm-wlm, munge).
+missing=()
+[ -x /usr/bin/chromium ] || missing+=(chromium)
+[ -x /usr/sbin/slurmctld ] && [ -x /usr/sbin/slurmd ] || missing+=(slurm-wlm)
+[ -x /usr/sbin/munged ] || missing+=(munge)
+if [ ${#missing[@]} -gt 0 ]; then
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}"
 fi
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 .venv/bin/mypy  # the installed package, autorl.* ([tool.mypy] packages)
 .venv/bin/mypy tests bench  # files, apart: one run takes packages or files, not both
 export MUJOCO_GL=${MUJOCO_GL:-egl}
+# The suggestion algorithms' tests once more on another BLAS kernel: OpenBLAS's Sandybridge (AVX,
+# no FMA, no AVX-512) rounds differently from the kernels of the processors developers and CI
+# run, so a test whose outcome hangs on this processor's last bits fails here, not on the next.
+if [ "$(uname -m)" = x86_64 ]; then
+  OPENBLAS_CORETYPE=Sandybridge .venv/bin/python -m pytest -q -p no:cacheprovider \
+    tests/test_designers.py tests/test_suggestions.py::test_a_batch_is_a_function_of_the_history
+fi
 .venv/bin/python -m pytest "$@"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import ipaddress
 import os
 import signal
 import socket
@@ -24,12 +25,24 @@ import httpx
 
 __all__ = [
     "free_port",
+    "is_loopback",
     "server_command",
+    "server_env",
     "server_process",
     "spawn",
     "stop_process",
     "wait_http",
 ]
+
+
+def is_loopback(host: str) -> bool:
+    """Whether `host` (a name or an address) is this machine's loopback."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def free_port() -> int:
@@ -111,18 +124,25 @@ def server_command(
     *,
     port: int,
     lease_seconds: float | None = None,
-    token: str | None = None,
     log_level: str = "warning",
     extra: Sequence[str] = (),
+    host: str = "127.0.0.1",
 ) -> list[str]:
-    """The command line of `autorl server` on 127.0.0.1:`port`, run by this interpreter."""
+    """The command line of `autorl server` on `host`:`port`, run by this interpreter. It holds
+    no token: that goes in the child's environment (`server_env`), not in the process list."""
     cmd = [sys.executable, "-m", "autorl.cli.main", "server", "--db", db_url]
-    cmd += ["--host", "127.0.0.1", "--port", str(port), "--log-level", log_level]
+    cmd += ["--host", host, "--port", str(port), "--log-level", log_level]
     if lease_seconds is not None:
         cmd += ["--lease-seconds", str(lease_seconds)]
-    if token:
-        cmd += ["--token", token]
     return [*cmd, *extra]
+
+
+def server_env(token: str | None, env: Mapping[str, str] | None = None) -> dict[str, str]:
+    """This process's environment with `env` added and the server's token (or none) set."""
+    out = {**os.environ, **(env or {})}
+    out.pop("AUTORL_TOKEN_FILE", None)
+    out["AUTORL_TOKEN"] = token or ""
+    return out
 
 
 @contextlib.contextmanager
@@ -142,8 +162,8 @@ def server_process(
     if it does not exit in 20 s) however the block ends.
     """
     port = port or free_port()
-    cmd = server_command(db_url, port=port, lease_seconds=lease_seconds, token=token, extra=extra)
-    proc = spawn(cmd, env={**os.environ, **(env or {})})
+    cmd = server_command(db_url, port=port, lease_seconds=lease_seconds, extra=extra)
+    proc = spawn(cmd, env=server_env(token, env))
     url = f"http://127.0.0.1:{port}"
     try:
         wait_http(url + "/healthz", proc=proc, timeout=timeout)

@@ -62,8 +62,6 @@ from .models import (
 log = logging.getLogger(__name__)
 
 ACTIVE, QUEUED = TrialState.ACTIVE.value, TrialState.QUEUED.value
-# A finished trial's policy may still be uploaded by the worker that ran it, unless stopped.
-WITH_POLICY = wire.FINISHED_STATES - {TrialState.STOPPED.value}
 
 
 @dataclass(frozen=True)
@@ -145,6 +143,10 @@ _MAX_TOUCHED = 10_000
 # study another server has just created is not missed (a second's staleness only orders leases).
 RUNNING_TTL_S = 1.0
 _MAX_RUNNING_KEYS = 1000  # executor sets remembered (workers name a few)
+# A worker's capabilities are written when they change, and again after this long (another
+# server process may have written others meanwhile).
+CAPABILITIES_REFRESH_S = 60.0
+_MAX_CURVES = 256  # studies whose learning curves this process keeps for early stopping
 
 
 class Store:
@@ -158,20 +160,32 @@ class Store:
     ) -> None:
         self.db = db
         self.lease_duration = timedelta(seconds=lease_seconds)
+        self._lease_s = float(lease_seconds)
         self.max_attempts = max_attempts
         self.clock = clock
         self._histories: dict[tuple[int, datetime | None], q.History] = {}
         self._histories_lock = threading.Lock()
+        self._curves: dict[tuple[int, datetime | None], q.Curves] = {}  # for early stopping
         self._touched: dict[str, tuple[int | None, datetime]] = {}  # worker -> trial, when
         self._touched_lock = threading.Lock()
-        self._running: dict[tuple[str, ...] | None, tuple[float, list[int]]] = {}
+        self._running: dict[
+            tuple[str, ...] | None, tuple[float, list[tuple[int, frozenset[str]]]]
+        ] = {}
+        self._capabilities: dict[str, tuple[list[str], float]] = {}  # worker -> stored, when
         self._running_lock = threading.Lock()
         self._leases: Combiner[_Ask, _Leased] = Combiner()
 
     # --- studies ------------------------------------------------------------------------------
 
     def create_study(self, spec: wire.StudySpec) -> wire.Study:
-        """Raises ConflictError when the name is taken."""
+        """Raises ConflictError when the name is taken, InvalidArgumentError when the study's
+        designer cannot take its space."""
+        from .designers.registry import check_space  # scipy's import, paid at the server's start
+
+        try:
+            check_space(spec.algorithm, convert.search_space(spec.parameters))
+        except SpaceError as exc:
+            raise InvalidArgumentError(str(exc)) from exc
         with self.db.transaction(write=True) as s:
             if s.scalar(select(Study.id).where(Study.name == spec.name)) is not None:
                 raise ConflictError(f"a study named {spec.name!r} exists already")
@@ -187,6 +201,7 @@ class Store:
                 config=spec.config,
                 executor=spec.executor,
                 early_stopping=convert.early_stopping_column(spec.early_stopping),
+                requires=list(spec.requires) or None,
                 state=StudyState.RUNNING.value,
             )
             s.add(study)
@@ -271,6 +286,8 @@ class Store:
         with self._histories_lock:  # nothing kept for a study outlives it
             for key in [k for k in self._histories if k[0] == study_id]:
                 del self._histories[key]
+            for key in [k for k in self._curves if k[0] == study_id]:
+                del self._curves[key]
 
     # --- trials -------------------------------------------------------------------------------
 
@@ -294,6 +311,16 @@ class Store:
         with self.db.transaction(write=False) as s:
             return self._trial_out(s, q.trial(s, trial_id), measurements=True)
 
+    def trial_curve(
+        self, trial_id: int, *, after_step: int = -1, limit: int = 1000
+    ) -> wire.CurvePage:
+        """A page of the trial's learning curve: the points after `after_step`, in step order."""
+        with self.db.transaction(write=False) as s:
+            q.trial(s, trial_id)
+            rows = q.curve(s, trial_id, limit=limit + 1, after_step=after_step)
+            points = [wire.Measurement(step=st, metrics=m, created_at=at) for st, m, at in rows]
+            return wire.CurvePage(measurements=points[:limit], more=len(points) > limit)
+
     def list_trials(
         self, study_id: int, *, state: str | None = None, offset: int = 0, limit: int = 100
     ) -> wire.TrialPage:
@@ -312,12 +339,10 @@ class Store:
             select(Trial).where(*where).order_by(Trial.number).offset(offset).limit(limit)
         ).all()
         ids = [t.id for t in rows]
-        with_artifact, kept = q.artifact_ids(s, ids), q.checkpoints(s, ids)
+        digests, kept = q.artifact_digests(s, ids), q.checkpoints(s, ids)
         return wire.TrialPage(
             trials=[
-                self._trial_out(
-                    s, t, has_artifact=t.id in with_artifact, checkpoint=kept.get(t.id, False)
-                )
+                self._trial_out(s, t, artifact=digests.get(t.id), checkpoint=kept.get(t.id, False))
                 for t in rows
             ],
             total=total,
@@ -347,24 +372,54 @@ class Store:
         return leased
 
     def lease_any(
-        self, *, worker_id: str, executors: list[str] | None, source: SuggestionSource
+        self,
+        *,
+        worker_id: str,
+        executors: list[str] | None,
+        source: SuggestionSource,
+        capabilities: list[str] | None = None,
     ) -> wire.Work | None:
-        """Lease one trial of any running study meant for these executors, the least busy first.
+        """Lease one trial of any running study meant for these executors whose requirements
+        are all among the worker's `capabilities`, the least busy first.
 
         Each study is tried in its own transaction, so no two study locks are ever held at once.
         The `study` of the answer is its definition: counts and best trial are left out (a
         worker needs neither, and they cost a read of the study's history; GET the study)."""
-        running, cached = self._running_studies(executors)
+        running, cached = self._running_studies(executors, capabilities)
         work = self._lease_first(running, worker_id, source)
         if work is None and cached:  # a list up to a second old: read it afresh before "none"
-            fresh, _ = self._running_studies(executors, fresh=True)
+            fresh, _ = self._running_studies(executors, capabilities, fresh=True)
             if fresh != running:
                 work = self._lease_first(fresh, worker_id, source)
+        changed = self._capabilities_changed(worker_id, capabilities)
         if work is None:
             with self.db.transaction(write=True) as s:
                 self._touch_worker(s, worker_id, None)
                 self._sweep_stopped(s)
+                if changed is not None:
+                    q.set_capabilities(s, worker_id, changed)
+        elif changed is not None:  # (rarely: a worker says the same every time)
+            with self.db.transaction(write=True) as s:
+                q.set_capabilities(s, worker_id, changed)
         return work
+
+    def _capabilities_changed(
+        self, worker_id: str, capabilities: list[str] | None
+    ) -> list[str] | None:
+        """The capabilities to store for this worker, or None when this process stored the same
+        less than CAPABILITIES_REFRESH ago (or the worker said none)."""
+        if capabilities is None:
+            return None
+        caps = sorted(set(capabilities))
+        now = time.monotonic()
+        with self._touched_lock:
+            last = self._capabilities.get(worker_id)
+            if last is not None and last[0] == caps and now - last[1] < CAPABILITIES_REFRESH_S:
+                return None
+            self._capabilities[worker_id] = (caps, now)
+            while len(self._capabilities) > _MAX_TOUCHED:
+                self._capabilities.pop(next(iter(self._capabilities)))
+        return caps
 
     def _lease_first(
         self, study_ids: list[int], worker_id: str, source: SuggestionSource
@@ -420,17 +475,19 @@ class Store:
                     if got or ask.touch_empty
                 ],
             )
-            # Only an earlier attempt can have left a policy or a checkpoint.
+            # Only an earlier attempt can have left a checkpoint to resume from.
             again = [t.id for got in shares for t in got if t.attempt > 1]
-            with_artifact, kept = q.artifact_ids(s, again), q.checkpoints(s, again)
-        # The answers are built once the study's lock is released.
+            kept = q.checkpoints(s, again)
+        # The answers are built once the study's lock is released. (A trial just leased has no
+        # policy: an earlier attempt's went with its curve.)
         return [
             _Leased(
                 study,
                 [
                     convert.trial_out(
                         t,
-                        has_artifact=t.id in with_artifact,
+                        artifact=None,
+                        lease_seconds=self._lease_s,
                         checkpoint=convert.checkpoint_out(kept[t.id]) if t.id in kept else None,
                     )
                     for t in got
@@ -460,20 +517,27 @@ class Store:
                 )
                 return Snapshot(self._definition(s, study), completed, pending)
 
-    def heartbeat(self, trial_id: int, *, worker_id: str) -> wire.Lease:
-        """Extend the lease. Raises ConflictError when the lease has passed to another worker."""
+    def heartbeat(self, trial_id: int, *, worker_id: str, attempt: int | None = None) -> wire.Lease:
+        """Extend the lease. Raises ConflictError when the lease has passed to another worker
+        (or to another attempt: `attempt`, when given, is the one the caller holds)."""
         # One statement (and a worker touch every WORKER_TOUCH): no transaction around them.
         with self.db.transaction(write=True, single=True) as s:
-            held = self._held_trial(s, trial_id, worker_id)
+            held = self._held_trial(s, trial_id, worker_id, attempt)
             self._touch_worker(s, worker_id, held.id)
-            return convert.lease_out(held)
+            return convert.lease_out(held, lease_seconds=self._lease_s)
 
     def add_measurement(
-        self, trial_id: int, *, worker_id: str, step: int, metrics: dict[str, float]
+        self,
+        trial_id: int,
+        *,
+        worker_id: str,
+        step: int,
+        metrics: dict[str, float],
+        attempt: int | None = None,
     ) -> wire.Lease:
         """Record a point of the learning curve (a repeat of the same step replaces it)."""
         with self.db.transaction(write=True) as s:
-            held = self._held_trial(s, trial_id, worker_id)
+            held = self._held_trial(s, trial_id, worker_id, attempt)
             study = q.study(s, held.study_id)
             # After the trial's compare-and-set, which holds its row until commit: a curve point
             # is only ever written for the attempt that holds the lease.
@@ -486,7 +550,8 @@ class Store:
                 at=self.clock(),
             )
             self._touch_worker(s, worker_id, held.id)
-            return convert.lease_out(held, early_stop=q.early_stop(s, held.id, study, step))
+            stop = q.early_stop(s, held.id, study, step, self._curves_of(study))
+            return convert.lease_out(held, lease_seconds=self._lease_s, early_stop=stop)
 
     def complete(
         self,
@@ -495,13 +560,17 @@ class Store:
         worker_id: str,
         metrics: dict[str, float] | None = None,
         infeasible_reason: str | None = None,
+        attempt: int | None = None,
     ) -> wire.Trial:
         """Finish a trial with its metrics (the objective among them) or as infeasible.
 
         Repeating the same completion returns the trial unchanged; a different outcome for a
-        finished trial, or a completion by a worker that no longer holds it, is a ConflictError.
+        finished trial, or a completion by a worker that no longer holds it (or of an `attempt`
+        whose lease has passed), is a ConflictError.
         """
-        _, out = self._complete(trial_id, worker_id, metrics, infeasible_reason, answer=True)
+        _, out = self._complete(
+            trial_id, worker_id, metrics, infeasible_reason, attempt, answer=True
+        )
         assert out is not None
         return out
 
@@ -512,11 +581,14 @@ class Store:
         worker_id: str,
         metrics: dict[str, float] | None = None,
         infeasible_reason: str | None = None,
+        attempt: int | None = None,
     ) -> int:
         """`complete`, answering only the trial's study id: for POST /work, which then leases
         the worker's next trial and answers with that. It skips what that answer does not need:
         reading the learning curve and the artifact, and touching the worker (the lease does)."""
-        study_id, _ = self._complete(trial_id, worker_id, metrics, infeasible_reason, answer=False)
+        study_id, _ = self._complete(
+            trial_id, worker_id, metrics, infeasible_reason, attempt, answer=False
+        )
         return study_id
 
     def _complete(
@@ -525,17 +597,18 @@ class Store:
         worker_id: str,
         metrics: dict[str, float] | None,
         infeasible_reason: str | None,
+        attempt: int | None,
         *,
         answer: bool,
     ) -> tuple[int, wire.Trial | None]:
         with self.db.transaction(write=True) as s:
             trial, study, next_number = q.locked_trial_and_study(s, trial_id)
             if trial.state in wire.FINISHED_STATES:
-                if self._same_outcome(trial, worker_id, metrics, infeasible_reason):
+                if self._same_outcome(trial, worker_id, metrics, infeasible_reason, attempt):
                     same = self._trial_out(s, trial, measurements=True) if answer else None
                     return study.id, same
                 raise ConflictError(f"trial {trial.id} is {trial.state} already")
-            self._check_holder(trial, worker_id, allow_requeued=True)
+            self._check_holder(trial, worker_id, allow_requeued=True, attempt=attempt)
             if metrics is not None and study.metric not in metrics:
                 raise InvalidArgumentError(
                     f"metrics lack the study's objective {study.metric!r} (got {sorted(metrics)})"
@@ -563,11 +636,11 @@ class Store:
                 self._maybe_finish_study(s, q.study(s, study.id, lock=True))
         return study.id, out
 
-    def release(self, trial_id: int, *, worker_id: str) -> wire.Trial:
+    def release(self, trial_id: int, *, worker_id: str, attempt: int | None = None) -> wire.Trial:
         """Give a held trial back to the queue now (a worker shutting down)."""
         with self.db.transaction(write=True) as s:
             trial, study, _ = q.locked_trial_and_study(s, trial_id)
-            self._check_holder(trial, worker_id, allow_requeued=False)
+            self._check_holder(trial, worker_id, allow_requeued=False, attempt=attempt)
             running = study.state == StudyState.RUNNING.value
             released = transitions.release(
                 s, transitions.Seen.of(trial), self.clock(), running=running
@@ -579,13 +652,35 @@ class Store:
 
     # --- artifacts ----------------------------------------------------------------------------
 
-    def put_artifact(self, trial_id: int, *, worker_id: str, content: bytes) -> wire.ArtifactInfo:
-        """Store the trained policy of a trial this worker holds or completed."""
+    def put_artifact(
+        self,
+        trial_id: int,
+        *,
+        worker_id: str,
+        content: bytes,
+        attempt: int | None = None,
+        sha256: str | None = None,
+    ) -> wire.ArtifactInfo:
+        """Store the trained policy of a trial this worker holds (in `attempt`, when given): it
+        is active under its name, or back in the queue after its lease expired with nobody
+        holding it since (its completion is still welcome then, and so is its policy).
+
+        A finished trial's policy never changes: ConflictError. `sha256` (hex), when the
+        uploader sent one, must be the content's: InvalidArgumentError otherwise."""
+        digest = hashlib.sha256(content).hexdigest()
+        if sha256 is not None and sha256 != digest:
+            raise InvalidArgumentError(
+                f"the body's SHA-256 is {digest}, not the {sha256} its Repr-Digest names: it "
+                "changed on the way; upload it again"
+            )
         with self.db.transaction(write=True) as s:
             trial = q.trial(s, trial_id, lock=True)
-            if trial.state not in WITH_POLICY or trial.worker_id != worker_id:
-                self._check_holder(trial, worker_id, allow_requeued=False)
-            digest = hashlib.sha256(content).hexdigest()
+            if trial.state in wire.FINISHED_STATES:
+                raise ConflictError(
+                    f"trial {trial.id} is {trial.state}: a finished trial's policy cannot "
+                    "change (upload it before completing the trial)"
+                )
+            self._check_holder(trial, worker_id, allow_requeued=True, attempt=attempt)
             art = s.get(Artifact, trial.id)
             if art is None:
                 art = Artifact(trial_id=trial.id, content=content, worker_id=worker_id)
@@ -595,6 +690,7 @@ class Store:
             return wire.ArtifactInfo(trial_id=trial.id, size=len(content), sha256=digest)
 
     def get_artifact(self, trial_id: int) -> tuple[bytes, str]:
+        """The policy's bytes and their SHA-256 (hex), as stored with them at upload."""
         with self.db.transaction(write=False) as s:
             q.trial(s, trial_id)
             art = s.get(Artifact, trial_id)
@@ -612,6 +708,7 @@ class Store:
         step: int,
         content: bytes,
         header: CheckpointHeader,
+        attempt: int | None = None,
     ) -> wire.CheckpointInfo:
         """Keep a running trial's latest checkpoint (it replaces the one before), uploaded by the
         worker that holds its lease. Raises ConflictError when the worker does not hold it (or
@@ -620,7 +717,7 @@ class Store:
         current checkpoint (it could not be resumed where that one can)."""
         with self.db.transaction(write=True) as s:
             trial = q.trial(s, trial_id, lock=True)
-            self._check_holder(trial, worker_id, allow_requeued=False)
+            self._check_holder(trial, worker_id, allow_requeued=False, attempt=attempt)
             if (header.study_id, header.trial_id) != (trial.study_id, trial.id):
                 raise InvalidArgumentError(
                     f"this checkpoint is of trial {header.trial_id} of study {header.study_id}, "
@@ -661,12 +758,14 @@ class Store:
                 raise NotFoundError(f"trial {trial_id} has no checkpoint")
             return kept.content, convert.checkpoint_out(kept)
 
-    def delete_checkpoint(self, trial_id: int, *, worker_id: str) -> None:
+    def delete_checkpoint(
+        self, trial_id: int, *, worker_id: str, attempt: int | None = None
+    ) -> None:
         """Drop the trial's checkpoint (its worker could not resume from it and started over).
-        Raises ConflictError when the worker does not hold the trial."""
+        Raises ConflictError when the worker does not hold the trial (in `attempt`)."""
         with self.db.transaction(write=True) as s:
             trial = q.trial(s, trial_id, lock=True)
-            self._check_holder(trial, worker_id, allow_requeued=False)
+            self._check_holder(trial, worker_id, allow_requeued=False, attempt=attempt)
             s.execute(delete(Checkpoint).where(Checkpoint.trial_id == trial.id))
 
     # --- status -------------------------------------------------------------------------------
@@ -695,6 +794,20 @@ class Store:
         with self.db.transaction(write=False) as s:
             counts = q.counts(s, None)
             best = q.best_values(s)
+            workers = [
+                wire.WorkerStatus(
+                    id=w.id,
+                    last_seen=w.last_seen,
+                    trial_id=w.trial_id,
+                    capabilities=sorted(q.requirements(w.capabilities)),
+                )
+                for w in s.scalars(
+                    select(Worker)
+                    .where(Worker.last_seen >= now - timedelta(seconds=worker_seen_seconds))
+                    .order_by(Worker.id)
+                )
+            ]
+            has = [frozenset(w.capabilities) for w in workers]
             studies = [
                 wire.StudyStatus(
                     id=st.id,
@@ -703,16 +816,11 @@ class Store:
                     counts=counts.get(st.id, {}),
                     best_value=best.get(st.id),
                     max_trials=st.max_trials,
+                    waiting_for=q.waiting_for(q.requirements(st.requires), has)
+                    if st.state == StudyState.RUNNING.value
+                    else [],
                 )
                 for st in s.scalars(select(Study).order_by(Study.id))
-            ]
-            workers = [
-                wire.WorkerStatus(id=w.id, last_seen=w.last_seen, trial_id=w.trial_id)
-                for w in s.scalars(
-                    select(Worker)
-                    .where(Worker.last_seen >= now - timedelta(seconds=worker_seen_seconds))
-                    .order_by(Worker.id)
-                )
             ]
             done: list[datetime] = [
                 t
@@ -736,12 +844,15 @@ class Store:
 
     # --- internals ----------------------------------------------------------------------------
 
-    def _held_trial(self, s: Session, trial_id: int, worker_id: str) -> transitions.Extended:
+    def _held_trial(
+        self, s: Session, trial_id: int, worker_id: str, attempt: int | None
+    ) -> transitions.Extended:
         """The trial this worker holds, its lease extended (heartbeats and measurements)."""
-        extended = transitions.extend(s, trial_id, worker_id, self.clock() + self.lease_duration)
+        expires = self.clock() + self.lease_duration
+        extended = transitions.extend(s, trial_id, worker_id, expires, attempt)
         if extended is None:  # absent, or not this worker's: read it to say which
             trial = q.trial(s, trial_id)
-            self._check_holder(trial, worker_id, allow_requeued=False)
+            self._check_holder(trial, worker_id, allow_requeued=False, attempt=attempt)
             raise self._lost(s, trial_id, worker_id)
         return extended
 
@@ -755,10 +866,19 @@ class Store:
             return exc
         return ConflictError(f"trial {trial_id} changed concurrently; retry")
 
-    def _check_holder(self, trial: Trial, worker_id: str, *, allow_requeued: bool) -> None:
+    def _check_holder(
+        self, trial: Trial, worker_id: str, *, allow_requeued: bool, attempt: int | None = None
+    ) -> None:
         """The worker holds the trial: it is active under its name (an expired lease that
         nobody took over still counts), or, for a completion, it was put back in the queue
-        after this worker's lease expired and nobody has taken it since."""
+        after this worker's lease expired and nobody has taken it since. With `attempt`, in
+        that attempt: one worker id can run two attempts (two processes, or a restart), and
+        only the latest may write."""
+        if attempt is not None and attempt != trial.attempt:
+            raise ConflictError(
+                f"trial {trial.id} is in attempt {trial.attempt}; attempt {attempt}, of this "
+                "request, lost its lease: stop working on it"
+            )
         if trial.worker_id == worker_id and (
             trial.state == ACTIVE or (allow_requeued and trial.state == QUEUED)
         ):
@@ -774,9 +894,13 @@ class Store:
 
     @staticmethod
     def _same_outcome(
-        trial: Trial, worker_id: str, metrics: dict[str, float] | None, reason: str | None
+        trial: Trial,
+        worker_id: str,
+        metrics: dict[str, float] | None,
+        reason: str | None,
+        attempt: int | None,
     ) -> bool:
-        if trial.worker_id != worker_id:
+        if trial.worker_id != worker_id or attempt not in (None, trial.attempt):
             return False
         if trial.state == TrialState.COMPLETED.value:
             return metrics is not None and trial.metrics == metrics
@@ -873,9 +997,11 @@ class Store:
             if got is None:
                 continue
             if got.attempt > 1:
-                # A new attempt draws its learning curve afresh, but for the points up to the
-                # checkpoint it resumes from (its curve goes on from there).
-                q.drop_curve_after_checkpoint(s, got.id)
+                # A new attempt starts afresh: its own policy, and its own curve but for the
+                # points up to the checkpoint it resumes from (its curve goes on from there).
+                kept = q.drop_curve_after_checkpoint(s, got.id)
+                s.execute(delete(Artifact).where(Artifact.trial_id == got.id))
+                self._curves_of(study).keep_up_to(got.id, kept)
             shares[holder].append(got)
             given += 1
         # New trials are born leased, their first attempt: no row existed to compare and set.
@@ -918,6 +1044,16 @@ class Store:
             created_at=study.created_at,
         )
 
+    def _curves_of(self, study: Study) -> q.Curves:
+        key = (study.id, study.created_at)
+        with self._histories_lock:
+            curves = self._curves.get(key)
+            if curves is None:
+                if len(self._curves) >= _MAX_CURVES:  # the least recently made goes
+                    self._curves.pop(next(iter(self._curves)))
+                curves = self._curves[key] = q.Curves()
+            return curves
+
     def _history(self, study: Study) -> q.History:
         key = (study.id, study.created_at)
         with self._histories_lock:
@@ -932,23 +1068,32 @@ class Store:
             study.state = StudyState.COMPLETED.value
 
     def _running_studies(
-        self, executors: list[str] | None, *, fresh: bool = False
+        self,
+        executors: list[str] | None,
+        capabilities: list[str] | None = None,
+        *,
+        fresh: bool = False,
     ) -> tuple[list[int], bool]:
-        """The running studies for these executors, and whether the list came from the cache
-        (see RUNNING_TTL_S)."""
+        """The running studies for these executors that a worker with these capabilities can
+        run (each requirement among them), and whether the list came from the cache (see
+        RUNNING_TTL_S)."""
         key = None if executors is None else tuple(sorted(set(executors)))
         now = time.monotonic()
+        rows: list[tuple[int, frozenset[str]]] | None = None
         with self._running_lock:
             hit = self._running.get(key)
             if not fresh and hit is not None and now - hit[0] < RUNNING_TTL_S:
-                return hit[1], True
-        with self.db.transaction(write=False) as s:
-            ids = q.running_studies(s, executors)
-        with self._running_lock:
-            if len(self._running) >= _MAX_RUNNING_KEYS:
-                self._running.clear()
-            self._running[key] = (now, ids)
-        return ids, False
+                rows = hit[1]
+        cached = rows is not None
+        if rows is None:
+            with self.db.transaction(write=False) as s:
+                rows = q.running_studies(s, executors)
+            with self._running_lock:
+                if len(self._running) >= _MAX_RUNNING_KEYS:
+                    self._running.clear()
+                self._running[key] = (now, rows)
+        has = frozenset(capabilities or ())
+        return [study_id for study_id, needs in rows if needs <= has], cached
 
     def _forget_running(self) -> None:
         with self._running_lock:
@@ -1002,17 +1147,27 @@ class Store:
         t: Trial,
         *,
         measurements: bool = False,
-        has_artifact: bool | None = None,
+        artifact: str | bool | None = True,
         checkpoint: Any = None,
     ) -> wire.Trial:
-        """`checkpoint`: its row from queries.checkpoints, False when it has none, None: read."""
-        if has_artifact is None:
-            has_artifact = bool(q.artifact_ids(s, [t.id]))
+        """`artifact`: the policy's SHA-256 when the caller read it, None when there is none,
+        True to look it up here; `checkpoint`: its row from queries.checkpoints, False when it
+        has none, None to look it up here."""
+        if artifact is True:
+            artifact = q.artifact_digests(s, [t.id]).get(t.id)
         if checkpoint is None:
             checkpoint = q.checkpoints(s, [t.id]).get(t.id, False)
-        curve = q.curve(s, t.id) if measurements else ()
-        info = convert.checkpoint_out(checkpoint) if checkpoint is not False else None
-        return convert.trial_out(t, has_artifact=has_artifact, curve=curve, checkpoint=info)
+        # One point more than is shown tells whether there are more.
+        curve = q.curve(s, t.id, limit=wire.CURVE_INLINE + 1) if measurements else []
+        out = convert.trial_out(
+            t,
+            artifact=artifact or None,
+            lease_seconds=self._lease_s,
+            curve=curve[: wire.CURVE_INLINE],
+            checkpoint=convert.checkpoint_out(checkpoint) if checkpoint is not False else None,
+        )
+        out.measurements_more = len(curve) > wire.CURVE_INLINE
+        return out
 
     # --- dashboard reads (appended: incremental views for pages that poll) -------------------
 

@@ -7,20 +7,17 @@ from __future__ import annotations
 import subprocess
 import sys
 from collections.abc import Iterator
-from contextlib import ExitStack
 from functools import partial
 from itertools import count
 from pathlib import Path
-from typing import Any
 
 import httpx
 import pytest
-from anyio.from_thread import start_blocking_portal
 from pydantic import SecretStr
 from threadpoolctl import threadpool_limits
 
 from autorl.client import Client, Conflict, Invalid, NotFound, PayloadTooLarge, Unauthorized
-from helpers import ROOT, server_process
+from helpers import ROOT, InProcess, server_process
 
 TOKEN = "test-token-0123456789abcdef"
 _names = count()
@@ -52,35 +49,6 @@ def http(api_url: str) -> Iterator[httpx.Client]:
         yield c
 
 
-class InProcess:
-    """The app in this process through httpx.ASGITransport (no socket, no server process), with
-    a sync face like httpx.Client's: for the many request-validation cases, which need the
-    real app and database but not a real server. The live-process tests keep what does."""
-
-    def __init__(self, app: object) -> None:
-        self._stack = ExitStack()
-        self._portal = self._stack.enter_context(start_blocking_portal())
-        transport = httpx.ASGITransport(app=app)  # type: ignore[arg-type]
-        self._client = httpx.AsyncClient(
-            transport=transport,
-            base_url="http://in-process/api/v1",
-            headers={"Authorization": f"Bearer {TOKEN}"},
-        )
-
-    def request(self, method: str, url: str, **kw: Any) -> httpx.Response:
-        return self._portal.call(partial(self._client.request, method, url, **kw))
-
-    def get(self, url: str, **kw: Any) -> httpx.Response:
-        return self.request("GET", url, **kw)
-
-    def post(self, url: str, **kw: Any) -> httpx.Response:
-        return self.request("POST", url, **kw)
-
-    def close(self) -> None:
-        self._portal.call(self._client.aclose)
-        self._stack.close()
-
-
 @pytest.fixture(scope="module", params=["sqlite", "postgresql"])
 def app_http(
     request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
@@ -97,7 +65,7 @@ def app_http(
     )
     with threadpool_limits(limits=None):  # create_app pins BLAS to one thread for good
         app = create_app(settings)
-    client = InProcess(app)
+    client = InProcess(app, token=TOKEN)
     yield client
     client.close()
     app.state.suggester.close()
@@ -192,6 +160,47 @@ def test_work_endpoint_and_stop(client: Client, http: httpx.Client) -> None:
     client.stop_study(study.id)
     assert client.heartbeat(work.trial.id, "w").should_stop is True
     assert client.suggest(study.id, "w3", 1) == []
+
+
+def test_work_goes_only_to_workers_that_can_run_the_study(client: Client) -> None:
+    """A study's `requires` (opaque to the server) against what each worker advertises: a
+    worker lacking any of it never leases, and status says what the study waits for."""
+    needs = ["package:my_envs", "gpu"]
+    study = client.create_study(
+        study_body(executor="needs", requires=needs, max_trials=1, parallel_trials=1)
+    )
+    assert client.get_study(study.id).requires == needs
+    assert client.work("plain", ["needs"]) is None  # advertises nothing
+    assert client.work("half", ["needs"], capabilities=["package:my_envs"]) is None
+    waiting = {s.id: s.waiting_for for s in client.status().studies}
+    assert waiting[study.id] == ["gpu"]  # what the closest worker lacks
+    work = client.work("full", ["needs"], capabilities=["gpu", "package:my_envs", "other"])
+    assert work is not None and work.study.id == study.id and work.study.requires == needs
+    status = client.status()
+    assert {s.id: s.waiting_for for s in status.studies}[study.id] == []
+    seen = {w.id: w.capabilities for w in status.workers}
+    assert seen["full"] == ["gpu", "other", "package:my_envs"] and seen["plain"] == []
+    client.stop_study(study.id)
+
+
+@pytest.mark.parametrize(
+    ("body", "match"),
+    [
+        ({"requires": ["gpu", "gpu"]}, "repeated requirements"),
+        ({"requires": [""]}, "requires.0"),
+        ({"requires": ["a\nb"]}, "requires.0"),
+        ({"requires": "gpu"}, "requires"),
+    ],
+)
+def test_bad_requirements_are_refused(http: httpx.Client, body: dict, match: str) -> None:
+    resp = http.post("/studies", json=study_body(**body))
+    assert resp.status_code == 422 and match in resp.text
+
+
+def test_bad_capabilities_are_refused(http: httpx.Client) -> None:
+    for caps in (["x\x00"], "gpu", ["a" * 101]):
+        resp = http.post("/work", json={"worker_id": "w", "capabilities": caps})
+        assert resp.status_code == 422 and "capabilities" in resp.text
 
 
 def test_a_study_created_after_a_delete_is_handed_out(client: Client) -> None:
@@ -645,8 +654,8 @@ def test_delete_study(server: str, db_url: str, capsys: pytest.CaptureFixture[st
         study = c.create_study(study_body())
         done, active = c.suggest(study.id, "w1", 2)
         c.add_measurement(done.id, "w1", 10, {"fitness": 0.5})
-        c.complete(done.id, "w1", {"fitness": 1.0})
         c.upload_artifact(done.id, "w1", b"policy")
+        c.complete(done.id, "w1", {"fitness": 1.0})
         c.add_measurement(active.id, "w1", 10, {"fitness": 0.1})
         ids = [done.id, active.id]
         assert _rows(db_url, ids) == {"trials": 2, "measurements": 2, "artifacts": 1}

@@ -143,10 +143,12 @@ def test_a_checkpoint_that_cannot_be_used_starts_the_run_over() -> None:
 class CheckpointClient(FakeClient):
     """test_worker's stand-in for the client, with the checkpoint calls."""
 
-    def upload_checkpoint(self, trial_id: int, worker_id: str, step: int, data: bytes) -> None:
+    def upload_checkpoint(
+        self, trial_id: int, worker_id: str, step: int, data: bytes, **kw: Any
+    ) -> None:
         self._call(f"checkpoint {step}", trial_id)
 
-    def delete_checkpoint(self, trial_id: int, worker_id: str) -> None:
+    def delete_checkpoint(self, trial_id: int, worker_id: str, **kw: Any) -> None:
         self._call("drop checkpoint", trial_id)
 
 

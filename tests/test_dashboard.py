@@ -58,6 +58,7 @@ def _curve(c: Client, trial_id: int, worker: str, final: float, points: int) -> 
 def _finish(c: Client, trial: Any, worker: str) -> None:
     f = _fitness(trial.parameters)
     _curve(c, trial.id, worker, f, 4)
+    c.upload_artifact(trial.id, worker, b"policy-bytes")  # before: a finished trial's is fixed
     metrics = {
         "fitness": f,
         "task_objective_mean": f,
@@ -97,9 +98,7 @@ def populate(url: str, token: str | None = None) -> dict[str, int]:
     ids: dict[str, int] = {}
     with Client(url, token=token) as c:
         ids["hopper-reward"] = make_reward_study(c, "hopper-reward", completed=10, active=2)
-        best = c.get_study(ids["hopper-reward"]).best_trial
-        assert best is not None
-        c.upload_artifact(best.id, "worker-a", b"policy-bytes")
+        assert c.get_study(ids["hopper-reward"]).best_trial is not None
         arms = {
             "ht": [],
             "hp": [{"name": "learning_rate", "type": "float", "min": 1e-5, "max": 1e-2}],
@@ -389,6 +388,31 @@ def test_a_new_attempt_replaces_the_curve(browser: Any, tmp_path: Path) -> None:
             page.wait_for_function(
                 "() => Chart.getChart('chart-curves').data.datasets[0].data.length === 1"
             )
+        finally:
+            tab.close()
+    assert tab.errors == []
+
+
+def test_a_study_no_worker_can_serve_says_what_it_waits_for(browser: Any, tmp_path: Path) -> None:
+    with server_process(f"sqlite:///{tmp_path / 'autorl.db'}") as url:
+        with Client(url) as c:
+            sid = c.create_study(
+                {
+                    "name": "needs-my-envs",
+                    "algorithm": "random",
+                    "parameters": REWARD_PARAMS,
+                    "executor": "autorl-worker",
+                    "requires": ["package:my_envs"],
+                }
+            ).id
+            assert c.work("worker-without", ["autorl-worker"], capabilities=[]) is None
+        tab = Page(browser, url, viewport={"width": 1280, "height": 900})
+        try:
+            page = tab.open("#/")
+            row = page.locator(f"tr[data-study-id='{sid}']")
+            note = row.locator(".waiting")
+            note.wait_for()
+            assert note.inner_text() == "waiting for a worker with package:my_envs"
         finally:
             tab.close()
     assert tab.errors == []

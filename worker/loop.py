@@ -49,6 +49,7 @@ from autorl.rl.spec import TrackerConfig
 from autorl.rl.studies import EXECUTOR, check_parameters, trial_seed, validate_config
 from autorl.rl.tasks import Diverged, InvalidConfig
 
+from .capabilities import Capabilities
 from .outbox import (
     Outbox,
     Point,
@@ -62,6 +63,10 @@ log = logging.getLogger("autorl.worker")
 
 # The server may be down or restarting: the worker's own loops wait and try again.
 TRANSIENT = (ServerUnavailable, ServerError)
+# How often the worker reads what the running studies require (while it has work, and while it
+# has none): new studies are served within about this long.
+CAPABILITIES_EVERY_S = 30.0
+CAPABILITIES_IDLE_S = 5.0
 # What a learning-curve point shows in the log, of all it holds.
 _LOGGED_METRICS = ("fitness", "task_objective_mean", "standard_return_mean")
 
@@ -107,6 +112,10 @@ class WorkerOptions:
     poll_min_s: float = 1.0
     poll_max_s: float = 30.0
     progress_every_s: float = 30.0
+    # Packages it says it can import (worker/capabilities.py), and whether it looks for the
+    # ones the running studies require.
+    packages: tuple[str, ...] = ()
+    probe_packages: bool = True
     # Trackers every trial of this worker is written to, besides its study's (worker/trackers.py).
     trackers: tuple[TrackerConfig, ...] = ()
 
@@ -164,10 +173,11 @@ class _Follower(threading.Thread):
         self.should_stop = threading.Event()  # the server asked the trial to stop
         self.stop_reason: str | None = None  # why (wire.Lease.stop_reason), set before the flag
         self.lost = threading.Event()  # the lease passed to another worker (or the trial went)
+        self.given_back = False  # released on a shutdown, by this thread
         self.steps = 0  # written by the training thread (on_step), read here
         self.total_steps = total_steps
         self.progress_every_s = progress_every_s
-        self.interval = _heartbeat_interval(trial.lease_expires_at)
+        self.interval = _heartbeat_interval(trial.lease_seconds, trial.lease_expires_at)
         self._pending: list[_Item] = []
         self._checkpoint_refused = False  # said once per trial
         self._failing = False
@@ -179,6 +189,12 @@ class _Follower(threading.Thread):
         next_beat = last_log + first_beat(self.interval)
         while not self.lost.is_set():
             finishing = self.done.is_set()
+            if self.shutdown.is_set() and not finishing:
+                # At once, from here: the training thread may be deep in a call that checks no
+                # flag (setting up the run on a busy node took 30 s in the Slurm tests), and
+                # Slurm's SIGKILL follows its SIGTERM by KillWait (30 s by default).
+                self._give_back()
+                break
             with contextlib.suppress(queue.Empty):
                 self._pending.append(self.measurements.get(timeout=0 if finishing else 0.5))
             ok = True
@@ -218,6 +234,7 @@ class _Follower(threading.Thread):
                 self.worker_id,
                 point.step,
                 point.metrics,
+                attempt=point.attempt,
             ):
                 return False
             self._pending.pop(0)
@@ -242,10 +259,13 @@ class _Follower(threading.Thread):
         ):
             return True  # a later one supersedes it
         try:
+            held = self.trial.attempt
             if isinstance(item, _DropCheckpoint):
-                self.client.delete_checkpoint(self.trial.id, self.worker_id)
+                self.client.delete_checkpoint(self.trial.id, self.worker_id, attempt=held)
             else:
-                self.client.upload_checkpoint(self.trial.id, self.worker_id, item.step, item.blob)
+                self.client.upload_checkpoint(
+                    self.trial.id, self.worker_id, item.step, item.blob, attempt=held
+                )
                 log.info("trial %d: checkpoint at step %d kept", self.trial.id, item.step)
         except (Conflict, NotFound) as exc:
             log.warning("trial %d: %s; abandoning it", self.trial.id, exc)
@@ -269,14 +289,31 @@ class _Follower(threading.Thread):
             )
         return True
 
-    def _heartbeat(self) -> bool:
-        return self._post(self.client.heartbeat, self.trial.id, self.worker_id)
+    def _give_back(self) -> None:
+        log.info("trial %d: giving it back (shutdown)", self.trial.id)
+        try:
+            self.client.release(self.trial.id, self.worker_id)
+        except UnexpectedResponse:
+            pass  # given back; only the answer was unreadable
+        except (Conflict, NotFound) as exc:
+            log.warning("trial %d: %s", self.trial.id, exc)
+            self.lost.set()
+            return
+        except Exception as exc:  # the server is away: the worker tries once more as it leaves
+            log.warning("trial %d: could not give it back yet (%s)", self.trial.id, exc)
+            return
+        self.given_back = True
 
-    def _post(self, call: Callable[..., Lease], *args: Any) -> bool:
+    def _heartbeat(self) -> bool:
+        return self._post(
+            self.client.heartbeat, self.trial.id, self.worker_id, attempt=self.trial.attempt
+        )
+
+    def _post(self, call: Callable[..., Lease], *args: Any, **kw: Any) -> bool:
         """One call that renews the lease; True if the server took it. Never raises: this thread
         must go on heartbeating whatever one call met."""
         try:
-            lease = call(*args)
+            lease = call(*args, **kw)
         except UnexpectedResponse as exc:
             if not self._unreadable:
                 log.warning("trial %d: %s; training goes on", self.trial.id, exc)
@@ -305,7 +342,7 @@ class _Follower(threading.Thread):
             self.stop_reason = lease.stop_reason
             log.info("trial %d: the server asked to stop (%s)", self.trial.id, lease.stop_reason)
             self.should_stop.set()
-        self.interval = _heartbeat_interval(lease.lease_expires_at)
+        self.interval = _heartbeat_interval(lease.lease_seconds, lease.lease_expires_at)
         return True
 
     # --- the training hooks (called on the training thread: flags and local disk, no network) --
@@ -344,7 +381,7 @@ class _Follower(threading.Thread):
         # The one write the training thread makes: a small file on local disk, once per
         # evaluation (which takes far longer), so that the point is kept before training goes
         # on, whatever then happens to the process. The network is the follower's.
-        point = Point(self.trial.id, self.worker_id, num_timesteps, metrics)
+        point = Point(self.trial.id, self.worker_id, num_timesteps, metrics, self.trial.attempt)
         try:
             path: Path | None = self.outbox.put_point(point)
         except OSError as exc:  # a full disk must not stop the run: the point stays in memory
@@ -362,6 +399,15 @@ def _finish_trackers(
 ) -> None:
     if trackers is not None:
         trackers.finish(metrics, reason)
+
+
+def _requirements(study: dict[str, Any]) -> list[str]:
+    """A study's `requires` as the lenient page gives it (anything odd: one that no worker has,
+    so that the study is not taken for one this worker can run)."""
+    value = study.get("requires") or []
+    if not isinstance(value, list) or not all(isinstance(r, str) for r in value):
+        return ["(unreadable requirements)"]
+    return value
 
 
 def _object(value: object) -> dict[str, Any]:
@@ -390,9 +436,12 @@ def first_beat(interval: float) -> float:
     return interval * (1.0 - random.random())
 
 
-def _heartbeat_interval(expires: datetime | None) -> float:
-    """A quarter of what is left of the lease (three more tries before it runs out), at most
-    30 s, so a worker clock somewhat behind the server's still beats in time."""
+def _heartbeat_interval(lease_seconds: float | None, expires: datetime | None) -> float:
+    """A quarter of the lease (three more tries before it runs out), at most 30 s. From the
+    lease's length, which needs no clock; only a server from before it (no `lease_seconds`)
+    leaves the worker to compare its clock with the lease's end."""
+    if lease_seconds is not None:
+        return min(30.0, max(0.5, lease_seconds / 4))
     if expires is None:
         return 10.0
     remaining = (expires - datetime.now(timezone.utc)).total_seconds()
@@ -403,6 +452,10 @@ class Worker:
     def __init__(self, client: Client, options: WorkerOptions) -> None:
         self.client = client
         self.opts = options
+        # What it advertises; raises ImportError when a declared package does not import.
+        self.capabilities = Capabilities(
+            declared=options.packages, probe=options.probe_packages, device=options.device
+        )
         self.outbox_root = options.outbox_root or default_outbox_root()
         # Raises OutboxInUse if another process has it: two workers never share one.
         self.outbox = Outbox(outbox_dir(self.outbox_root, options.worker_id))
@@ -410,6 +463,8 @@ class Worker:
         self.trials_done = 0
         # The result of the trial just trained, on disk: it rides on the next request for work.
         self._just_done: Path | None = None
+        self._capabilities_at: float | None = None
+        self._idle = False
 
     def install_signal_handlers(self) -> None:
         def handler(signum: int, _frame: FrameType | None) -> None:
@@ -462,6 +517,7 @@ class Worker:
             except APIError as exc:  # e.g. a proxy in front of a restarting server
                 log.warning("the server answered %s; trying again", exc)
                 work = None
+            self._idle = work is None
             if work is None:
                 if self.opts.exit_when_idle and self._finished():
                     log.info("no work left: exiting")
@@ -484,8 +540,13 @@ class Worker:
         with the rest of the outbox."""
         finished, self._just_done = self._just_done, None
 
+        self._refresh_capabilities()
+        capabilities = self.capabilities.advertised()
+
         def lease(done: dict[str, Any] | None) -> Work | None:
-            return self.client.work(self.opts.worker_id, [EXECUTOR], finished=done)
+            return self.client.work(
+                self.opts.worker_id, [EXECUTOR], finished=done, capabilities=capabilities
+            )
 
         if finished is None:
             return lease(None)
@@ -547,6 +608,7 @@ class Worker:
         kept: Path | None = None
         try:
             result, artifact = self._train(trial, study, follower)
+            result.attempt = trial.attempt  # the server takes it only from this attempt
             if not follower.lost.is_set():
                 # On disk first, before anything else can go wrong: the server may be down.
                 kept = self.outbox.put(result, artifact)
@@ -560,9 +622,12 @@ class Worker:
             self.outbox.drop_points(trial.id)
             return
         if interrupted is not None:
-            log.info("trial %d interrupted (%s): giving it back", trial.id, interrupted)
             self.outbox.drop_points(trial.id)  # its next attempt draws its own curve
-            self._release(trial)
+            if follower.given_back:
+                log.info("trial %d interrupted (%s); it was given back", trial.id, interrupted)
+            else:
+                log.info("trial %d interrupted (%s): giving it back", trial.id, interrupted)
+                self._release(trial)
             return
         # Posted with the next request for work (or by _drain_outbox if there is none).
         self._just_done = kept
@@ -701,18 +766,36 @@ class Worker:
 
     def _finished(self) -> bool:
         """Nothing left for this worker: no result waits on disk and no running study meant for
-        it (one whose trials are all leased may still hand one back, so it keeps the worker)."""
+        it that it can run (one whose trials are all leased may still hand one back, so it
+        keeps the worker)."""
         if self.outbox.pending():
             return False
         try:
             mine = (
                 s
                 for s in walk_pages(self._study_page)
-                if s.get("state") == "running" and s.get("executor") == EXECUTOR
+                if s.get("state") == "running"
+                and s.get("executor") == EXECUTOR
+                and self.capabilities.can_run(_requirements(s))
             )
             return next(mine, None) is None
         except AutorlClientError:
             return False
+
+    def _refresh_capabilities(self) -> None:
+        """Look at what the running studies require (every CAPABILITIES_EVERY_S, more often
+        while there is no work): the capabilities it advertises are those it meets."""
+        now = time.monotonic()
+        every = CAPABILITIES_IDLE_S if self._idle else CAPABILITIES_EVERY_S
+        if self._capabilities_at is not None and now - self._capabilities_at < every:
+            return
+        self._capabilities_at = now
+        try:
+            studies = list(walk_pages(self._study_page))
+        except AutorlClientError as exc:  # the next ask tries again; the lease says the rest
+            log.debug("cannot read the studies' requirements (%s)", exc)
+            return
+        self.capabilities.consider(r for s in studies for r in _requirements(s))
 
     def _study_page(self, offset: int) -> tuple[list[dict[str, Any]], int]:
         """A page of studies as plain dicts, read leniently: one odd study (it does not fit the
@@ -734,7 +817,7 @@ class Worker:
 
     def _release(self, trial: Trial) -> None:
         try:
-            self.client.release(trial.id, self.opts.worker_id)
+            self.client.release(trial.id, self.opts.worker_id, attempt=trial.attempt)
         except UnexpectedResponse:
             pass  # given back; only the answer was unreadable
         except (ServerUnavailable, APIError) as exc:

@@ -54,6 +54,7 @@ class Result:
     worker_id: str
     metrics: dict[str, float] | None = None
     infeasible_reason: str | None = None
+    attempt: int | None = None  # the lease it was made in (None: a file from before attempts)
 
 
 @dataclass
@@ -64,6 +65,7 @@ class Point:
     worker_id: str
     step: int
     metrics: dict[str, float]
+    attempt: int | None = None
 
 
 class OutboxInUse(RuntimeError):
@@ -181,12 +183,13 @@ class Outbox:
         artifact = path.with_suffix(".artifact")
         try:
             if artifact.exists() and not self._upload_first(client, result, artifact):
-                # The lease expired and the trial went back to the queue: the completion is
-                # still welcome, the policy only after it (deliver's path), then a lease alone.
+                # Refused: the completion alone says why (deliver's path), then a lease alone.
                 self._post(client, result, artifact)
                 self._acknowledged(path)
                 return lease(None)
             finished: dict[str, Any] = {"trial_id": result.trial_id}
+            if result.attempt is not None:
+                finished["attempt"] = result.attempt
             if result.infeasible_reason is not None:
                 finished["infeasible_reason"] = result.infeasible_reason
             else:
@@ -256,6 +259,7 @@ class Outbox:
                     point.worker_id,
                     point.step,
                     point.metrics,
+                    attempt=point.attempt,
                 )
             except (Conflict, NotFound) as exc:
                 log.warning("the server refused step %d of trial %d: %s", point.step, trial_id, exc)
@@ -267,28 +271,33 @@ class Outbox:
 
     @staticmethod
     def _upload_first(client: Client, result: Result, artifact: Path) -> bool:
-        """The policy before the completion, so that a finished trial has its policy at once;
-        but the server takes it only from the lease holder, and a lease that expired while the
-        server was away may already be back in the queue, where the completion is still
-        welcome: False then (the policy goes up after the completion)."""
+        """The policy, before the completion: the server takes it only from the trial's holder
+        and never once the trial is finished. False if it refused it (the lease passed to
+        another attempt, or the trial is finished: the completion then says which)."""
         try:
-            _send(client.upload_artifact, result.trial_id, result.worker_id, artifact.read_bytes())
+            _send(
+                client.upload_artifact,
+                result.trial_id,
+                result.worker_id,
+                artifact.read_bytes(),
+                attempt=result.attempt,
+            )
         except Conflict:
             return False
         return True
 
     @staticmethod
     def _post(client: Client, result: Result, artifact: Path) -> None:
-        uploaded = not artifact.exists() or Outbox._upload_first(client, result, artifact)
+        if artifact.exists():
+            Outbox._upload_first(client, result, artifact)
         _send(
             client.complete,
             result.trial_id,
             result.worker_id,
             result.metrics,
             infeasible_reason=result.infeasible_reason,
+            attempt=result.attempt,
         )
-        if not uploaded:
-            _send(client.upload_artifact, result.trial_id, result.worker_id, artifact.read_bytes())
         log.info("delivered the result of trial %d", result.trial_id)
 
 

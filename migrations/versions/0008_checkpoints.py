@@ -4,8 +4,8 @@ One row per trial (the latest checkpoint replaces the one before), its bytes kep
 database as policy artifacts are (workers need no shared file system). Deleted with the trial,
 and when the trial completes (its result is the policy artifact, not the checkpoint).
 
-Revision ID: 0007
-Revises: 0006
+Revision ID: 0008
+Revises: 0007
 Create Date: 2026-12-17
 """
 
@@ -14,8 +14,8 @@ from __future__ import annotations
 import sqlalchemy as sa
 from alembic import op
 
-revision = "0007"
-down_revision = "0006"
+revision = "0008"
+down_revision = "0007"
 branch_labels = None
 depends_on = None
 
