@@ -35,6 +35,7 @@ from autorl.rl.tasks import InvalidConfig
 from autorl.worker.algorithms import _action_noise as construct_noise
 from autorl.worker.algorithms import import_class, model_class
 from autorl.worker.evaluation import evaluate, load_policy
+from autorl.worker.policies import load_model
 from autorl.worker.training import train
 from helpers import ROOT, server_process
 
@@ -240,7 +241,8 @@ def test_sac_and_ppo_train_bit_for_bit_as_the_bare_library(case: str) -> None:
     config, cls_path, kwargs = FROZEN[case]
     config = {**config, "search": "reward", "eval_episodes": 1, "eval_interval": 0}
     cfg = validate_config(config)
-    ours = load_policy(train(config, WEIGHTS, seed=123).artifact).model
+    # The whole model as trained (load_policy rebuilds the policy network alone).
+    ours, _, _ = load_model(train(config, WEIGHTS, seed=123).artifact)
 
     n_envs = 1 if case == "sac" else 8
     venv: Any = DummyVecEnv([lambda: make_env(cfg.task, WEIGHTS)] * n_envs)

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 
-from autorl.rl.rewards import ReweightedReward
+from autorl.rl.rewards import GuardedEnv, ReweightedReward
 
 from .artifact import ArtifactError
 
@@ -123,10 +123,12 @@ class _Wrapper:
     attributes: tuple[str, ...] = ()
 
 
-# Each wrapper a training env is made of (rl/rewards.make_env: gymnasium's make, then the
-# reward); ReweightedReward's weights come from the trial, the others' flags only warn.
+# Each wrapper a training env is made of (rl/rewards.make_env: gymnasium's make, the guard
+# that names an env's failures, then the reward); ReweightedReward's weights come from the
+# trial, GuardedEnv keeps nothing, the checker's flags only warn.
 WRAPPERS: tuple[_Wrapper, ...] = (
     _Wrapper(ReweightedReward),
+    _Wrapper(GuardedEnv),
     _Wrapper(gym.wrappers.TimeLimit, ("_elapsed_steps",)),
     _Wrapper(gym.wrappers.OrderEnforcing, ("_has_reset",)),
     _Wrapper(gym.wrappers.PassiveEnvChecker),
