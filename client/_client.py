@@ -322,18 +322,7 @@ class Client:
         against `sha256`, e.g. the trial's `artifact_sha256`, when given): DigestMismatch if the
         bytes are not what was uploaded."""
         resp = self._request("GET", f"{API}/trials/{trial_id}/artifact")
-        got = hashlib.sha256(resp.content).hexdigest()
-        header = resp.headers.get("repr-digest")
-        stored = m.digest_from_header(header)
-        if header is not None and stored is None:
-            raise DigestMismatch(f"trial {trial_id}: unreadable Repr-Digest {header!r:.100}")
-        for want, source in ((stored, "the server's Repr-Digest"), (sha256, "the one asked for")):
-            if want is not None and want != got:
-                raise DigestMismatch(
-                    f"trial {trial_id}: the policy downloaded has SHA-256 {got}, not {want} "
-                    f"({source}); it was changed or cut short: do not load it"
-                )
-        return resp.content
+        return _checked(resp, f"trial {trial_id}: the policy", sha256)
 
     def upload_checkpoint(
         self, trial_id: int, worker_id: str, step: int, data: bytes, *, attempt: int | None = None
@@ -349,8 +338,10 @@ class Client:
         )
 
     def download_checkpoint(self, trial_id: int) -> bytes:
-        """The trial's latest checkpoint; NotFound when it has none."""
-        return self._request("GET", f"{API}/trials/{trial_id}/checkpoint").content
+        """The trial's latest checkpoint, checked against the digest the server stored with it
+        (DigestMismatch); NotFound when it has none."""
+        resp = self._request("GET", f"{API}/trials/{trial_id}/checkpoint")
+        return _checked(resp, f"trial {trial_id}: the checkpoint", None)
 
     def delete_checkpoint(
         self, trial_id: int, worker_id: str, *, attempt: int | None = None
@@ -420,6 +411,23 @@ class Client:
         delay = random.uniform(0, min(self.max_backoff, self.backoff * 2**attempt))
         log.info("retrying in %.1fs after %s", delay, why)
         time.sleep(delay)
+
+
+def _checked(resp: httpx.Response, what: str, sha256: str | None) -> bytes:
+    """A download's bytes, checked against the digest the server stored with them (its
+    Repr-Digest) and against `sha256` when given: DigestMismatch if they differ."""
+    got = hashlib.sha256(resp.content).hexdigest()
+    header = resp.headers.get("repr-digest")
+    stored = m.digest_from_header(header)
+    if header is not None and stored is None:
+        raise DigestMismatch(f"{what}: unreadable Repr-Digest {header!r:.100}")
+    for want, source in ((stored, "the server's Repr-Digest"), (sha256, "the one asked for")):
+        if want is not None and want != got:
+            raise DigestMismatch(
+                f"{what} downloaded has SHA-256 {got}, not {want} ({source}); it was changed "
+                "or cut short: do not load it"
+            )
+    return resp.content
 
 
 def walk_pages(fetch: Callable[[int], tuple[Sequence[X], int]]) -> Iterator[X]:

@@ -139,13 +139,19 @@ async def put_artifact(
 )
 def get_artifact(trial_id: TrialId, store: StoreDep) -> Response:
     content, sha256 = store.get_artifact(trial_id)
+    return _download(content, sha256, f"trial-{trial_id}.zip")
+
+
+def _download(content: bytes, sha256: str, filename: str, **headers: str) -> Response:
+    """Stored bytes with their SHA-256 (ETag, and Repr-Digest: the SDK checks them against it)."""
     return Response(
         content,
         media_type="application/octet-stream",
         headers={
             "ETag": f'"{sha256}"',
-            "Repr-Digest": wire.digest_header(sha256),  # the SDK checks the bytes against it
-            "Content-Disposition": f'attachment; filename="trial-{trial_id}.zip"',
+            "Repr-Digest": wire.digest_header(sha256),
+            "Content-Disposition": f'attachment; filename="{filename}"',
+            **headers,
         },
     )
 
@@ -196,15 +202,8 @@ async def put_checkpoint(
 def get_checkpoint(trial_id: TrialId, store: StoreDep) -> Response:
     """The trial's latest checkpoint (its step in the X-Autorl-Step header); 404 when none."""
     content, info = store.get_checkpoint(trial_id)
-    return Response(
-        content,
-        media_type="application/octet-stream",
-        headers={
-            "ETag": f'"{info.sha256}"',
-            "X-Autorl-Step": str(info.step),
-            "Content-Disposition": f'attachment; filename="trial-{trial_id}-checkpoint.zip"',
-        },
-    )
+    name = f"trial-{trial_id}-checkpoint.zip"
+    return _download(content, info.sha256, name, **{"X-Autorl-Step": str(info.step)})
 
 
 @router.delete("/{trial_id}/checkpoint", status_code=204, responses=HELD)
