@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from stable_baselines3.common.policies import BasePolicy
 from test_worker import FakeClient, _trial
 
 from autorl.client.models import CheckpointInfo
@@ -30,7 +31,7 @@ from autorl.worker.training import TrainResult, train
 pytestmark = pytest.mark.slow
 
 WEIGHTS = {"achievement": 1.5, "cost": 0.1, "survival": 0.5}
-PPO = {
+PPO: dict[str, Any] = {
     "task": "Hopper-v5",
     "algorithm": "ppo",
     "search": "reward",
@@ -39,7 +40,7 @@ PPO = {
     "eval_interval": 128,
     "hyperparameters": {"n_steps": 16, "batch_size": 64, "n_epochs": 2},
 }
-SAC = {
+SAC: dict[str, Any] = {
     "task": "Hopper-v5",
     "algorithm": "sac",
     "search": "reward",
@@ -50,8 +51,15 @@ SAC = {
 }
 
 
+def policy_state(artifact: bytes) -> dict[str, Any]:
+    """The state dict of an artifact's policy network."""
+    net = load_policy(artifact).model
+    assert isinstance(net, BasePolicy)
+    return net.state_dict()
+
+
 def _weights(result: TrainResult) -> list[np.ndarray]:
-    state = load_policy(result.artifact).model.state_dict()
+    state = policy_state(result.artifact)
     return [v.numpy() for _, v in sorted(state.items())]
 
 

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_checkpoints import policy_state
 from test_worker import create, start_worker, wait_for
 
 from autorl.client import Client
 from autorl.rl.studies import trial_seed
-from autorl.worker.policies import load_policy
 from autorl.worker.training import train
 from helpers import server_process, stop_process
 
@@ -55,7 +55,7 @@ def test_a_worker_killed_at_60_percent_is_resumed_by_the_next(
         assert second.wait(timeout=300) == 0
         done = c.get_trial(trial.id)
         study = c.get_study(study_id)
-        policy = load_policy(c.download_artifact(trial.id)).model.state_dict()
+        policy = policy_state(c.download_artifact(trial.id))
 
     assert done.state == "completed" and done.attempt == 2 and done.worker_id == "w2"
     m = done.metrics or {}
@@ -74,6 +74,6 @@ def test_a_worker_killed_at_60_percent_is_resumed_by_the_next(
     assert [(step, p["fitness"]) for step, p in whole.curve] == [
         (p.step, p.metrics["fitness"]) for p in done.measurements
     ]
-    ours = load_policy(whole.artifact).model.state_dict()
+    ours = policy_state(whole.artifact)
     assert ours.keys() == policy.keys()
     assert all(np.array_equal(ours[k].numpy(), policy[k].numpy()) for k in ours)
