@@ -45,6 +45,28 @@ def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], No
     add_experiment_options(run)
     run.set_defaults(func=run_cmd)
 
+    conf = sub.add_parser(
+        "confirm",
+        help="re-train given configurations on many fresh seeds beside a hand-tuned pool",
+        description="Train each configuration of a confirmation file (reward weights or "
+        "hyperparameters, given or read from a report's winners) on N fresh seeds and the "
+        "hand-tuned agent on M, never stopping early; then report each distribution and its "
+        "difference from the pool (bootstrap interval, permutation test, detectable effect). "
+        "Local service and workers on a SQLite file in the run folder; running the same "
+        "command again resumes.",
+    )
+    conf.add_argument("confirmation", type=Path, help="confirmation TOML file")
+    conf.add_argument("--workers", type=int, default=None, help="local workers (default: cores)")
+    conf.add_argument("--out", type=Path, default=None, help="run folder (./autorl-runs/<name>)")
+    conf.add_argument(
+        "--max-trials",
+        type=int,
+        default=None,
+        help="train at most this many more trials, then stop cleanly (a chunk of a long run)",
+    )
+    conf.add_argument("--plain", action="store_true", help="plain progress lines, no live table")
+    conf.set_defaults(func=confirm_cmd)
+
     rep = sub.add_parser("report", help="an experiment's comparison tables, JSON and plots")
     rep.add_argument("target", help="a run folder, or an experiment or study (id or name)")
     rep.add_argument("--top", type=int, default=5, help="mean and spread over the top k trials")
@@ -204,6 +226,37 @@ def run_cmd(args: argparse.Namespace) -> int:
         return run_experiment(experiment, opts, console)
     except (ExperimentError, ProcessError) as exc:
         print(f"autorl run: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def confirm_cmd(args: argparse.Namespace) -> int:
+    _quiet_libraries()
+    from autorl.experiments.confirm import ConfirmOptions, load_confirmation, run_confirm
+    from autorl.experiments.experiment import ExperimentError
+    from autorl.experiments.processes import ProcessError
+
+    try:
+        conf = load_confirmation(args.confirmation)
+    except ExperimentError as exc:
+        print(f"autorl confirm: {exc}", file=sys.stderr)
+        return 2
+    workers = os.cpu_count() or 1 if args.workers is None else args.workers
+    if workers < 1 or (args.max_trials is not None and args.max_trials < 0):
+        print("autorl confirm: --workers must be >= 1 and --max-trials >= 0", file=sys.stderr)
+        return 2
+    opts = ConfirmOptions(
+        run_dir=args.out or Path("autorl-runs") / conf.name,
+        workers=workers,
+        live=False if args.plain else None,
+        max_trials=args.max_trials,
+    )
+    previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    try:
+        return run_confirm(conf, opts, console)
+    except (ExperimentError, ProcessError) as exc:
+        print(f"autorl confirm: {exc}", file=sys.stderr)
         return 2
     finally:
         signal.signal(signal.SIGTERM, previous)

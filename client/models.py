@@ -158,6 +158,10 @@ class EarlyStopping(_Request):
         return self
 
 
+class TrialCreate(_Request):
+    parameters: dict[str, ParamValue] = Field(max_length=100)
+
+
 class StudySpec(_Request):
     name: Name
     goal: Literal["maximize", "minimize"] = "maximize"
@@ -170,6 +174,10 @@ class StudySpec(_Request):
     config: dict[str, Any] = Field(default_factory=dict)
     executor: ShortName | None = None
     early_stopping: EarlyStopping = Field(default_factory=EarlyStopping)
+    # Trials with given parameters, created with the study in one transaction (numbers 0, 1,
+    # ...), so that no worker can lease a suggestion of the study before they exist: a study of
+    # given configurations only (a re-training, a confirmation) never runs a designer's pick.
+    trials: list[TrialCreate] = Field(default_factory=list, max_length=1000)
 
     @field_validator("parameters")
     @classmethod
@@ -180,9 +188,13 @@ class StudySpec(_Request):
             raise ValueError(f"duplicate parameter names: {dupes}")
         return params
 
-
-class TrialCreate(_Request):
-    parameters: dict[str, ParamValue] = Field(max_length=100)
+    @model_validator(mode="after")
+    def _trials_fit(self) -> StudySpec:
+        if len(self.trials) > self.max_trials:
+            raise ValueError(
+                f"{len(self.trials)} trials given but max_trials is {self.max_trials}"
+            )
+        return self
 
 
 class SuggestRequest(_Request):

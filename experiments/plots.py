@@ -207,3 +207,37 @@ def write_plots(arms: Mapping[str, ArmData], out_dir: Path) -> list[Path]:
         )
         written += [p] if p else []
     return written
+
+
+def confirm_plot(
+    report: Mapping[str, Any], fitness: Mapping[str, Mapping[int, float]], path: Path
+) -> Path:
+    """A confirmation's every seed: one column per configuration (the hand-tuned pool first),
+    each seed a dot (jittered sideways by a fixed rule, not at random), a box over them, the
+    mean as a bar, and the threshold as a dashed line."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    labels = [k for k in report["configurations"] if fitness.get(k)]
+    fig = Figure(figsize=(1.6 + 1.5 * len(labels), 4.2), layout="constrained")
+    ax = fig.subplots()
+    data = [sorted(fitness[k].values()) for k in labels]
+    ax.boxplot(data, positions=range(len(labels)), widths=0.5, showfliers=False)
+    for i, (label, values) in enumerate(zip(labels, data, strict=True)):
+        color = COLORS["ht"] if label == "ht" else COLORS["autorl" if "autorl" in label else "hp"]
+        xs = [i + 0.18 * ((j % 7) / 3 - 1) for j in range(len(values))]
+        ax.scatter(xs, values, s=14, color=color, alpha=0.75, zorder=3)
+        ax.hlines(statistics.fmean(values), i - 0.3, i + 0.3, color="black", lw=2, zorder=4)
+    if report.get("threshold") is not None:
+        ax.axhline(report["threshold"], ls="--", color="grey", lw=1)
+    names = [
+        f"{k}\n(n={len(fitness[k])})" if k != "ht" else f"hand-tuned\n(n={len(fitness[k])})"
+        for k in labels
+    ]
+    ax.set_xticks(range(len(labels)), names)
+    ax.set_ylabel("fitness (each seed)")
+    ax.grid(alpha=0.3, axis="y")
+    ax.set_title(
+        f"{report['confirmation']}: {report['task']} {str(report['algorithm']).upper()}, "
+        f"{report['train_steps']} steps; bar = mean"
+    )
+    fig.savefig(path, dpi=110)
+    return path

@@ -135,13 +135,18 @@ class WorkerPool:
         token: str | None = None,
         max_restarts: int | None = None,
         poll_max_s: float = 5.0,
+        max_trials: int | None = None,
     ) -> None:
+        """`max_trials`: each worker exits after that many trials (a chunk of a long run); one
+        that exits with status 0 then is done, not dead, and is not replaced."""
         self.server_url = server_url
         self.count = count
         self.run_dir = run_dir
         self.token = token
         self.max_restarts = 3 * count if max_restarts is None else max_restarts
         self.poll_max_s = poll_max_s
+        self.max_trials = max_trials
+        self.finished: set[str] = set()
         self.restarts = 0
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self._logs: dict[str, IO[bytes]] = {}
@@ -170,6 +175,8 @@ class WorkerPool:
             "--poll-max",
             str(self.poll_max_s),
         ]
+        if self.max_trials is not None:
+            cmd += ["--max-trials", str(self.max_trials)]
         env = dict(os.environ)
         env.pop("AUTORL_TOKEN", None)
         if self.token:
@@ -179,7 +186,10 @@ class WorkerPool:
     def check(self) -> None:
         """Replace workers that died; ProcessError when they keep dying."""
         for worker_id, proc in list(self.procs.items()):
-            if proc.poll() is None:
+            if proc.poll() is None or worker_id in self.finished:
+                continue
+            if self.max_trials is not None and proc.returncode == 0:
+                self.finished.add(worker_id)  # its share of the chunk is done
                 continue
             if self.restarts >= self.max_restarts:
                 raise ProcessError(
@@ -192,6 +202,11 @@ class WorkerPool:
 
     def alive(self) -> list[str]:
         return [w for w, p in self.procs.items() if p.poll() is None]
+
+    @property
+    def done(self) -> bool:
+        """Every worker has trained its `max_trials` and exited (never, without a budget)."""
+        return self.max_trials is not None and self.finished == set(self.procs)
 
     def stop(self, timeout: float = 60.0) -> None:
         """SIGTERM: each worker gives its trial back to the queue and exits. A second Ctrl-C

@@ -186,7 +186,7 @@ def render(snap: Snapshot, title: str) -> Group:
         arms.add_column(col, justify="left" if col in ("arm", "study") else "right")
     for a in snap.arms:
         arms.add_row(
-            ARM_LABELS[a.arm],
+            ARM_LABELS.get(a.arm, a.arm),
             a.name,
             f"{a.done}/{a.total}",
             str(a.active),
@@ -198,7 +198,7 @@ def render(snap: Snapshot, title: str) -> Group:
         # As of the trial's last learning-curve point (every eval_interval steps).
         pct = f" ({100 * t.step / t.train_steps:.0f}%)" if t.train_steps else ""
         progress = f"{t.step}/{t.train_steps} steps{pct}"
-        workers.add_row(t.worker_id, f"{ARM_LABELS[t.arm]} #{t.number}", progress)
+        workers.add_row(t.worker_id, f"{ARM_LABELS.get(t.arm, t.arm)} #{t.number}", progress)
     hidden = len(snap.running) - _MAX_WORKER_ROWS
     if hidden > 0:
         workers.add_row(f"... {hidden} more", "", "")
@@ -213,7 +213,8 @@ def render(snap: Snapshot, title: str) -> Group:
 
 def plain_line(snap: Snapshot) -> str:
     arms = "  ".join(
-        f"{ARM_LABELS[a.arm]} {a.done}/{a.total} best {fmt.number(a.best)}" for a in snap.arms
+        f"{ARM_LABELS.get(a.arm, a.arm)} {a.done}/{a.total} best {fmt.number(a.best)}"
+        for a in snap.arms
     )
     return (
         f"[{fmt.duration(snap.elapsed_s)}] {arms}  | {len(snap.running)} running, "

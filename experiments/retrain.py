@@ -35,13 +35,23 @@ def retrain_seed(seed: int) -> int:
 
 
 def retrain_spec(experiment: Experiment, arm: str, best: dict[str, Any]) -> dict[str, Any]:
-    """The re-training study of one arm; `best` is the parameters of the arm's best trial."""
+    """The re-training study of one arm, its trials included; `best` is the parameters of the
+    arm's best trial.
+
+    Never the arm's early stopping: a stopping rule would cut the lagging seeds of the searched
+    arms (HP, AutoRL) and never HT's, whose study has none, so the comparison on the re-trained
+    seeds would be biased against the searched arms' slow starters. Every seed trains the full
+    budget."""
     spec, _ = experiment.arm_spec(arm)
+    spec.pop("early_stopping", None)
     spec["name"] += RETRAIN_SUFFIX
     spec["seed"] = retrain_seed(experiment.seed)
     spec["max_trials"] = experiment.retrain_seeds
     spec["parallel_trials"] = min(experiment.parallel, experiment.retrain_seeds)
     spec["config"]["experiment"] = {"name": experiment.name, "arm": arm, "phase": "retrain"}
+    if spec["parameters"]:
+        # Given with the study (one request): no designer pick can slip in before them.
+        spec["trials"] = [{"parameters": best} for _ in range(experiment.retrain_seeds)]
     return spec
 
 
@@ -57,8 +67,11 @@ def ensure_retrain_studies(client: Client, experiment: Experiment) -> dict[str, 
             continue
         best = dict(searched.best_trial.parameters)
         spec = retrain_spec(experiment, arm, best)
-        study = client.find_study(spec["name"]) or client.create_study(spec)
-        if spec["parameters"] and study.state == "running":
+        study = client.find_study(spec["name"])
+        if study is None:
+            study = client.create_study(spec)
+        elif spec["parameters"] and study.state == "running":
+            # A study made before trials came with it, by an interrupted earlier run.
             have = len(client.all_trials(study.id))
             for _ in range(have, experiment.retrain_seeds):
                 client.add_trial(study.id, best)

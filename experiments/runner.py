@@ -163,7 +163,7 @@ def watch(
                 time.sleep(opts.poll_s)
                 continue
             view.update(snap)
-            if snap.finished:
+            if snap.finished or (pool is not None and pool.done):
                 return snap
             time.sleep(opts.poll_s)
 

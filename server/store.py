@@ -192,6 +192,7 @@ class Store:
                 s.flush()
             except IntegrityError as exc:  # a concurrent create of the same name
                 raise ConflictError(f"a study named {spec.name!r} exists already") from exc
+            self._add_given_trials(s, study, spec.trials)
             out = self._study_out(s, study)
         self._forget_running()  # once committed: a list read before would lack the study
         return out
@@ -283,6 +284,17 @@ class Store:
                 raise InvalidArgumentError(str(exc)) from exc
             trial = self._new_seed_trial(s, study, params)
             return self._trial_out(s, trial)
+
+    def _add_given_trials(self, s: Session, study: Study, trials: list[wire.TrialCreate]) -> None:
+        """The trials a new study is created with (seed trials, numbered 0, 1, ...); raises
+        InvalidArgumentError naming the first whose parameters are outside the space."""
+        space = convert.search_space(study.parameters)
+        for i, body in enumerate(trials):
+            try:
+                params = space.check(body.parameters)
+            except SpaceError as exc:
+                raise InvalidArgumentError(f"trials[{i}]: {exc}") from exc
+            self._new_seed_trial(s, study, params)
 
     def get_trial(self, trial_id: int) -> wire.Trial:
         with self.db.transaction(write=False) as s:
