@@ -22,6 +22,7 @@ from rich.console import Console
 from rich.table import Table
 
 from autorl.client import formatting as fmt
+from autorl.rl.studies import EARLY_STOPPING
 
 console = Console()
 
@@ -83,6 +84,12 @@ def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], No
     )
     cmp.add_argument("runs", nargs="+", type=Path, help="run folders (or their report.json)")
     cmp.add_argument("--out", type=Path, default=None, help="write compare.json here")
+    cmp.add_argument(
+        "--force",
+        action="store_true",
+        help="pool runs that are not seeds of one experiment (a run given twice, other "
+        "settings), marked in the output",
+    )
     cmp.add_argument("--json", action="store_true", help="print JSON instead of tables")
     cmp.set_defaults(func=compare_cmd)
 
@@ -134,7 +141,7 @@ def add_experiment_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--box", choices=["default", "paper"], default=None)
     p.add_argument(
         "--early-stopping",
-        choices=["none", "median", "asha"],
+        choices=list(EARLY_STOPPING),
         default=None,
         help="stop lagging HP and AutoRL trials from their learning curves (default none)",
     )
@@ -318,15 +325,30 @@ def _read_report(path: Path) -> dict[str, Any]:
     return dict(json.loads(file.read_text()))
 
 
+def _read_definition(path: Path) -> dict[str, Any] | None:
+    """A run folder's experiment definition (experiment.json), for compare's checks."""
+    from autorl.experiments.experiment import Experiment
+
+    file = (path if path.is_dir() else path.parent) / "experiment.json"
+    if not file.exists():
+        return None
+    definition = Experiment.from_dict(json.loads(file.read_text())).definition()
+    return {k: v for k, v in definition.items() if k != "objective"}  # grouped by it below
+
+
 def compare_cmd(args: argparse.Namespace) -> int:
     from autorl.experiments.analysis import compare, figure3, print_compare, print_figure3
 
     try:
         reports = [_read_report(p) for p in args.runs]
-        by_objective: dict[str, list[dict[str, Any]]] = {}
-        for report in reports:
-            by_objective.setdefault(str(report.get("objective")), []).append(report)
-        result: dict[str, Any] = {o: compare(rs) for o, rs in by_objective.items()}
+        definitions = [_read_definition(p) for p in args.runs]
+        by_objective: dict[str, list[tuple[dict[str, Any], dict[str, Any] | None]]] = {}
+        for report, definition in zip(reports, definitions, strict=True):
+            by_objective.setdefault(str(report.get("objective")), []).append((report, definition))
+        result: dict[str, Any] = {
+            o: compare([r for r, _ in rs], [d for _, d in rs], force=args.force)
+            for o, rs in by_objective.items()
+        }
         if {"task", "standard"} <= set(by_objective):
             result["figure3"] = figure3(reports)
     except ValueError as exc:

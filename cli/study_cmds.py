@@ -22,6 +22,7 @@ from autorl.client.models import (
     Trial,
     TrialPage,
 )
+from autorl.rl.studies import EARLY_STOPPING
 
 console = Console()
 M = TypeVar("M", bound=BaseModel)
@@ -93,7 +94,7 @@ def add_create_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", default=None)
     p.add_argument(
         "--early-stopping",
-        choices=["none", "median", "asha"],
+        choices=list(EARLY_STOPPING),
         default="none",
         help="stop unpromising trials from their learning curves (needs --eval-interval > 0)",
     )

@@ -230,13 +230,25 @@ class Client:
         metrics: Mapping[str, float] | None = None,
         *,
         infeasible_reason: str | None = None,
+        fingerprint: str | None = None,
     ) -> m.Trial:
+        """`fingerprint`: the training these metrics fully result from (see `claim`)."""
         body: dict[str, Any] = {"worker_id": worker_id}
         if metrics is not None:
             body["metrics"] = dict(metrics)
         if infeasible_reason is not None:
             body["infeasible_reason"] = infeasible_reason
+        if fingerprint is not None:
+            body["fingerprint"] = fingerprint
         return self._call("POST", f"/trials/{trial_id}/complete", m.Trial, json=body)
+
+    def claim(self, trial_id: int, worker_id: str, fingerprint: str) -> m.Claim:
+        """Name the training of a held trial before training it: `train`, or it was `reused`
+        (completed as a copy of a finished identical training) or `deferred` (waits for one in
+        progress). Safe to repeat: a claim whose answer was lost finds the trial reused or
+        deferred, and the repeat answers Conflict (the trial is no longer this worker's)."""
+        body = {"worker_id": worker_id, "fingerprint": fingerprint}
+        return self._call("POST", f"/trials/{trial_id}/claim", m.Claim, json=body)
 
     def release(self, trial_id: int, worker_id: str) -> m.Trial:
         return self._call(

@@ -74,6 +74,8 @@ MetricsField = Field(
 )
 WORKER_ID_PATTERN = r"^[\w.@:/+-]+$"
 WorkerId = Annotated[str, Field(min_length=1, max_length=200, pattern=WORKER_ID_PATTERN)]
+# A training's digest (server/reuse.py): lower-case hex, as long as the column holds.
+Fingerprint = Annotated[str, Field(min_length=16, max_length=64, pattern=r"^[0-9a-f]+$")]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 SafeInt = Annotated[int, Field(ge=-SAFE_INT, le=SAFE_INT)]
 ParamValue = bool | SafeInt | FiniteFloat | str
@@ -140,7 +142,9 @@ class EarlyStopping(_Request):
     server/designers/stopping.py has the rules). A stopped trial's worker evaluates the policy it
     has and completes the trial with `stopped_early` 1.0 and the `train_steps` it reached."""
 
-    rule: Literal["none", "median", "asha"] = "none"
+    # median: Vizier's rule (running averages of completed trials); median_best: against every
+    # trial's best so far (stops more; autorl's `median` before 0.2); asha: the stopping variant.
+    rule: Literal["none", "median", "median_best", "asha"] = "none"
     # The curve metric judged; None: the study's metric. The study's goal says which way is better.
     metric: MetricName | None = None
     grace_steps: int = Field(default=0, ge=0, le=INT32_MAX)  # nothing is stopped before it
@@ -191,9 +195,7 @@ class StudySpec(_Request):
     @model_validator(mode="after")
     def _trials_fit(self) -> StudySpec:
         if len(self.trials) > self.max_trials:
-            raise ValueError(
-                f"{len(self.trials)} trials given but max_trials is {self.max_trials}"
-            )
+            raise ValueError(f"{len(self.trials)} trials given but max_trials is {self.max_trials}")
         return self
 
 
@@ -230,6 +232,11 @@ class Outcome(_Request):
         | None
     ) = None
 
+    # The training these metrics are a full result of (the worker's digest, server/reuse.py):
+    # a later identical training reuses them. Left out for a result that is not one (a trial
+    # stopped early) and for any infeasible outcome.
+    fingerprint: Fingerprint | None = None
+
     @model_validator(mode="after")
     def _one_outcome(self) -> Outcome:
         if (self.metrics is None) == (self.infeasible_reason is None):
@@ -241,6 +248,13 @@ class Outcome(_Request):
 
 class CompleteRequest(Outcome):
     worker_id: WorkerId
+
+
+class ClaimRequest(_Request):
+    """Before it trains a trial it holds, a worker names the training (server/reuse.py)."""
+
+    worker_id: WorkerId
+    fingerprint: Fingerprint
 
 
 class FinishedTrial(Outcome):
@@ -305,6 +319,21 @@ class Trial(BaseModel):
     started_at: datetime | None = None
     completed_at: datetime | None = None
     measurements: list[Measurement] = Field(default_factory=list)
+    # A completed copy of an identical training (the trial it reused): nothing was trained.
+    reused_from: int | None = None
+    # Queued while an identical training (this trial) goes on: completed as its copy after it.
+    waiting_for: int | None = None
+
+
+class Claim(BaseModel):
+    """What to do with a claimed trial: `train` it; it was `reused` (completed now as a copy of
+    `source_trial_id`, a finished identical training: train nothing); or `deferred` (an
+    identical training, `source_trial_id`, is going on: the trial went back to the queue to
+    wait for it, and is completed as its copy when it ends). `trial` is the trial after it."""
+
+    action: Literal["train", "reused", "deferred"]
+    trial: Trial
+    source_trial_id: int | None = None
 
 
 class Study(BaseModel):

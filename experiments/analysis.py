@@ -16,7 +16,6 @@ Pure functions of the server's data or of report.json files; scipy and scikit-le
 
 from __future__ import annotations
 
-import math
 import statistics
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -26,6 +25,7 @@ from rich.table import Table
 
 from autorl.client import formatting as fmt
 
+from . import stats
 from .experiment import ARM_LABELS
 from .report import ArmData
 
@@ -48,26 +48,23 @@ MIN_TRIALS_FOR_IMPORTANCE = 4
 
 
 def interval(values: Sequence[float], level: float = 0.95) -> dict[str, Any]:
-    """Mean and Student-t confidence interval (half-width `ci`) of `values`; ci None for n < 2."""
-    n = len(values)
-    if n == 0:
-        return {"n": 0, "mean": None, "std": None, "ci": None}
-    mean = statistics.fmean(values)
-    if n < 2:
-        return {"n": 1, "mean": mean, "std": None, "ci": None}
-    from scipy.stats import t
-
-    std = statistics.stdev(values)
-    half = float(t.ppf(0.5 + level / 2, n - 1)) * std / math.sqrt(n)
-    return {"n": n, "mean": mean, "std": std, "ci": half}
+    """Mean and Student-t interval (half-width `ci`) of `values`; no interval below n = 3
+    (experiments/stats.py says why), with `why_no_ci` saying so."""
+    assert level == stats.LEVEL
+    d = stats.describe(values)
+    return {k: d[k] for k in ("n", "mean", "std", "ci", "why_no_ci") if k in d}
 
 
-def _paired(a: Mapping[int, float], b: Mapping[int, float]) -> dict[str, Any]:
-    """a - b over the keys (seeds) both have: mean difference and its interval."""
+def _by_seed(a: Mapping[int, float], b: Mapping[int, float]) -> dict[str, int]:
+    """Wins, losses and ties of a over b on the seeds both have (descriptive only: the same
+    training seed under another configuration is an unrelated run, so no test pairs them)."""
     keys = sorted(set(a) & set(b))
-    out = interval([a[k] - b[k] for k in keys])
-    out["wins"] = sum(1 for k in keys if a[k] > b[k])
-    return out
+    return {
+        "seeds": len(keys),
+        "wins": sum(a[k] > b[k] for k in keys),
+        "losses": sum(a[k] < b[k] for k in keys),
+        "ties": sum(a[k] == b[k] for k in keys),
+    }
 
 
 # --- parameter importance ---------------------------------------------------------------------
@@ -108,8 +105,10 @@ def importance_report(arms: Mapping[str, ArmData]) -> dict[str, dict[str, float]
 
 def retrain_summary(retrain: Mapping[str, ArmData], key: str = "fitness") -> dict[str, Any]:
     """Each arm's best configuration on the same fresh seeds: the values by trial number (trial
-    n of every arm trained with the same seed), mean and 95% interval, and the paired
-    differences AutoRL - HT, AutoRL - HP and HP - HT."""
+    n of every arm trained with the same seed), mean and interval, and for AutoRL - HT, AutoRL -
+    HP and HP - HT the difference in means with a bootstrap interval and permutation test (the
+    seeds of two configurations are independent samples; both need 3 seeds for an interval),
+    the detectable effect, and the wins, losses and ties by seed."""
     by_seed: dict[str, dict[int, float]] = {}
     arms: dict[str, Any] = {}
     for arm, data in retrain.items():
@@ -125,12 +124,13 @@ def retrain_summary(retrain: Mapping[str, ArmData], key: str = "fitness") -> dic
             "values": [values.get(n) for n in range(data.study.max_trials)],
             **interval(list(values.values())),
         }
-    paired = {}
+    differences = {}
     for a, b in (("autorl", "ht"), ("autorl", "hp"), ("hp", "ht")):
         if a in by_seed and b in by_seed:
-            paired[f"{a}_minus_{b}"] = _paired(by_seed[a], by_seed[b])
+            two = stats.two_sample(list(by_seed[a].values()), list(by_seed[b].values()))
+            differences[f"{a}_minus_{b}"] = {**two, **_by_seed(by_seed[a], by_seed[b])}
     seeds = max((data.study.max_trials for data in retrain.values()), default=0)
-    return {"seeds": seeds, "metric": key, "arms": arms, "paired": paired}
+    return {"seeds": seeds, "metric": key, "arms": arms, "differences": differences}
 
 
 # --- the paper's Figure 3 ---------------------------------------------------------------------
@@ -175,15 +175,62 @@ def figure3(reports: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 # --- several runs -----------------------------------------------------------------------------
 
 
-def compare(reports: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """Runs of one experiment with different seeds: each arm's best and top-k fitness as mean
-    and 95% interval over runs; AutoRL against HT and HP paired by run (each run's arms share
-    its seed); the re-trained comparison pooled the same way; the compute early stopping saved
-    where reports carry it."""
-    definitions = {(r.get("task"), r.get("algorithm"), r.get("objective")) for r in reports}
-    if len(definitions) > 1:
-        kinds = sorted(map(str, definitions))
-        raise ValueError(f"compare takes runs of one experiment, got {kinds}")
+PAIRS = (("autorl", "ht"), ("autorl", "hp"), ("hp", "ht"))
+
+
+def check_comparable(
+    reports: Sequence[Mapping[str, Any]],
+    definitions: Sequence[Mapping[str, Any] | None] | None = None,
+) -> list[str]:
+    """Why these runs should not be pooled as seeds of one experiment, one line each (empty:
+    they may): a run given twice, or definitions that differ in anything but the seed, the name
+    and the parallelism (each run folder's experiment.json says; a bare report.json is checked
+    on what it carries: task, algorithm, objective, budget, evaluation episodes)."""
+    problems = []
+    names = [r.get("experiment") for r in reports]
+    for name in sorted({n for n in names if n is not None and names.count(n) > 1}):
+        problems.append(f"run {name!r} is given {names.count(name)} times")
+    defs = list(definitions or [None] * len(reports))
+    shapes = []
+    for report, definition in zip(reports, defs, strict=True):
+        if definition is not None:
+            shape = {k: v for k, v in definition.items() if k != "seed"}
+        else:
+            carried = ("task", "algorithm", "objective", "train_steps", "eval_episodes")
+            shape = {k: report.get(k) for k in carried}
+        shapes.append(shape)
+    first = shapes[0] if shapes else {}
+    for name, shape in zip(names, shapes, strict=True):
+        differ = sorted(k for k in set(first) | set(shape) if first.get(k) != shape.get(k))
+        if differ:
+            diff = ", ".join(f"{k}: {first.get(k)!r} vs {shape.get(k)!r}" for k in differ)
+            problems.append(f"run {name!r} differs from {names[0]!r} in {diff}")
+    return problems
+
+
+def compare(
+    reports: Sequence[Mapping[str, Any]],
+    definitions: Sequence[Mapping[str, Any] | None] | None = None,
+    *,
+    force: bool = False,
+) -> dict[str, Any]:
+    """Runs of one experiment with different study seeds, the run as the unit (issue 21): the
+    configuration a search picks is a property of its run, so a run's re-training seeds are
+    averaged within it and each run gives one difference per pair of arms.
+
+    Per arm, the best and top-k fitness over runs; per pair (AutoRL - HT, AutoRL - HP, HP - HT)
+    the per-run differences of the best fitness and of the re-trained means, each with mean,
+    wins / losses / ties, a t interval from 3 runs on, an exact sign-flip permutation test, a
+    sign test and the smallest effect the runs could detect at 80% power (experiments/stats.py);
+    and what early stopping saved. Refuses (ValueError) runs that check_comparable finds
+    unpoolable, unless `force` (the result then lists what was pooled despite it)."""
+    problems = check_comparable(reports, definitions)
+    if problems and not force:
+        raise ValueError(
+            "these runs are not seeds of one experiment: "
+            + "; ".join(problems)
+            + " (--force pools them anyway, marked in the output)"
+        )
     seeds = [r.get("seed") for r in reports]
     arms: dict[str, Any] = {}
     for arm in ("ht", "hp", "autorl"):
@@ -192,62 +239,109 @@ def compare(reports: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         if best:
             arms[arm] = {"best": interval(best), "top_mean": interval(top)}
     paired: dict[str, Any] = {}
-    for a, b in (("autorl", "ht"), ("autorl", "hp"), ("hp", "ht")):
-        pairs = {
-            i: (r["arms"][a]["best_fitness"], r["arms"][b]["best_fitness"])
-            for i, r in enumerate(reports)
-            if _has(r, a, "best_fitness") and _has(r, b, "best_fitness")
-        }
-        paired[f"{a}_minus_{b}"] = _paired(
-            {i: x for i, (x, _) in pairs.items()}, {i: y for i, (_, y) in pairs.items()}
-        )
     retrained: dict[str, Any] = {}
-    for a, b in (("autorl", "ht"), ("autorl", "hp"), ("hp", "ht")):
-        diffs = [d for r in reports for d in _retrain_differences(r, a, b)]
-        if diffs:
-            retrained[f"{a}_minus_{b}"] = interval(diffs) | {"wins": sum(d > 0 for d in diffs)}
-    # report.json's total over the arms (report._total_compute): None when nothing was stopped.
-    saved = [
-        r["compute"]["saved_fraction"]
-        for r in reports
-        if (r.get("compute") or {}).get("saved_fraction") is not None
-    ]
-    task, algorithm, objective = definitions.pop() if definitions else (None, None, None)
+    for a, b in PAIRS:
+        key = f"{a}_minus_{b}"
+        diffs = [
+            r["arms"][a]["best_fitness"] - r["arms"][b]["best_fitness"]
+            for r in reports
+            if _has(r, a, "best_fitness") and _has(r, b, "best_fitness")
+        ]
+        paired[key] = stats.paired(diffs)
+        per_run = [d for r in reports if (d := _retrain_difference(r, a, b)) is not None]
+        if per_run:
+            retrained[key] = {**stats.paired(per_run), "by_run": per_run}
+    saved, of_budget = _saved_fractions(reports)
+    first = reports[0] if reports else {}
     return {
         "runs": [r.get("experiment") for r in reports],
         "seeds": seeds,
-        "task": task,
-        "algorithm": algorithm,
-        "objective": objective,
-        "top": reports[0].get("top") if reports else None,
+        "task": first.get("task"),
+        "algorithm": first.get("algorithm"),
+        "objective": first.get("objective"),
+        "top": first.get("top"),
+        "unit": "run (study seed); re-training seeds averaged within a run",
         "arms": arms,
         "paired": paired,
-        "retrained_paired": retrained,
+        "retrained": retrained,
         "compute_saved_fraction": interval(saved) if saved else None,
+        "compute_saved_fraction_of_budget": interval(of_budget) if of_budget else None,
+        "pooled_despite": problems,
     }
+
+
+def _saved_fractions(reports: Sequence[Mapping[str, Any]]) -> tuple[list[float], list[float]]:
+    """What early stopping saved per run: of what the trials would have used trained to the
+    end, and of the nominal budget. A report written before the first existed (no
+    `saved_fraction_of_budget`) has only the second, under `saved_fraction`."""
+    saved, of_budget = [], []
+    for r in reports:
+        c = r.get("compute") or {}
+        if "saved_fraction_of_budget" in c:
+            if c.get("saved_fraction") is not None:
+                saved.append(c["saved_fraction"])
+            if c.get("saved_fraction_of_budget") is not None:
+                of_budget.append(c["saved_fraction_of_budget"])
+        elif c.get("saved_fraction") is not None:
+            of_budget.append(c["saved_fraction"])
+    return saved, of_budget
 
 
 def _has(report: Mapping[str, Any], arm: str, key: str) -> bool:
     return report.get("arms", {}).get(arm, {}).get(key) is not None
 
 
-def _retrain_differences(report: Mapping[str, Any], a: str, b: str) -> list[float]:
+def _retrain_difference(report: Mapping[str, Any], a: str, b: str) -> float | None:
+    """The run's mean re-trained value of arm a minus arm b (None without both)."""
     arms = (report.get("retrain") or {}).get("arms", {})
-    if a not in arms or b not in arms:
-        return []
-    pairs = zip(arms[a]["values"], arms[b]["values"], strict=False)
-    return [x - y for x, y in pairs if x is not None and y is not None]
+    means = []
+    for arm in (a, b):
+        values = [v for v in (arms.get(arm) or {}).get("values", []) if v is not None]
+        if not values:
+            return None
+        means.append(statistics.fmean(values))
+    return means[0] - means[1]
 
 
 # --- tables -----------------------------------------------------------------------------------
 
 
-def _ci(stats: Mapping[str, Any] | None) -> str:
-    if not stats or stats.get("mean") is None:
+def _ci(d: Mapping[str, Any] | None) -> str:
+    if not d or d.get("mean") is None:
         return "-"
-    if stats.get("ci") is None:
-        return f"{fmt.number(stats['mean'])} (n={stats['n']})"
-    return f"{fmt.number(stats['mean'])} ± {fmt.number(stats['ci'], 3)} (n={stats['n']})"
+    if d.get("ci") is None:
+        return f"{fmt.number(d['mean'])} (n={d['n']}: no interval below 3)"
+    return f"{fmt.number(d['mean'])} ± {fmt.number(d['ci'], 3)} (n={d['n']})"
+
+
+def _wlt(d: Mapping[str, Any]) -> str:
+    return f"{d.get('wins', 0)}W {d.get('losses', 0)}L {d.get('ties', 0)}T"
+
+
+def _paired_cell(d: Mapping[str, Any] | None) -> str:
+    """mean ± CI, W/L/T, the exact permutation p and the detectable effect of a paired test."""
+    if not d or d.get("mean") is None:
+        return "-"
+    parts = [_ci(d), _wlt(d)]
+    if d.get("p_permutation") is not None:
+        parts.append(f"p={d['p_permutation']:.2g}")
+    if d.get("detectable") is not None:
+        parts.append(f"detectable {fmt.number(d['detectable'], 3)}")
+    return ", ".join(parts)
+
+
+def _two_sample_cell(d: Mapping[str, Any]) -> str:
+    if d.get("diff") is None:
+        return "-"
+    text = f"{d['diff']:+.4g}"
+    if d.get("ci_low") is None:
+        text += f" ({d.get('why_no_ci', 'no interval')})"
+    else:
+        text += (
+            f" [{fmt.number(d['ci_low'], 3)}, {fmt.number(d['ci_high'], 3)}], p={d['p']:.2g}, "
+            f"detectable {fmt.number(d['detectable'], 3)}"
+        )
+    return text
 
 
 def _label(arm: str) -> str:
@@ -273,19 +367,21 @@ def print_importance(importance: Mapping[str, Mapping[str, float]], console: Con
 def print_retrain(summary: Mapping[str, Any] | None, console: Console) -> None:
     if not summary or not summary.get("arms"):
         return
+    seeds = summary["seeds"]
     table = Table(
         "arm",
         "values by seed",
         "mean ± 95% CI",
-        title=f"headline: each arm's best configuration re-trained on {summary['seeds']} fresh "
-        "seeds (the same for every arm)",
+        title=f"headline: each arm's best configuration re-trained on {seeds} fresh "
+        f"seed{'s' if seeds != 1 else ''} (the same for every arm)",
     )
     table.title_justify = "left"
     for arm, s in summary["arms"].items():
         values = ", ".join(fmt.number(v, 3) for v in s["values"])
         table.add_row(_label(arm), values, _ci(s))
-    for key, s in summary["paired"].items():
-        table.add_row(_pair_label(key), f"{s['wins']}/{s['n']} seeds better", _ci(s))
+    # Reports written before the difference statistics had "paired" (by seed) instead.
+    for key, d in (summary.get("differences") or {}).items():
+        table.add_row(_pair_label(key), f"by seed {_wlt(d)}", _two_sample_cell(d))
     console.print(table)
 
 
@@ -312,22 +408,35 @@ def print_figure3(fig: Mapping[str, Any], console: Console) -> None:
 def print_compare(result: Mapping[str, Any], console: Console) -> None:
     console.print(
         f"{len(result['runs'])} runs of {result['task']} {str(result['algorithm']).upper()}, "
-        f"objective {result['objective']} (seeds {result['seeds']}): mean ± 95% CI over runs",
+        f"objective {result['objective']} (seeds {result['seeds']}); the unit is the run: "
+        "mean ± 95% CI over runs",
         highlight=False,
         soft_wrap=True,
     )
+    for problem in result.get("pooled_despite") or []:
+        console.print(f"POOLED DESPITE: {problem}", highlight=False, soft_wrap=True, markup=False)
     table = Table("arm", "best fitness", f"top-{result['top']} mean")
     for arm, s in result["arms"].items():
         table.add_row(_label(arm), _ci(s["best"]), _ci(s["top_mean"]))
     console.print(table)
-    pairs = Table("difference", "best fitness, paired by run", "re-trained, paired by seed")
+    pairs = Table(
+        "difference",
+        "best fitness of the search, per run",
+        "re-trained (mean of the run's seeds), per run",
+        title="W/L/T: runs better / worse / tied; p: exact sign-flip test; detectable: the "
+        "smallest true difference these runs find at 80% power",
+    )
+    pairs.title_justify = "left"
     for key, s in result["paired"].items():
-        retrained = result["retrained_paired"].get(key)
-        pairs.add_row(
-            _pair_label(key),
-            f"{_ci(s)}, {s['wins']}/{s['n']} runs better",
-            f"{_ci(retrained)}, {retrained['wins']}/{retrained['n']} better" if retrained else "-",
-        )
+        pairs.add_row(_pair_label(key), _paired_cell(s), _paired_cell(result["retrained"].get(key)))
     console.print(pairs)
-    if result.get("compute_saved_fraction"):
-        console.print(f"compute saved by early stopping: {_ci(result['compute_saved_fraction'])}")
+    for key, what in (
+        ("compute_saved_fraction", "of what the trials would have used trained to the end"),
+        ("compute_saved_fraction_of_budget", "of the budget, max_trials x train_steps"),
+    ):
+        if result.get(key):
+            console.print(
+                f"compute saved by early stopping ({what}): {_ci(result[key])}",
+                highlight=False,
+                soft_wrap=True,
+            )

@@ -30,7 +30,7 @@ The file format (TOML; every key but `name` is optional, defaults are the quick 
     parallel = 2               # n_mc: trials of one arm trained at once
     ht_seeds = 3               # trials of the HT arm
     box = "default"            # the reward box: "default" | "paper"
-    early_stopping = "none"    # "none" | "median" | "asha": stop HP/AutoRL trials that lag
+    early_stopping = "none"    # "none" | "median" | "median_best" | "asha" (HP and AutoRL)
     quasi_random_start = false # the paper's protocol: no seed trial, n_mc quasi-random first
     retrain_seeds = 3          # then each arm's best re-trained on 3 fresh seeds (0: none)
 
@@ -126,7 +126,7 @@ class Experiment(BaseModel):
     retrain_seeds: Annotated[Int, Field(ge=0)] = 3
     # A rule (rl.studies.early_stopping_spec) for the searching arms, HP and AutoRL; HT's
     # seeds always train to the end (they are the baseline's spread, not a search).
-    early_stopping: Literal["none", "median", "asha"] = "none"
+    early_stopping: Literal["none", "median", "median_best", "asha"] = "none"
     preset: PresetName = "default"
     hyperparameters: FixedHyperparameters = Field(default_factory=dict)
     description: str = ""

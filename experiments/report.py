@@ -141,21 +141,37 @@ def stopped_early(t: Trial) -> bool:
 
 
 def compute_used(trials: list[Trial], *, max_trials: int, train_steps: int | None) -> dict:
-    """Train steps spent (completed trials' `train_steps`) against the budget, and what early
-    stopping saved: the steps its trials did not train, as a fraction of the budget."""
+    """Train steps spent, and what early stopping and reuse saved.
+
+    A full trial trains a little past the budget (PPO rounds up to whole rollouts: 150,000
+    steps run as 151,552), so what a stopped trial saved is measured against what the trials
+    that ran to the end actually trained (`train_steps_full`; the budget when none did), and the
+    saving is stated as a share of what the trials would have used trained to the end
+    (`saved_fraction`), and of the budget max_trials x train_steps (`saved_fraction_of_budget`).
+    Trials completed as copies of an identical training trained nothing: their steps are
+    `train_steps_reused`, not `train_steps_used`."""
     budget = max_trials * train_steps if train_steps else None
     done = [t for t in trials if t.state == "completed" and t.metrics]
-    used = sum(int((t.metrics or {}).get("train_steps", 0)) for t in done)
-    stopped = [t for t in done if stopped_early(t)]
-    saved = sum(
-        max((train_steps or 0) - int((t.metrics or {}).get("train_steps", 0)), 0) for t in stopped
-    )
+    reused = [t for t in done if t.reused_from is not None]
+    trained = [t for t in done if t.reused_from is None]
+
+    def steps(t: Trial) -> int:
+        return int((t.metrics or {}).get("train_steps", 0))
+
+    used = sum(steps(t) for t in trained)
+    stopped = [t for t in trained if stopped_early(t)]
+    full = max((steps(t) for t in done if not stopped_early(t)), default=train_steps or 0)
+    saved = sum(max(full - steps(t), 0) for t in stopped)
     return {
         "train_steps_used": used,
         "train_steps_budget": budget,
+        "train_steps_full": full,
         "stopped_early": len(stopped),
         "train_steps_saved": saved,
-        "saved_fraction": saved / budget if budget else None,
+        "saved_fraction": saved / (used + saved) if used + saved else None,
+        "saved_fraction_of_budget": saved / budget if budget else None,
+        "reused": len(reused),
+        "train_steps_reused": sum(steps(t) for t in reused),
     }
 
 
@@ -254,17 +270,27 @@ def build_report(arms: Mapping[str, ArmData], *, name: str | None, top: int = DE
 
 
 def _total_compute(summaries: Mapping[str, Any]) -> dict[str, Any]:
+    """The arms' compute added up, and the saving also over the arms that can stop (HT never
+    does: counting its steps dilutes what the rule saved where it acts)."""
     parts = [s["compute"] for s in summaries.values()]
     budgets = [p["train_steps_budget"] for p in parts]
     budget = sum(budgets) if all(b is not None for b in budgets) else None
+    used = sum(p["train_steps_used"] for p in parts)
     saved = sum(p["train_steps_saved"] for p in parts)
+    rules = {arm: s["early_stopping"] for arm, s in summaries.items()}
+    acting = [s["compute"] for arm, s in summaries.items() if rules[arm] != "none"]
+    acting_total = sum(p["train_steps_used"] + p["train_steps_saved"] for p in acting)
     return {
-        "train_steps_used": sum(p["train_steps_used"] for p in parts),
+        "train_steps_used": used,
         "train_steps_budget": budget,
         "stopped_early": sum(p["stopped_early"] for p in parts),
         "train_steps_saved": saved,
-        "saved_fraction": saved / budget if budget else None,
-        "rules": {arm: s["early_stopping"] for arm, s in summaries.items()},
+        "saved_fraction": saved / (used + saved) if used + saved else None,
+        "saved_fraction_of_budget": saved / budget if budget else None,
+        "saved_fraction_stopping_arms": saved / acting_total if acting_total else None,
+        "reused": sum(p.get("reused", 0) for p in parts),
+        "train_steps_reused": sum(p.get("train_steps_reused", 0) for p in parts),
+        "rules": rules,
     }
 
 
@@ -340,12 +366,19 @@ def cross_table(report: Mapping[str, Any]) -> Table:
 
 
 def compute_lines(report: Mapping[str, Any]) -> list[str]:
-    """What early stopping did, in words (nothing when no arm had a rule)."""
+    """What early stopping and reuse did, in words (nothing when neither did anything)."""
     total = report.get("compute")
-    if not total or all(r == "none" for r in total["rules"].values()):
+    if not total:
         return []
-    arms = report["arms"]
     lines = []
+    if total.get("reused"):
+        lines.append(
+            f"reuse: {total['reused']} trials were identical to a training done before and "
+            f"reused its result ({total['train_steps_reused']:,} train steps not trained again)"
+        )
+    if all(r == "none" for r in total["rules"].values()):
+        return lines
+    arms = report["arms"]
     for arm, s in arms.items():
         best = s["best"]
         if best and best.get("stopped_early"):
@@ -357,13 +390,20 @@ def compute_lines(report: Mapping[str, Any]) -> list[str]:
     rules = ", ".join(
         f"{ARM_LABELS.get(a, a)} {r}" for a, r in total["rules"].items() if r != "none"
     )
-    frac, budget = total["saved_fraction"], total["train_steps_budget"]
-    lines.append(
+    budget = total["train_steps_budget"]
+    line = (
         f"early stopping ({rules}): {total['stopped_early']} trials stopped early; "
-        f"{total['train_steps_used']:,} train steps used of a budget of "
-        f"{'?' if budget is None else format(budget, ',')}"
-        + ("" if frac is None else f"; {frac:.1%} of the budget saved")
+        f"{total['train_steps_used']:,} train steps used (budget "
+        f"{'?' if budget is None else format(budget, ',')})"
     )
+    if total.get("saved_fraction") is not None:
+        line += (
+            f"; {total['train_steps_saved']:,} saved: {total['saved_fraction']:.1%} of what the "
+            "trials would have used trained to the end"
+        )
+        if total.get("saved_fraction_stopping_arms") is not None:
+            line += f", {total['saved_fraction_stopping_arms']:.1%} over the arms that can stop"
+    lines.append(line)
     return lines
 
 

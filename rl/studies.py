@@ -71,7 +71,7 @@ def eval_seed(study_seed: int) -> int:
 
 # --- study definitions -----------------------------------------------------------------------
 
-EARLY_STOPPING: tuple[str, ...] = ("none", "median", "asha")
+EARLY_STOPPING: tuple[str, ...] = ("none", "median", "median_best", "asha")
 
 
 def early_stopping_spec(
@@ -79,9 +79,11 @@ def early_stopping_spec(
 ) -> dict[str, Any] | None:
     """The wire `early_stopping` of a rule named on the command line, sized to the budget.
 
-    median: judged from a quarter of the budget on (early RL curves are mostly noise), once 3
-    other trials have got as far. asha: eta 3, rungs at 1/9 and 1/3 of the budget (then the end),
-    3 others at a rung before anyone is stopped there. Both judge the curve's `fitness`.
+    median (Vizier's rule: against the running averages of completed trials) and median_best
+    (against the best so far of every trial, running ones too; stops more): judged from a
+    quarter of the budget on (early RL curves are mostly noise), once 3 others count. asha:
+    eta 3, rungs at 1/9 and 1/3 of the budget (then the end), 3 others at a rung before anyone
+    is stopped there. All judge the curve's `fitness`.
     """
     if rule not in EARLY_STOPPING:
         raise InvalidConfig(f"early_stopping={rule!r} must be one of {list(EARLY_STOPPING)}")
@@ -91,8 +93,8 @@ def early_stopping_spec(
         raise InvalidConfig(
             f"early_stopping={rule!r} judges learning curves: give an eval_interval > 0"
         )
-    if rule == "median":
-        return {"rule": "median", "grace_steps": train_steps // 4, "min_trials": 3}
+    if rule in ("median", "median_best"):
+        return {"rule": rule, "grace_steps": train_steps // 4, "min_trials": 3}
     return {"rule": "asha", "min_step": max(train_steps // 9, 1), "eta": 3, "min_trials": 3}
 
 

@@ -68,6 +68,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         db, lease_seconds=settings.lease_seconds, max_attempts=settings.max_attempts
     )
     app.state.suggester = suggester
+    store = app.state.store
+    # Trials completed as copies of another's training (server/reuse.py) are results too.
+    store.outcome_listeners.append(lambda study_id: suggester.refresh_later(store, study_id))
     app.state.started = time.monotonic()
     app.state.metrics = metrics = Metrics()
     metrics.attach(app.state.store, suggester, worker_seen_seconds=settings.worker_seen_seconds)

@@ -126,6 +126,8 @@ def trial_out(t: Trial, *, has_artifact: bool, curve: Sequence[Any] = ()) -> wir
         created_at=t.created_at,
         started_at=t.started_at,
         completed_at=t.completed_at,
+        reused_from=t.reused_from,
+        waiting_for=t.waiting_for if t.state == TrialState.QUEUED.value else None,
         measurements=[
             wire.Measurement(step=step, metrics=metrics, created_at=at)
             for step, metrics, at in curve

@@ -122,6 +122,13 @@ class Trial(Base):
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     started_at: Mapped[datetime | None]
     completed_at: Mapped[datetime | None] = mapped_column(index=True)
+    # What the trial trains, as its worker digests it (server/reuse.py): a training already in
+    # the database is reused (`reused_from`: the trial it was copied from), one being trained
+    # right now is waited for (`waiting_for`, while queued). Plain ids, no foreign keys: the twin
+    # may be in another study, whose deletion must not reach this one (migration 0006).
+    fingerprint: Mapped[str | None] = mapped_column(String(64), index=True)
+    reused_from: Mapped[int | None]
+    waiting_for: Mapped[int | None]
 
     study: Mapped[Study] = relationship(back_populates="trials")
     measurements: Mapped[list[Measurement]] = relationship(

@@ -24,6 +24,7 @@ from .designers.base import Observation
 from .designers.stopping import Curve, StoppingRule, should_stop
 from .errors import NotFoundError
 from .models import Artifact, Measurement, Study, StudyState, Trial, TrialState, Worker
+from .reuse import free_condition
 
 ACTIVE, QUEUED = TrialState.ACTIVE.value, TrialState.QUEUED.value
 
@@ -118,7 +119,8 @@ _EXPIRED = select(Trial.id, Trial.state, Trial.attempt, Trial.worker_id, Trial.e
 )
 _QUEUED = (
     select(Trial)
-    .where(Trial.study_id == bindparam("study_id"), Trial.state == QUEUED)
+    # Not a trial waiting for its twin's training (server/reuse.py) while the twin is open.
+    .where(Trial.study_id == bindparam("study_id"), Trial.state == QUEUED, free_condition())
     .order_by(Trial.number)
     .limit(bindparam("limit"))
 )
@@ -179,7 +181,7 @@ def expired_trials(s: Session, study_id: int, now: datetime) -> Sequence[Any]:
 
 
 def queued_trials(s: Session, study_id: int, limit: int) -> list[Trial]:
-    """The study's first `limit` queued trials, in number order."""
+    """The study's first `limit` queued trials that may be handed out, in number order."""
     return list(s.scalars(_QUEUED, {"study_id": study_id, "limit": limit}))
 
 
@@ -309,14 +311,19 @@ def early_stop(s: Session, trial_id: int, study: Study, step: int) -> bool:
         return False
     value = Measurement.metrics[spec.metric or study.metric].as_float()
     reached = (
-        select(Measurement.trial_id, func.max(Measurement.step).label("reached"))
+        select(
+            Measurement.trial_id,
+            func.max(Measurement.step).label("reached"),
+            # One state per trial: max() only makes it an aggregate (Vizier's rule needs it).
+            func.max(Trial.state).label("state"),
+        )
         .join(Trial, Trial.id == Measurement.trial_id)
         .where(Trial.study_id == study.id)
         .group_by(Measurement.trial_id)
         .subquery()
     )
     rows = s.execute(
-        select(Measurement.trial_id, Measurement.step, value, reached.c.reached)
+        select(Measurement.trial_id, Measurement.step, value, reached.c.reached, reached.c.state)
         .join(reached, reached.c.trial_id == Measurement.trial_id)
         .where(
             Measurement.step <= step,
@@ -325,12 +332,12 @@ def early_stop(s: Session, trial_id: int, study: Study, step: int) -> bool:
         )
     ).all()
     points: dict[int, list[tuple[int, float]]] = {}
-    last_step: dict[int, int] = {}
-    for tid, at, v, last in rows:
+    last_step: dict[int, tuple[int, bool]] = {}
+    for tid, at, v, last, state in rows:
         points.setdefault(tid, []).append((at, float(v)))
-        last_step[tid] = last
+        last_step[tid] = (last, state == TrialState.COMPLETED.value)
     own = points.pop(trial_id, [])
-    others = [Curve(pts, last_step[tid]) for tid, pts in points.items()]
+    others = [Curve(pts, *last_step[tid]) for tid, pts in points.items()]
     rule = StoppingRule(
         rule=spec.rule,
         grace_steps=spec.grace_steps,

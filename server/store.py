@@ -36,7 +36,7 @@ from sqlalchemy.orm import Session
 
 from autorl.client import models as wire
 
-from . import convert, transitions
+from . import convert, reuse, transitions
 from . import queries as q
 from .combiner import Combiner
 from .db import Database
@@ -60,6 +60,7 @@ from .models import (
 log = logging.getLogger(__name__)
 
 ACTIVE, QUEUED = TrialState.ACTIVE.value, TrialState.QUEUED.value
+COMPLETED = TrialState.COMPLETED.value
 # A finished trial's policy may still be uploaded by the worker that ran it, unless stopped.
 WITH_POLICY = wire.FINISHED_STATES - {TrialState.STOPPED.value}
 
@@ -165,6 +166,9 @@ class Store:
         self._running: dict[tuple[str, ...] | None, tuple[float, list[int]]] = {}
         self._running_lock = threading.Lock()
         self._leases: Combiner[_Ask, _Leased] = Combiner()
+        # Called with a study's id, after commit, when its trials got results other than by
+        # their own completion (copies of a reused training): the suggester's refresh hook.
+        self.outcome_listeners: list[Callable[[int], None]] = []
 
     # --- studies ------------------------------------------------------------------------------
 
@@ -488,15 +492,52 @@ class Store:
         worker_id: str,
         metrics: dict[str, float] | None = None,
         infeasible_reason: str | None = None,
+        fingerprint: str | None = None,
     ) -> wire.Trial:
         """Finish a trial with its metrics (the objective among them) or as infeasible.
+
+        `fingerprint`: the training these metrics are a full result of (a later identical
+        training reuses them, and trials waiting for this one are completed as its copies);
+        None for a result that is not, e.g. one stopped early.
 
         Repeating the same completion returns the trial unchanged; a different outcome for a
         finished trial, or a completion by a worker that no longer holds it, is a ConflictError.
         """
-        _, out = self._complete(trial_id, worker_id, metrics, infeasible_reason, answer=True)
+        _, out = self._complete(
+            trial_id, worker_id, metrics, infeasible_reason, fingerprint, answer=True
+        )
         assert out is not None
         return out
+
+    def claim(self, trial_id: int, *, worker_id: str, fingerprint: str) -> wire.Claim:
+        """Before training a trial it holds, a worker says what the training is (its
+        fingerprint): reuse a finished identical training, wait for one in progress, or train
+        (server/reuse.py). ConflictError when the worker no longer holds the trial."""
+        with self.db.transaction(write=True) as s:
+            trial, study, next_number = q.locked_trial_and_study(s, trial_id)
+            self._check_holder(trial, worker_id, allow_requeued=False)
+            got = reuse.claim(s, trial, study, fingerprint, self.clock())
+            if got.action != "train":
+                self._touch_worker(s, worker_id, None)
+            out = self._trial_out(s, got.trial, measurements=got.action == "reused")
+            last = got.action == "reused" and q.is_done(s, study, next_number)
+        if last:
+            with self.db.transaction(write=True) as s:
+                self._maybe_finish_study(s, q.study(s, study.id, lock=True))
+        if got.action == "reused":
+            self._notify({study.id})
+        return wire.Claim(action=got.action, trial=out, source_trial_id=got.source_trial_id)
+
+    def _notify(self, study_ids: set[int]) -> None:
+        for study_id in sorted(study_ids):
+            for listener in self.outcome_listeners:
+                listener(study_id)
+
+    def _finish_studies(self, study_ids: set[int]) -> None:
+        """Each study whose last trial may just have been completed by a copy."""
+        for study_id in sorted(study_ids):
+            with self.db.transaction(write=True) as s:
+                self._maybe_finish_study(s, q.study(s, study_id, lock=True))
 
     def finish(
         self,
@@ -505,11 +546,14 @@ class Store:
         worker_id: str,
         metrics: dict[str, float] | None = None,
         infeasible_reason: str | None = None,
+        fingerprint: str | None = None,
     ) -> int:
         """`complete`, answering only the trial's study id: for POST /work, which then leases
         the worker's next trial and answers with that. It skips what that answer does not need:
         reading the learning curve and the artifact, and touching the worker (the lease does)."""
-        study_id, _ = self._complete(trial_id, worker_id, metrics, infeasible_reason, answer=False)
+        study_id, _ = self._complete(
+            trial_id, worker_id, metrics, infeasible_reason, fingerprint, answer=False
+        )
         return study_id
 
     def _complete(
@@ -518,6 +562,7 @@ class Store:
         worker_id: str,
         metrics: dict[str, float] | None,
         infeasible_reason: str | None,
+        fingerprint: str | None = None,
         *,
         answer: bool,
     ) -> tuple[int, wire.Trial | None]:
@@ -541,9 +586,13 @@ class Store:
                 metrics=metrics,
                 value=value,
                 infeasible_reason=infeasible_reason,
+                fingerprint=fingerprint if metrics is not None else None,
             )
             if done is None:  # cannot happen while we hold the row lock; refuse rather than guess
                 raise self._lost(s, trial_id, worker_id)
+            copied: set[int] = set()
+            if done.fingerprint is not None:
+                copied = reuse.complete_waiters(s, done, self.clock())
             out = None
             if answer:
                 self._touch_worker(s, worker_id, None)
@@ -552,6 +601,9 @@ class Store:
         if last:  # a separate transaction: take the study lock holding no trial lock
             with self.db.transaction(write=True) as s:
                 self._maybe_finish_study(s, q.study(s, study.id, lock=True))
+        if copied:
+            self._finish_studies(copied)
+            self._notify(copied)
         return study.id, out
 
     def release(self, trial_id: int, *, worker_id: str) -> wire.Trial:
@@ -583,6 +635,9 @@ class Store:
                 s.add(art)
             art.content, art.size, art.sha256 = content, len(content), digest
             art.worker_id, art.created_at = worker_id, self.clock()
+            if trial.state == COMPLETED:
+                s.flush()
+                reuse.copy_artifact_to_copies(s, trial.id)
             return wire.ArtifactInfo(trial_id=trial.id, size=len(content), sha256=digest)
 
     def get_artifact(self, trial_id: int) -> tuple[bytes, str]:

@@ -180,13 +180,17 @@ def complete(
     metrics: dict[str, float] | None,
     value: float | None,
     infeasible_reason: str | None,
+    fingerprint: str | None = None,
 ) -> Trial | None:
-    """active (or queued after an expiry, by the same worker) -> completed or infeasible."""
+    """active (or queued after an expiry, by the same worker) -> completed or infeasible.
+
+    `fingerprint` is kept (or cleared, None) with the outcome: the training a completion is a
+    full result of, which later identical trainings reuse (server/reuse.py)."""
     assert seen.state in (ACTIVE, QUEUED) and seen.worker_id is not None
     outcome: dict[str, Any] = (
-        {"state": COMPLETED, "metrics": metrics, "value": value}
+        {"state": COMPLETED, "metrics": metrics, "value": value, "fingerprint": fingerprint}
         if metrics is not None
-        else {"state": INFEASIBLE, "reason": infeasible_reason}
+        else {"state": INFEASIBLE, "reason": infeasible_reason, "fingerprint": None}
     )
     return _write(s, seen, lease_expires_at=None, completed_at=now, **outcome)
 

@@ -63,7 +63,10 @@ def test_interval_is_the_student_t_interval() -> None:
     s = interval([1.0, 2.0, 3.0])
     assert (s["n"], s["mean"], s["std"]) == (3, 2.0, 1.0)
     assert s["ci"] == pytest.approx(T_975_DF2 / math.sqrt(3))
-    assert interval([5.0]) == {"n": 1, "mean": 5.0, "std": None, "ci": None}
+    one, two = interval([5.0]), interval([5.0, 7.0])
+    assert (one["n"], one["mean"], one["ci"]) == (1, 5.0, None)
+    # two values: a t interval of +-12.7 sd says nothing; none is given, and why
+    assert two["ci"] is None and "fewer than 3" in two["why_no_ci"] and two["std"] > 0
     assert interval([])["mean"] is None
 
 
@@ -98,7 +101,7 @@ def test_importance_plot(tmp_path: Path) -> None:
     assert importance_plot({}, tmp_path / "none.png") is None
 
 
-def test_retrain_summary_pairs_the_arms_by_seed() -> None:
+def test_retrain_summary_compares_the_arms_as_independent_samples() -> None:
     values: dict[str, list[float | None]] = {
         "ht": [1.0, 2.0, 3.0],
         "hp": [1.5, 2.0, None],
@@ -115,10 +118,16 @@ def test_retrain_summary_pairs_the_arms_by_seed() -> None:
     s = retrain_summary(retrain)
     assert s["seeds"] == 3 and s["arms"]["hp"]["values"] == [1.5, 2.0, None]
     assert s["arms"]["autorl"]["mean"] == pytest.approx(9.5 / 3)
-    d = s["paired"]["autorl_minus_ht"]  # differences 1, 2, 0.5
-    assert (d["n"], d["wins"]) == (3, 3) and d["mean"] == pytest.approx(3.5 / 3)
-    assert d["ci"] == pytest.approx(T_975_DF2 * np.std([1, 2, 0.5], ddof=1) / math.sqrt(3))
-    assert s["paired"]["hp_minus_ht"]["n"] == 2  # the infeasible seed pairs with nothing
+    d = s["differences"]["autorl_minus_ht"]
+    assert d["diff"] == pytest.approx(9.5 / 3 - 2.0)
+    assert (d["wins"], d["losses"], d["ties"]) == (3, 0, 0)  # by seed, descriptive
+    assert d["ci_low"] <= d["diff"] <= d["ci_high"] and 0 < d["p"] <= 1
+    # Welch's standard error: the detectable effect scales with it
+    se = math.sqrt(np.var([2, 4, 3.5], ddof=1) / 3 + np.var([1, 2, 3], ddof=1) / 3)
+    assert d["se"] == pytest.approx(se) and d["detectable"] > 2 * se
+    hp = s["differences"]["hp_minus_ht"]  # two HP seeds: no interval, and why
+    assert hp["diff"] == pytest.approx(1.75 - 2.0) and "ci_low" not in hp and hp["why_no_ci"]
+    assert hp["seeds"] == 2  # the infeasible seed is in no comparison
 
 
 def report(seed: int, objective: str, best: dict[str, float], **extra: Any) -> dict[str, Any]:
@@ -138,23 +147,68 @@ def report(seed: int, objective: str, best: dict[str, float], **extra: Any) -> d
     }
 
 
-def test_compare_aggregates_runs_and_pairs_by_run() -> None:
+def retrained(values: dict[str, list[float]]) -> dict[str, Any]:
+    return {"arms": {arm: {"values": vs} for arm, vs in values.items()}}
+
+
+def test_compare_takes_the_run_as_the_unit() -> None:
     reports = [
-        report(0, "task", {"ht": 1.0, "hp": 2.0, "autorl": 3.0}, compute={"saved_fraction": 0.4}),
-        report(1, "task", {"ht": 2.0, "hp": 2.0, "autorl": 2.5}, compute={"saved_fraction": 0.5}),
-        report(2, "task", {"ht": 3.0, "hp": 1.0, "autorl": 4.0}),
+        report(
+            0,
+            "task",
+            {"ht": 1.0, "hp": 2.0, "autorl": 3.0},
+            compute={"saved_fraction": 0.4, "saved_fraction_of_budget": 0.3},
+            retrain=retrained({"ht": [1.0, 3.0], "autorl": [4.0, 4.0]}),  # run mean diff +2
+        ),
+        report(
+            1,
+            "task",
+            {"ht": 2.0, "hp": 2.0, "autorl": 2.5},
+            compute={"saved_fraction": 0.5, "saved_fraction_of_budget": 0.4},
+            retrain=retrained({"ht": [5.0, 5.0], "autorl": [4.0, 5.0]}),  # -0.5
+        ),
+        report(
+            2,
+            "task",
+            {"ht": 3.0, "hp": 1.0, "autorl": 4.0},
+            retrain=retrained({"ht": [2.0, 2.0], "autorl": [2.0, 2.0]}),  # 0: a tie
+        ),
     ]
     out = compare(reports)
     assert out["seeds"] == [0, 1, 2] and out["arms"]["ht"]["best"]["mean"] == 2.0
     assert out["arms"]["ht"]["best"]["ci"] == pytest.approx(T_975_DF2 / math.sqrt(3))
     assert out["arms"]["autorl"]["top_mean"]["mean"] == pytest.approx(9.5 / 3 - 1)
     vs_ht = out["paired"]["autorl_minus_ht"]  # 2, 0.5, 1
-    assert (vs_ht["mean"], vs_ht["wins"]) == (pytest.approx(3.5 / 3), 3)
-    assert out["paired"]["autorl_minus_hp"]["wins"] == 3
+    assert (vs_ht["mean"], vs_ht["wins"], vs_ht["losses"]) == (pytest.approx(3.5 / 3), 3, 0)
+    assert vs_ht["p_permutation"] == pytest.approx(2 / 8)  # all + or all -: 2 of 2^3 flips
+    assert vs_ht["p_sign"] == pytest.approx(0.25)
+    # Re-training seeds are averaged within their run: three values, not six pooled pairs.
+    rt = out["retrained"]["autorl_minus_ht"]
+    assert rt["by_run"] == [2.0, -0.5, 0.0] and rt["n"] == 3
+    assert (rt["wins"], rt["losses"], rt["ties"]) == (1, 1, 1)
+    assert rt["ci"] == pytest.approx(T_975_DF2 * np.std([2, -0.5, 0], ddof=1) / math.sqrt(3))
+    assert rt["detectable"] > rt["ci"]  # 80% power needs more than the interval's half-width
     assert out["compute_saved_fraction"]["mean"] == pytest.approx(0.45)
-    assert out["retrained_paired"] == {}
-    with pytest.raises(ValueError, match="one experiment"):
-        compare([*reports, report(3, "standard", {"ht": 1.0})])
+    assert out["compute_saved_fraction_of_budget"]["mean"] == pytest.approx(0.35)
+    assert out["pooled_despite"] == []
+    two = compare(reports[:2])["retrained"]["autorl_minus_ht"]
+    assert two["ci"] is None and "fewer than 3" in two["why_no_ci"]
+
+
+def test_compare_refuses_what_is_not_one_experiment_unless_forced() -> None:
+    a = report(0, "task", {"ht": 1.0})
+    b = report(1, "task", {"ht": 2.0})
+    with pytest.raises(ValueError, match="given 2 times"):
+        compare([a, a])
+    other = {**b, "train_steps": 999}
+    with pytest.raises(ValueError, match="train_steps: None vs 999"):
+        compare([a, other])
+    definitions = [{"trials": 6, "seed": 0}, {"trials": 8, "seed": 1}]
+    with pytest.raises(ValueError, match="trials: 6 vs 8"):
+        compare([a, b], definitions)
+    assert compare([a, b], [{"trials": 6, "seed": 0}, {"trials": 6, "seed": 1}])["runs"]
+    forced = compare([a, a], force=True)
+    assert forced["pooled_despite"] == ["run 'exp-s0-task' is given 2 times"]
 
 
 def test_figure3_and_the_compare_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]):

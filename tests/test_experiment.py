@@ -88,11 +88,12 @@ def db_rows(db: Path, sql: str, *params: Any) -> list[tuple[Any, ...]]:
 def trials_by_study(db: Path) -> dict[str, list[dict[str, Any]]]:
     rows = db_rows(
         db,
-        "SELECT s.name, t.id, t.number, t.state, t.value, t.metrics, t.attempt, t.completed_at "
-        "FROM trials t JOIN studies s ON s.id = t.study_id ORDER BY s.name, t.number",
+        "SELECT s.name, t.id, t.number, t.state, t.value, t.metrics, t.attempt, t.completed_at, "
+        "t.reused_from FROM trials t JOIN studies s ON s.id = t.study_id "
+        "ORDER BY s.name, t.number",
     )
     out: dict[str, list[dict[str, Any]]] = {}
-    for name, tid, number, state, value, metrics, attempt, completed_at in rows:
+    for name, tid, number, state, value, metrics, attempt, completed_at, reused in rows:
         out.setdefault(name, []).append(
             {
                 "id": tid,
@@ -102,6 +103,7 @@ def trials_by_study(db: Path) -> dict[str, list[dict[str, Any]]]:
                 "metrics": json.loads(metrics) if metrics else None,
                 "attempt": attempt,
                 "completed_at": completed_at,
+                "reused_from": reused,
             }
         )
     return out
@@ -170,10 +172,11 @@ def check_retrain_against_db(report: dict[str, Any], db: Path, name: str, seeds:
         assert retrain["arms"][arm]["mean"] == pytest.approx(statistics.fmean(by_seed[arm]))
     # All arms' retrain studies share one study seed: trial n trains with the same seed.
     assert len({study_seeds[f"{name}-{arm}-retrain"] for arm in ARMS}) == 1
-    diffs = [a - h for a, h in zip(by_seed["autorl"], by_seed["ht"], strict=True)]
-    paired = retrain["paired"]["autorl_minus_ht"]
-    assert paired["mean"] == pytest.approx(statistics.fmean(diffs))
-    assert paired["n"] == seeds and paired["ci"] is not None
+    diff = retrain["differences"]["autorl_minus_ht"]
+    assert diff["diff"] == pytest.approx(
+        statistics.fmean(by_seed["autorl"]) - statistics.fmean(by_seed["ht"])
+    )
+    assert diff["seeds"] == seeds == diff["wins"] + diff["losses"] + diff["ties"]
 
 
 def check_plots(folder: Path) -> None:
@@ -229,9 +232,10 @@ def test_run_is_interrupted_resumed_and_reported(tmp_path: Path) -> None:
         assert [r["number"] for r in rows] == list(range(expected))
         assert all(r["state"] == "completed" for r in rows)
     given_back = [t for t in flat if t["state"] == "queued" and t["attempt"] >= 1]
-    for t in given_back:  # trained again from the start, once
+    for t in given_back:  # trained again from the start, once, or a copy of its twin's training
         now = next(r for rs in after.values() for r in rs if r["id"] == t["id"])
-        assert (now["state"], now["attempt"]) == ("completed", t["attempt"] + 1)
+        again = t["attempt"] if now["reused_from"] is not None else t["attempt"] + 1
+        assert (now["state"], now["attempt"]) == ("completed", again)
     for tid, t in done_before.items():  # completed before: kept as they were, not run again
         now = next(r for rs in after.values() for r in rs if r["id"] == tid)
         assert (now["value"], now["completed_at"], now["attempt"]) == (

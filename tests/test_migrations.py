@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from datetime import datetime, timezone
+
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
-from sqlalchemy import inspect, text
+from sqlalchemy import inspect, select, text
 
 from autorl.server.db import Database, current_revision, ensure_schema, head_revision, upgrade
 from autorl.server.errors import SchemaOutdatedError
@@ -49,4 +51,38 @@ def test_foreign_database_is_refused(sqlite_url: str) -> None:
         conn.execute(text("CREATE TABLE payroll (id INTEGER)"))
     with pytest.raises(SchemaOutdatedError, match="no autorl schema"):
         ensure_schema(db)
+    db.dispose()
+
+
+def test_studies_stopped_by_the_old_median_rule_keep_it_as_median_best(db_url: str) -> None:
+    """Migration 0007: `median` now names Vizier's rule; a stored study keeps the rule it ran."""
+    db = Database(db_url)
+    upgrade(db, "0006")
+    studies = Base.metadata.tables["studies"]  # unchanged since 0006: 0007 moves data only
+    with db.engine.begin() as conn:
+        for name, rule in (("old", "median"), ("other", "asha"), ("plain", None)):
+            conn.execute(
+                studies.insert().values(
+                    name=name,
+                    goal="maximize",
+                    metric="fitness",
+                    algorithm="random",
+                    parameters=[],
+                    max_trials=1,
+                    parallel_trials=1,
+                    seed=0,
+                    config={},
+                    state="running",
+                    created_at=datetime.now(timezone.utc),
+                    early_stopping=None if rule is None else {"rule": rule, "grace_steps": 5},
+                )
+            )
+    upgrade(db)
+    with db.engine.begin() as conn:
+        rows = conn.execute(select(studies.c.name, studies.c.early_stopping)).all()
+    assert dict(rows) == {
+        "old": {"rule": "median_best", "grace_steps": 5},
+        "other": {"rule": "asha", "grace_steps": 5},
+        "plain": None,
+    }
     db.dispose()

@@ -22,7 +22,8 @@ from autorl.server.store import Store
 from autorl.server.suggestions import Suggester
 from helpers import ROOT, server_process, stop_process
 
-MEDIAN = StoppingRule(rule="median", min_trials=2)
+MEDIAN_BEST = StoppingRule(rule="median_best", min_trials=2)
+VIZIER = StoppingRule(rule="median", min_trials=2)
 ASHA = StoppingRule(rule="asha", min_trials=2, min_step=100, eta=2)
 
 
@@ -34,47 +35,75 @@ def curve(*values: float, every: int = 100, reached: int | None = None) -> Curve
 # --- the pure rules ---------------------------------------------------------------------------
 
 
-def test_median_stops_a_trial_below_the_median_of_the_others() -> None:
+def test_median_best_stops_a_trial_below_the_median_of_the_others_best() -> None:
     others = [curve(1.0, 2.0), curve(1.5, 2.5), curve(0.5, 3.0)]
     # at step 200 the others' best so far are 2.0, 2.5, 3.0: median 2.5
     assert should_stop(
-        MEDIAN, goal="maximize", step=200, own=[(100, 0.1), (200, 2.4)], others=others
+        MEDIAN_BEST, goal="maximize", step=200, own=[(100, 0.1), (200, 2.4)], others=others
     )
     assert not should_stop(
-        MEDIAN, goal="maximize", step=200, own=[(100, 0.1), (200, 2.5)], others=others
+        MEDIAN_BEST, goal="maximize", step=200, own=[(100, 0.1), (200, 2.5)], others=others
     )
     # its best so far counts, not its last point
     assert not should_stop(
-        MEDIAN, goal="maximize", step=200, own=[(100, 2.6), (200, 0.0)], others=others
+        MEDIAN_BEST, goal="maximize", step=200, own=[(100, 2.6), (200, 0.0)], others=others
     )
 
 
-def test_median_respects_the_goal() -> None:
+def test_median_best_respects_the_goal() -> None:
     others = [curve(1.0), curve(2.0), curve(3.0)]
-    assert should_stop(MEDIAN, goal="minimize", step=100, own=[(100, 2.5)], others=others)
-    assert not should_stop(MEDIAN, goal="minimize", step=100, own=[(100, 0.5)], others=others)
-    assert not should_stop(MEDIAN, goal="maximize", step=100, own=[(100, 2.5)], others=others)
+    assert should_stop(MEDIAN_BEST, goal="minimize", step=100, own=[(100, 2.5)], others=others)
+    assert not should_stop(MEDIAN_BEST, goal="minimize", step=100, own=[(100, 0.5)], others=others)
+    assert not should_stop(MEDIAN_BEST, goal="maximize", step=100, own=[(100, 2.5)], others=others)
 
 
 def test_only_trials_that_reached_the_step_count_and_only_their_points_up_to_it() -> None:
     behind = [curve(9.0), curve(9.0)]  # at step 100 only: no value at step 200 yet
-    assert not should_stop(MEDIAN, goal="maximize", step=200, own=[(200, 0.0)], others=behind)
+    assert not should_stop(MEDIAN_BEST, goal="maximize", step=200, own=[(200, 0.0)], others=behind)
     # reached 300, but judged on the points up to 200
     ahead = [curve(1.0, 1.0, 9.0), curve(1.0, 1.0, 9.0)]
     truncated = [Curve(c.points[:2], 300) for c in ahead]
     for others in (ahead, truncated):
-        assert not should_stop(MEDIAN, goal="maximize", step=200, own=[(200, 1.5)], others=others)
+        assert not should_stop(
+            MEDIAN_BEST, goal="maximize", step=200, own=[(200, 1.5)], others=others
+        )
 
 
 def test_grace_period_and_min_trials() -> None:
     others = [curve(5.0, 5.0), curve(5.0, 5.0)]
-    graced = StoppingRule(rule="median", min_trials=2, grace_steps=150)
+    graced = StoppingRule(rule="median_best", min_trials=2, grace_steps=150)
     assert not should_stop(graced, goal="maximize", step=100, own=[(100, 0.0)], others=others)
     assert should_stop(graced, goal="maximize", step=200, own=[(200, 0.0)], others=others)
-    needy = StoppingRule(rule="median", min_trials=3)
+    needy = StoppingRule(rule="median_best", min_trials=3)
     assert not should_stop(needy, goal="maximize", step=200, own=[(200, 0.0)], others=others)
     off = StoppingRule(rule="none", min_trials=1)
     assert not should_stop(off, goal="maximize", step=200, own=[(200, 0.0)], others=others)
+
+
+def test_vizier_median_compares_with_the_running_averages_of_completed_trials() -> None:
+    done = [
+        Curve([(100, 1.0), (200, 3.0)], 200, True),  # running average at 200: 2.0, best 3.0
+        Curve([(100, 2.0), (200, 4.0)], 200, True),  # 3.0, best 4.0
+        Curve([(100, 0.0), (200, 2.0)], 200, True),  # 1.0, best 2.0
+    ]
+    own = [(100, 0.5), (200, 2.5)]
+    # median of the running averages 2.0: a best of 2.5 goes on; the bests' median (3.0) stops it
+    assert not should_stop(VIZIER, goal="maximize", step=200, own=own, others=done)
+    assert should_stop(MEDIAN_BEST, goal="maximize", step=200, own=own, others=done)
+    assert should_stop(VIZIER, goal="maximize", step=200, own=[(200, 1.9)], others=done)
+    # the goal turns the values: for minimizing, the running averages are -2, -3, -1
+    assert should_stop(VIZIER, goal="minimize", step=200, own=[(200, 2.5)], others=done)
+
+
+def test_vizier_median_counts_no_running_trial() -> None:
+    running = [Curve(c.points, c.reached, False) for c in (curve(5.0, 5.0), curve(6.0, 6.0))]
+    one_done = [*running, Curve([(100, 5.0), (200, 5.0)], 200, True)]
+    own = [(200, 0.0)]
+    assert not should_stop(VIZIER, goal="maximize", step=200, own=own, others=running)
+    assert not should_stop(VIZIER, goal="maximize", step=200, own=own, others=one_done)  # 1 < 2
+    assert should_stop(MEDIAN_BEST, goal="maximize", step=200, own=own, others=running)
+    both = [*one_done, Curve([(100, 4.0), (200, 4.0)], 200, True)]
+    assert should_stop(VIZIER, goal="maximize", step=200, own=own, others=both)
 
 
 def test_rungs() -> None:
@@ -103,13 +132,15 @@ def test_asha_judges_only_the_point_that_crosses_a_rung() -> None:
 @given(
     values=st.lists(st.floats(-1e6, 1e6), min_size=1, max_size=6),
     own=st.floats(-1e6, 1e6),
-    rule=st.sampled_from([MEDIAN, ASHA]),
+    rule=st.sampled_from([MEDIAN_BEST, VIZIER, ASHA]),
 )
 def test_the_best_trial_is_never_stopped_and_the_goal_is_symmetric(
     values: list[float], own: float, rule: StoppingRule
 ) -> None:
-    others = [curve(v) for v in values]
-    flipped = [curve(-v) for v in values]
+    # Completed others (Vizier's rule counts no other): with one point each, a best and a
+    # running average are the same value, so the three rules agree on these properties.
+    others = [curve(v)._replace(completed=True) for v in values]
+    flipped = [curve(-v)._replace(completed=True) for v in values]
     stop = should_stop(rule, goal="maximize", step=100, own=[(100, own)], others=others)
     assert stop == should_stop(rule, goal="minimize", step=100, own=[(100, -own)], others=flipped)
     if own >= max(values):
@@ -146,10 +177,12 @@ def _study(store: Store, goal: str = "maximize", **rule: object) -> wire.Study:
 
 
 @pytest.mark.parametrize("goal", ["maximize", "minimize"])
-def test_a_measurement_below_the_median_gets_should_stop(store: Store, goal: str) -> None:
+def test_a_measurement_below_the_median_of_the_bests_gets_should_stop(
+    store: Store, goal: str
+) -> None:
     sign = 1.0 if goal == "maximize" else -1.0
-    study = _study(store, goal, rule="median")
-    assert store.get_study(study.id).early_stopping.rule == "median"
+    study = _study(store, goal, rule="median_best")
+    assert store.get_study(study.id).early_stopping.rule == "median_best"
     a, b, c, d = store.lease(study.id, worker_id="w", count=4, source=Suggester())
     for t, values in ((a, (1.0, 2.0)), (b, (1.5, 2.5))):
         for i, v in enumerate(values):
@@ -170,6 +203,27 @@ def test_a_measurement_below_the_median_gets_should_stop(store: Store, goal: str
     # the stopped trial completes as a normal trial, evaluated where it stopped
     done = store.complete(c.id, worker_id="w", metrics={"fitness": 0.2, "stopped_early": 1.0})
     assert done.state == "completed" and done.value == 0.2
+
+
+def test_vizier_median_on_the_store_counts_completed_trials_only(store: Store) -> None:
+    study = _study(store, rule="median")
+    a, b, c, d = store.lease(study.id, worker_id="w", count=4, source=Suggester())
+    for t, values in ((a, (1.0, 3.0)), (b, (2.0, 4.0))):  # running averages at 200: 2.0, 3.0
+        for i, v in enumerate(values):
+            store.add_measurement(t.id, worker_id="w", step=100 * (i + 1), metrics={"fitness": v})
+    # a and b are still running: nothing counts yet, however low c is
+    low = store.add_measurement(c.id, worker_id="w", step=200, metrics={"fitness": 0.1})
+    assert not low.should_stop
+    for t in (a, b):
+        store.complete(t.id, worker_id="w", metrics={"fitness": 4.0})
+    # median of the completed running averages 2.5: 2.4 stops, 2.6 goes on
+    assert (
+        store.add_measurement(d.id, worker_id="w", step=200, metrics={"fitness": 2.6}).should_stop
+        is False
+    )
+    assert store.add_measurement(
+        c.id, worker_id="w", step=200, metrics={"fitness": 2.4}
+    ).should_stop
 
 
 def test_asha_on_the_store_and_the_study_stop_says_why(store: Store) -> None:
@@ -352,12 +406,16 @@ def test_the_report_counts_stopped_trials_and_the_compute_saved(
         "train_steps_used": 1750,
         "train_steps_budget": 3000,
         "stopped_early": 2,
-        "train_steps_saved": 1250,
+        "train_steps_saved": 1250,  # against the 1000 steps the full trial trained
         "saved_fraction": pytest.approx(1250 / 3000),
+        "saved_fraction_of_budget": pytest.approx(1250 / 3000),
+        "saved_fraction_stopping_arms": pytest.approx(1250 / 3000),
+        "reused": 0,
+        "train_steps_reused": 0,
         "rules": {"autorl": "median"},
     }
     lines = compute_lines(report)
     assert "stopped early at 500 of 1000 steps" in lines[0]
-    assert "41.7% of the budget saved" in lines[-1]
+    assert "41.7% of what the trials would have used" in lines[-1]
     written = write_plots({"autorl": data}, tmp_path / "plots")
     assert all(p.stat().st_size > 0 for p in written)

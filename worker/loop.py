@@ -394,6 +394,9 @@ class Worker:
             trial.attempt,
             trial.parameters,
         )
+        fingerprint, settled = self._claim(trial, study)
+        if settled:
+            return
         follower = _Follower(
             self.client,
             trial,
@@ -406,7 +409,7 @@ class Worker:
         follower.start()
         interrupted: Interrupted | None = None
         try:
-            result, artifact = self._train(trial, study, follower)
+            result, artifact = self._train(trial, study, follower, fingerprint)
             if not follower.lost.is_set():
                 # On disk first, before anything else can go wrong: the server may be down.
                 self.outbox.put(result, artifact)
@@ -432,8 +435,54 @@ class Worker:
             )
         self.trials_done += 1
 
+    def _claim(self, trial: Trial, study: Study) -> tuple[str | None, bool]:
+        """Name the trial's training to the server before training it (server/reuse.py):
+        (fingerprint, settled). Settled: the server reused a finished identical training for it,
+        or it waits for one in progress, or it is no longer this worker's: nothing to train. A
+        trial whose training cannot even be named is left to _train, which reports why; a server
+        that cannot be reached just means no reuse this time."""
+        from .training import fingerprint  # torch is imported only when there is work
+
+        if _unreadable(trial, study) is not None:
+            return None, False
+        try:
+            digest = fingerprint(
+                study.config,
+                trial.parameters,
+                seed=trial_seed(study.seed, trial.number),
+                device=self.opts.device,
+                torch_threads=self.opts.torch_threads,
+            )
+        except InvalidConfig:
+            return None, False
+        try:
+            claim = self.client.claim(trial.id, self.opts.worker_id, digest)
+        except (Conflict, NotFound) as exc:
+            log.warning("trial %d: %s; abandoning it", trial.id, exc)
+            return digest, True
+        except AutorlClientError as exc:
+            log.warning("trial %d: cannot claim its training (%s); training it", trial.id, exc)
+            return digest, False
+        if claim.action == "reused":
+            log.info(
+                "trial %d: reused trial %s, an identical training (fitness %s); nothing to train",
+                trial.id,
+                claim.source_trial_id,
+                claim.trial.value,
+            )
+            self.trials_done += 1
+            return digest, True
+        if claim.action == "deferred":
+            log.info(
+                "trial %d waits for trial %s, the same training going on; taking other work",
+                trial.id,
+                claim.source_trial_id,
+            )
+            return digest, True
+        return digest, False
+
     def _train(
-        self, trial: Trial, study: Study, follower: _Follower
+        self, trial: Trial, study: Study, follower: _Follower, fingerprint: str | None = None
     ) -> tuple[Result, bytes | None]:
         from .training import train  # torch is imported only when there is work
 
@@ -472,6 +521,8 @@ class Worker:
         metrics["stopped_early"] = 1.0 if early else 0.0
         if out.stopped_early and not early:
             metrics["study_stopped"] = 1.0
+        # Only a full training is a result of its fingerprint, for later identical ones to reuse.
+        full = fingerprint if not out.stopped_early else None
         log.info(
             "trial %d done: fitness=%.4g in %d steps (%.0f steps/s, %.0fs)%s",
             trial.id,
@@ -481,7 +532,7 @@ class Worker:
             metrics.get("wall_time_s", 0.0),
             " (stopped early)" if out.stopped_early else "",
         )
-        return Result(trial.id, wid, metrics=metrics), out.artifact
+        return Result(trial.id, wid, metrics=metrics, fingerprint=full), out.artifact
 
     def _finished(self) -> bool:
         """Nothing left for this worker: no result waits on disk and no running study meant for

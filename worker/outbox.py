@@ -45,6 +45,7 @@ class Result:
     worker_id: str
     metrics: dict[str, float] | None = None
     infeasible_reason: str | None = None
+    fingerprint: str | None = None  # the training it fully results from (server/reuse.py)
 
 
 @dataclass
@@ -197,6 +198,7 @@ class Outbox:
             result.worker_id,
             result.metrics,
             infeasible_reason=result.infeasible_reason,
+            fingerprint=result.fingerprint,
         )
         if not uploaded:
             _send(client.upload_artifact, result.trial_id, result.worker_id, artifact.read_bytes())

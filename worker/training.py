@@ -7,6 +7,9 @@ docs/rl.md maps the paper's hand-tuned hyperparameters (Table 5) onto SB3 and gi
 
 from __future__ import annotations
 
+import hashlib
+import importlib.metadata
+import json
 import math
 import platform
 import time
@@ -32,10 +35,12 @@ from .evaluation import Policy, evaluate, load_policy, pack_artifact, trial_metr
 from .ppo_kl import KLPenaltyPPO
 
 __all__ = [
+    "TRAINING_CODE_VERSION",
     "Diverged",
     "InvalidConfig",
     "TrainResult",
     "TrainingHooks",
+    "fingerprint",
     "load_policy",
     "resolve_device",
     "train",
@@ -274,6 +279,69 @@ def effective_hyperparameters(cfg: StudyConfig, parameters: Mapping[str, Any]) -
     if cfg.algorithm == "ppo":
         ppo_batch_size(hp)  # the study's check (rl/spec.py), again with the trial's parameters
     return hp
+
+
+# What train() makes of the same inputs changes only when this changes: bump it with any change
+# to training or evaluation that alters a result for the same config, parameters and seed, so
+# that results of the old code are never reused for the new (server/reuse.py).
+TRAINING_CODE_VERSION = 1
+
+
+def fingerprint(
+    config: Mapping[str, Any],
+    parameters: Mapping[str, Any],
+    *,
+    seed: int,
+    device: str = "auto",
+    torch_threads: int | None = 1,
+) -> str:
+    """The digest of what train() would train and how its result is scored: two trials with
+    the same fingerprint have the same outcome, so the second reuses the first's.
+
+    It holds the task, the algorithm, the effective hyperparameters (the preset's, the study's
+    fixed ones and the trial's), the reward weights, the training budget and seed, the
+    evaluation (episodes, seeds, objective), the device and torch threads (floating-point
+    results differ between them), and the versions of the code and libraries that compute it.
+    It leaves out what does not change the result: the study's name and experiment tag, its
+    early-stopping rule (a result that stopped early is never reused: the worker completes it
+    without its fingerprint) and its learning-curve settings (a reused trial carries the curve
+    its source drew). Raises InvalidConfig as train() would."""
+    cfg = validate_config(config)
+    params = check_parameters(cfg, parameters)
+    hp = effective_hyperparameters(cfg, params)
+    weights = params if cfg.search == "reward" else standard_weights(cfg.task)
+    spec = {
+        "code": TRAINING_CODE_VERSION,
+        "task": cfg.task,
+        "algorithm": cfg.algorithm,
+        "hyperparameters": hp,
+        "weights": weights,
+        "train_steps": cfg.train_steps,
+        "seed": seed,
+        "evaluation": {
+            "episodes": cfg.eval_episodes,
+            "first_seed": eval_seed(cfg.seed),
+            "objective": cfg.objective,
+        },
+        "device": resolve_device(device, cfg.algorithm),
+        "torch_threads": torch_threads,
+        "versions": {
+            "stable_baselines3": stable_baselines3.__version__,
+            "gymnasium": gym.__version__,
+            "mujoco": _version("mujoco"),
+            "torch": torch.__version__,
+            "numpy": np.__version__,
+        },
+    }
+    text = json.dumps(spec, sort_keys=True, separators=(",", ":"), default=repr)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _version(package: str) -> str:
+    try:
+        return importlib.metadata.version(package)
+    except importlib.metadata.PackageNotFoundError:
+        return "none"
 
 
 def train(

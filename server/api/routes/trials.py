@@ -49,9 +49,19 @@ def complete(
         worker_id=body.worker_id,
         metrics=body.metrics,
         infeasible_reason=body.infeasible_reason,
+        fingerprint=body.fingerprint,
     )
     suggester.refresh_later(store, trial.study_id)  # a result arrived: the next batch uses it
     return trial
+
+
+@router.post("/{trial_id}/claim", response_model=wire.Claim, responses=HELD)
+def claim(trial_id: TrialId, body: wire.ClaimRequest, store: StoreDep) -> wire.Claim:
+    """Before training a trial it holds, the worker names the training (its fingerprint). An
+    identical training finished in this database is reused (`reused`: the trial is completed
+    now as its copy; train nothing), one in progress is waited for (`deferred`: the trial goes
+    back to the queue and is completed as its copy when the other ends), else `train`."""
+    return store.claim(trial_id, worker_id=body.worker_id, fingerprint=body.fingerprint)
 
 
 @router.post("/{trial_id}/release", response_model=wire.Trial, responses=HELD)

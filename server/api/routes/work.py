@@ -38,6 +38,7 @@ def _work(store: Store, suggester: Suggester, body: wire.WorkRequest) -> wire.Wo
             worker_id=body.worker_id,
             metrics=done.metrics,
             infeasible_reason=done.infeasible_reason,
+            fingerprint=done.fingerprint,
         )
         suggester.refresh_later(store, study_id)
     return store.lease_any(worker_id=body.worker_id, executors=body.executors, source=suggester)
