@@ -18,13 +18,13 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from rich.console import Console
 from rich.table import Table
 
 from autorl.client import formatting as fmt
+from autorl.rl.algorithms import ALGORITHMS
 from autorl.rl.studies import EARLY_STOPPING
 
-console = Console()
+from .console import console
 
 
 def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], None]) -> None:
@@ -129,7 +129,9 @@ def add_experiment_options(p: argparse.ArgumentParser) -> None:
     """The flags of `autorl study create`, defining (or overriding) the experiment."""
     p.add_argument("--name", default=None, help="experiment name (names the studies and folder)")
     p.add_argument("--task", default=None, help="default Walker2d-v5")
-    p.add_argument("--algorithm", choices=["sac", "ppo"], default=None, help="default ppo")
+    p.add_argument(
+        "--algorithm", choices=list(ALGORITHMS), default=None, help="default ppo (docs/rl.md)"
+    )
     p.add_argument("--objective", choices=["task", "standard"], default=None, help="default task")
     p.add_argument("--train-steps", type=int, default=None, help="per trial (default 30000)")
     p.add_argument("--eval-episodes", type=int, default=None, help="per policy (default 5)")
@@ -208,7 +210,7 @@ def run_cmd(args: argparse.Namespace) -> int:
     try:
         experiment = experiment_from_args(args)
     except ExperimentError as exc:
-        print(f"autorl run: {exc}", file=sys.stderr)
+        print(f"autorl run: {fmt.text(exc)}", file=sys.stderr)
         return 2
     workers = args.workers
     if workers is None:
@@ -232,7 +234,7 @@ def run_cmd(args: argparse.Namespace) -> int:
     try:
         return run_experiment(experiment, opts, console)
     except (ExperimentError, ProcessError) as exc:
-        print(f"autorl run: {exc}", file=sys.stderr)
+        print(f"autorl run: {fmt.text(exc)}", file=sys.stderr)
         return 2
     finally:
         signal.signal(signal.SIGTERM, previous)
@@ -428,9 +430,11 @@ def best_cmd(args: argparse.Namespace) -> int:
             note = ""
             if s["stopped_early"]:
                 note = f", stopped early at {s['train_steps']:.0f} of {s['budget_steps']} steps"
+            if "sb3_model" in s:  # built here from the safe parts, for SB3's own tools
+                note += f"; SB3's own format (pickles): {s['sb3_model']}"
             console.print(
-                f"{s['study']}: trial {s['trial_id']} (fitness {fmt.number(s['fitness'])}{note}) "
-                f"-> {s['policy']}"
+                f"{s['study']}: trial {s['trial_id']} (fitness {fmt.number(s['fitness'])}) "
+                f"-> {s['policy']}{note}"
             )
     return 0
 
@@ -445,7 +449,7 @@ def video_cmd(args: argparse.Namespace) -> int:
     with client_for(args) as c:
         trial = resolve_trial(c, args.trial)
         study = c.get_study(trial.study_id)
-        policy = load_policy(download_policy(c, trial))
+        policy = load_policy(download_policy(c, trial), study.config, trial.parameters)
     try:
         result = record(
             policy,

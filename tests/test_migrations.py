@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from datetime import datetime, timezone
+from datetime import datetime, timedelta, timezone
 
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
-from sqlalchemy import inspect, select, text
+from sqlalchemy import MetaData, inspect, select, text
 
 from autorl.server.db import Database, current_revision, ensure_schema, head_revision, upgrade
 from autorl.server.errors import SchemaOutdatedError
@@ -55,10 +55,10 @@ def test_foreign_database_is_refused(sqlite_url: str) -> None:
 
 
 def test_studies_stopped_by_the_old_median_rule_keep_it_as_median_best(db_url: str) -> None:
-    """Migration 0007: `median` now names Vizier's rule; a stored study keeps the rule it ran."""
+    """Migration 0008: `median` now names Vizier's rule; a stored study keeps the rule it ran."""
     db = Database(db_url)
-    upgrade(db, "0006")
-    studies = Base.metadata.tables["studies"]  # unchanged since 0006: 0007 moves data only
+    upgrade(db, "0007")
+    studies = Base.metadata.tables["studies"]  # unchanged since 0007: 0008 moves data only
     with db.engine.begin() as conn:
         for name, rule in (("old", "median"), ("other", "asha"), ("plain", None)):
             conn.execute(
@@ -85,4 +85,110 @@ def test_studies_stopped_by_the_old_median_rule_keep_it_as_median_best(db_url: s
         "other": {"rule": "asha", "grace_steps": 5},
         "plain": None,
     }
+
+
+def test_ids_are_never_reused_and_the_upgrade_keeps_every_row(db_url: str) -> None:
+    """Migration 0006 (AUTOINCREMENT on SQLite) rebuilds tables that others refer to: every row
+    survives it, and from then on a deleted study's id (and its trials') is not given again."""
+    from autorl.client import models as wire
+    from autorl.server.store import Store
+    from autorl.server.suggestions import Suggester
+
+    db = Database(db_url)
+    upgrade(db, "0005")
+    store, source = Store(db), Suggester(background=False)
+
+    def spec(name: str) -> wire.StudySpec:
+        return wire.StudySpec.model_validate(
+            {
+                "name": name,
+                "algorithm": "random",
+                "max_trials": 3,
+                "parameters": [{"name": "x", "type": "float", "min": 0, "max": 1}],
+            }
+        )
+
+    # Rows as the schema at 0005 has them, written through its own tables (reflected): the
+    # store's models are the head's, whose later columns a 0005 database does not have yet.
+    old = MetaData()
+    old.reflect(db.engine)
+    now = datetime.now(timezone.utc)
+    with db.engine.begin() as conn:
+        kept = conn.execute(
+            old.tables["studies"]
+            .insert()
+            .values(
+                name="kept",
+                goal="maximize",
+                metric="fitness",
+                algorithm="random",
+                parameters=[{"name": "x", "type": "float", "min": 0, "max": 1}],
+                max_trials=3,
+                parallel_trials=3,
+                seed=0,
+                config={},
+                state="running",
+                created_at=now,
+            )
+        ).inserted_primary_key[0]
+        trial = old.tables["trials"].insert()
+        common = {
+            "study_id": kept,
+            "is_seed": False,
+            "attempt": 1,
+            "expirations": 0,
+            "created_at": now,
+            "started_at": now,
+            "worker_id": "w",
+        }
+        done_id = conn.execute(
+            trial.values(
+                number=0,
+                parameters={"x": 0.5},
+                state="completed",
+                metrics={"fitness": 1.0},
+                value=1.0,
+                completed_at=now,
+                **common,
+            )
+        ).inserted_primary_key[0]
+        active_id = conn.execute(
+            trial.values(
+                number=1,
+                parameters={"x": 0.25},
+                state="active",
+                lease_expires_at=now + timedelta(hours=1),
+                **common,
+            )
+        ).inserted_primary_key[0]
+        conn.execute(
+            old.tables["measurements"]
+            .insert()
+            .values(trial_id=done_id, step=1, metrics={"fitness": 0.5}, created_at=now)
+        )
+        conn.execute(old.tables["artifacts"].insert().values(
+            trial_id=done_id, content=b"policy", size=6, sha256="0" * 64, worker_id="w",
+            created_at=now,
+        ))  # fmt: skip
+    rows = ("studies", "trials", "measurements", "artifacts")
+
+    def counts() -> dict[str, int]:
+        with db.engine.connect() as conn:
+            return {t: conn.execute(text(f"SELECT count(*) FROM {t}")).scalar_one() for t in rows}
+
+    before = counts()
+    upgrade(db)
+    assert counts() == before == {"studies": 1, "trials": 2, "measurements": 1, "artifacts": 1}
+    assert store.get_trial(done_id).has_artifact and store.get_trial(active_id).state == "active"
+
+    newest = store.create_study(spec("newest"))
+    (trial,) = store.lease(newest.id, worker_id="w", count=1, source=source)
+    store.complete(trial.id, worker_id="w", metrics={"fitness": 1.0})
+    store.delete_study(newest.id)
+    again = store.create_study(spec("again"))
+    (second,) = store.lease(again.id, worker_id="w", count=1, source=source)
+    assert again.id > newest.id and second.id > trial.id
+    with db.engine.connect() as conn:  # and the foreign keys are on again where they were
+        fk = conn.exec_driver_sql("PRAGMA foreign_keys").scalar() if db.backend == "sqlite" else 1
+    assert fk == 1
     db.dispose()

@@ -7,8 +7,8 @@ twin is training right now waits for it (`waiting_for`) instead of training it t
 integers, no foreign keys: the twin may live in another study, whose deletion must not touch
 this one's rows (a dangling id reads as "no twin").
 
-Revision ID: 0006
-Revises: 0005
+Revision ID: 0007
+Revises: 0006
 Create Date: 2026-12-17
 """
 
@@ -17,8 +17,8 @@ from __future__ import annotations
 import sqlalchemy as sa
 from alembic import op
 
-revision = "0006"
-down_revision = "0005"
+revision = "0007"
+down_revision = "0006"
 branch_labels = None
 depends_on = None
 
