@@ -67,18 +67,16 @@ from rich.console import Console
 
 from autorl.client import Client
 from autorl.client.models import Study
+from autorl.rl.algorithms import hand_tuned_hyperparameters, hyperparameter_space
+from autorl.rl.hyperparameters import Int, Number, PositiveInt
 from autorl.rl.spec import (
     AlgorithmName,
     FixedHyperparameters,
-    Int,
-    Number,
-    PositiveInt,
     PresetName,
     TaskName,
     error_lines,
 )
 from autorl.rl.studies import build_study_spec, check_parameters, validate_config
-from autorl.rl.tasks import hand_tuned_hyperparameters, hyperparameter_space
 
 from .experiment import ExperimentError
 from .processes import LocalServer, ProcessError, WorkerPool, running_server_url

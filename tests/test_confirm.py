@@ -206,15 +206,19 @@ def test_seed_n_of_every_study_is_the_same_training_seed(tmp_path: Path) -> None
 
 
 def _stops(client: Client, study_id: int) -> list[bool]:
-    """Six seeds report a curve, the sixth far behind; what each point's answer said."""
+    """Five seeds report a rising curve and complete; then a sixth reports one far behind:
+    what each of its points' answers said."""
     leased = client.suggest(study_id, "w", count=6)
     assert len(leased) == 6
-    stops = []
-    for step in range(100, 1001, 100):
-        for i, t in enumerate(leased):
-            value = -100.0 if i == 5 else float(step)
-            stops.append(client.add_measurement(t.id, "w", step, {"fitness": value}).should_stop)
-    return stops
+    steps = range(100, 1001, 100)
+    for t in leased[:5]:
+        for step in steps:
+            client.add_measurement(t.id, "w", step, {"fitness": float(step)})
+        client.complete(t.id, "w", {"fitness": 1000.0})
+    return [
+        client.add_measurement(leased[5].id, "w", step, {"fitness": -100.0}).should_stop
+        for step in steps
+    ]
 
 
 def test_retraining_never_stops_a_seed_early(server: str) -> None:
