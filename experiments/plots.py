@@ -4,6 +4,9 @@
   for the best trial of HP and AutoRL and for HT as the mean and spread over its seeds (the
   paper's Figure 1, with its cross-evaluation in the right panel);
 - optimization_history.png: each trial's fitness by trial number, with the best so far;
+- sorted_trials.png: each arm's trials sorted by fitness (the paper's Figure 3 c, f);
+- best_vs_steps.png: each arm's best fitness so far against the training steps it spent (the
+  paper's "better policies faster");
 - reward_weights.png: each reward weight of the AutoRL trials against their fitness;
 - hyperparameters.png: the same for the HP arm's hyperparameters;
 - parameter_importance.png: each searched parameter's random-forest importance, per arm
@@ -188,6 +191,76 @@ def importance_plot(importance: Mapping[str, Mapping[str, float]], path: Path) -
     return path
 
 
+def sorted_trials(arms: Mapping[str, ArmData], path: Path) -> Path:
+    """The paper's Figure 3 (c, f): each arm's completed trials sorted by fitness, best first,
+    against their rank: how much of an arm's population is good, not only its best."""
+    fig = Figure(figsize=(7, 4), layout="constrained")
+    ax = fig.subplots()
+    for arm, data in arms.items():
+        done = data.completed  # best first
+        if not done:
+            continue
+        ys = [float(t.value or 0.0) for t in done]
+        xs = list(range(1, len(ys) + 1))
+        color = COLORS.get(arm, "grey")
+        ax.plot(xs, ys, color=color, alpha=0.8, label=f"{ARM_LABELS.get(arm, arm)} ({len(ys)})")
+        _scatter(ax, xs, ys, [stopped_early(t) for t in done], color)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("rank (1: the arm's best trial)")
+    ax.set_ylabel("fitness")
+    ax.set_title("trials sorted by fitness (hollow: stopped early)")
+    ax.grid(alpha=0.3)
+    if ax.has_data():
+        ax.legend(fontsize="small")
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def _steps_spent(t: Any) -> int:
+    # A copy of an identical training (server/reuse.py) cost nothing.
+    if getattr(t, "reused_from", None) is not None:
+        return 0
+    return int((t.metrics or {}).get("train_steps", 0))
+
+
+def best_by_steps(data: ArmData) -> tuple[list[int], list[float]]:
+    """(training steps spent, best fitness so far) after each completed trial, in the order
+    they finished: a stopped trial cost only the steps it trained, a reused one nothing."""
+    done = sorted(
+        (t for t in data.trials if t.state == "completed" and t.value is not None),
+        key=lambda t: (t.completed_at is None, t.completed_at, t.number),
+    )
+    sign = 1.0 if data.study.goal == "maximize" else -1.0
+    spent, best, xs, ys = 0, float("-inf"), [], []
+    for t in done:
+        spent += _steps_spent(t)
+        best = max(best, sign * float(t.value or 0.0))
+        xs.append(spent)
+        ys.append(sign * best)
+    return xs, ys
+
+
+def best_vs_steps(arms: Mapping[str, ArmData], path: Path) -> Path:
+    """The paper's "better policies faster": each arm's best fitness so far against the training
+    steps it had spent (best_by_steps)."""
+    fig = Figure(figsize=(7, 4), layout="constrained")
+    ax = fig.subplots()
+    for arm, data in arms.items():
+        xs, ys = best_by_steps(data)
+        if not xs:
+            continue
+        ax.step(xs, ys, where="post", color=COLORS.get(arm, "grey"), label=ARM_LABELS.get(arm, arm))
+        ax.scatter(xs[-1:], ys[-1:], color=COLORS.get(arm, "grey"), s=18)
+    ax.set_xlabel("training steps spent by the arm")
+    ax.set_ylabel("best fitness so far")
+    ax.set_title("best fitness against compute (trials in the order they finished)")
+    ax.grid(alpha=0.3)
+    if ax.has_data():
+        ax.legend(fontsize="small")
+    fig.savefig(path, dpi=110)
+    return path
+
+
 def write_plots(arms: Mapping[str, ArmData], out_dir: Path) -> list[Path]:
     """Every figure that the data allows, into out_dir; returns the files written."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -195,6 +268,8 @@ def write_plots(arms: Mapping[str, ArmData], out_dir: Path) -> list[Path]:
     written = [
         learning_curves(arms, out_dir / "learning_curves.png", objective=objective),
         optimization_history(arms, out_dir / "optimization_history.png"),
+        sorted_trials(arms, out_dir / "sorted_trials.png"),
+        best_vs_steps(arms, out_dir / "best_vs_steps.png"),
     ]
     if "autorl" in arms:
         p = parameters_vs_fitness(

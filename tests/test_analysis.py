@@ -237,3 +237,32 @@ def test_figure3_and_the_compare_command(tmp_path: Path, capsys: pytest.CaptureF
     saved = json.loads((tmp_path / "cmp" / "compare.json").read_text())
     assert set(saved) == {"task", "standard", "figure3"}
     assert main(["compare", str(tmp_path / "nothing")]) != 0
+
+
+def test_best_fitness_against_the_steps_spent(tmp_path: Path) -> None:
+    from datetime import datetime, timedelta, timezone
+
+    from autorl.experiments.plots import best_by_steps, best_vs_steps, sorted_trials
+
+    t0 = datetime(2026, 1, 1, tzinfo=timezone.utc)
+    rows = [  # (number, fitness, steps trained, finished after, reused from)
+        (0, 1.0, 1000, 3, None),
+        (1, 3.0, 400, 1, None),  # stopped early at 400 steps, finished first
+        (2, 2.0, 1000, 2, None),
+        (3, 5.0, 1000, 4, 0),  # a copy of an identical training: cost nothing
+    ]
+    trials = [
+        trial(n, {}, v).model_copy(
+            update={
+                "metrics": {"fitness": v, "train_steps": steps},
+                "completed_at": t0 + timedelta(minutes=after),
+                "reused_from": reused,
+            }
+        )
+        for n, v, steps, after, reused in rows
+    ]
+    data = ArmData("autorl", study("x-autorl", [], 4), trials)
+    assert best_by_steps(data) == ([400, 1400, 2400, 2400], [3.0, 3.0, 3.0, 5.0])
+    for plot in (best_vs_steps, sorted_trials):
+        out = plot({"autorl": data}, tmp_path / f"{plot.__name__}.png")
+        assert out.read_bytes().startswith(b"\x89PNG")

@@ -180,7 +180,14 @@ def check_retrain_against_db(report: dict[str, Any], db: Path, name: str, seeds:
 
 
 def check_plots(folder: Path) -> None:
-    for png in ("learning_curves", "optimization_history", "reward_weights", "hyperparameters"):
+    for png in (
+        "learning_curves",
+        "optimization_history",
+        "sorted_trials",
+        "best_vs_steps",
+        "reward_weights",
+        "hyperparameters",
+    ):
         data = (folder / f"{png}.png").read_bytes()
         assert data.startswith(b"\x89PNG") and len(data) > 5000, png
 
