@@ -240,10 +240,46 @@ class Confirmation(BaseModel):
 # --- the file ---------------------------------------------------------------------------------
 
 
+def _from_trial(entry: dict[str, Any]) -> dict[str, Any]:
+    """`trial = ID` with `server = URL`: that trial's parameters, read from the server, as
+    reward weights or hyperparameters by its study's search (and the source naming it)."""
+    from autorl.client import AutorlClientError
+
+    trial_id, server = entry.pop("trial"), entry.pop("server", None)
+    label = entry.get("label")
+    if not isinstance(server, str) or not isinstance(trial_id, int) or isinstance(trial_id, bool):
+        raise ExperimentError(
+            f'configuration {label!r}: trial = ID needs server = "http://HOST:PORT" beside it'
+        )
+    try:
+        with Client(server, retries=1) as client:
+            trial = client.get_trial(trial_id)
+            study = client.get_study(trial.study_id)
+    except AutorlClientError as exc:
+        msg = f"configuration {label!r}: trial {trial_id} on {server}: {exc}"
+        raise ExperimentError(msg) from None
+    search = study.config.get("search")
+    if search not in ("reward", "hyperparameters"):
+        raise ExperimentError(
+            f"configuration {label!r}: trial {trial_id} is of study {study.name!r}, which "
+            f"searches {search!r}: only reward and hyperparameter trials are configurations"
+        )
+    entry["reward" if search == "reward" else "hyperparameters"] = dict(trial.parameters)
+    entry.setdefault(
+        "source",
+        f"{server}: study {study.name!r} trial #{trial.number} (id {trial.id}, fitness "
+        f"{trial.value})",
+    )
+    return entry
+
+
 def _resolve(entry: Mapping[str, Any], base: Path) -> dict[str, Any]:
     """A [[configuration]] table with `from_report` + `arm` replaced by the parameters of that
-    arm's best trial in the report (the source names the file and the trial)."""
+    arm's best trial in the report, or `trial` + `server` by that trial's (the source names
+    where they came from)."""
     entry = dict(entry)
+    if "trial" in entry:
+        return _from_trial(entry)
     report_path = entry.pop("from_report", None)
     arm = entry.pop("arm", None)
     if report_path is None:

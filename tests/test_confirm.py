@@ -260,3 +260,41 @@ def test_retraining_never_stops_a_seed_early(server: str) -> None:
         control["name"] = "control"
         control["early_stopping"] = experiment.arm_spec("autorl")[0]["early_stopping"]
         assert any(_stops(client, client.create_study(control).id))
+
+
+def test_a_configuration_comes_from_a_trial_on_a_server(tmp_path: Path) -> None:
+    from autorl.rl.studies import build_study_spec
+    from helpers import server_process
+
+    common = dict(
+        task="Hopper-v5",
+        algorithm="ppo",
+        objective="task",
+        train_steps=1000,
+        eval_episodes=1,
+        trials=1,
+        parallel=1,
+    )
+    with server_process(f"sqlite:///{tmp_path / 'db.sqlite'}") as url, Client(url) as client:
+        theta = {"achievement": 1.5, "cost": 3.0, "survival": 0.5}
+        spec, _ = build_study_spec(search="reward", name="found", **common)  # type: ignore[arg-type]
+        found = client.create_study({**spec, "trials": [{"parameters": theta}]})
+        (trial,) = client.suggest(found.id, "w", count=1)
+        client.complete(trial.id, "w", {"fitness": 7.0})
+        ht_spec, _ = build_study_spec(search="none", name="plain", **common)  # type: ignore[arg-type]
+        (ht_trial,) = client.suggest(client.create_study(ht_spec).id, "w", count=1)
+
+        body = f'trial = {trial.id}\nserver = "{url}"'
+        conf = load_confirmation(write(tmp_path / "c.toml", "from-trial", body))
+        second = conf.configurations[1]
+        assert second.reward == theta and "study 'found' trial #0" in second.source
+        with pytest.raises(ExperimentError, match="only reward and hyperparameter trials"):
+            load_confirmation(
+                write(
+                    tmp_path / "c.toml", "plain-trial", f'trial = {ht_trial.id}\nserver = "{url}"'
+                )
+            )
+        with pytest.raises(ExperimentError, match="not found"):
+            load_confirmation(write(tmp_path / "c.toml", "gone", f'trial = 999\nserver = "{url}"'))
+    with pytest.raises(ExperimentError, match="needs server"):
+        load_confirmation(write(tmp_path / "c.toml", "noserver", "trial = 3"))

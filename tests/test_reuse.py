@@ -147,9 +147,12 @@ def test_a_copy_needs_the_objective_of_its_own_study(store: Store) -> None:
 
 
 @pytest.mark.slow
-def test_a_seed_trial_identical_to_hts_first_trial_trains_nothing(tmp_path: Path) -> None:
+def test_a_seed_trial_and_a_repeated_retraining_train_nothing(tmp_path: Path) -> None:
     """A real server and a real worker: HT's first trial and the AutoRL arm's seed trial (the
-    hand-tuned reward on the same training seed) are one training; the second reuses it."""
+    hand-tuned reward on the same training seed) are one training; so are the HT and AutoRL
+    re-trainings of a seed trial that won (one configuration, the same re-training seed). Two
+    agents are trained for the four trials, and the report counts the two copies apart."""
+    from autorl.experiments.report import build_report, fetch_study
     from helpers import server_process
 
     common = dict(
@@ -160,25 +163,40 @@ def test_a_seed_trial_identical_to_hts_first_trial_trains_nothing(tmp_path: Path
         eval_episodes=1,
         trials=1,
         parallel=1,
-        seed=5,
         eval_interval=64,
         hyperparameters={"n_envs": 4, "n_steps": 16, "batch_size": 32, "n_epochs": 1},
     )
     with server_process(f"sqlite:///{tmp_path / 'db.sqlite'}") as url, Client(url) as client:
-        ht_spec, _ = build_study_spec(search="none", name="x-ht", **common)  # type: ignore[arg-type]
-        rl_spec, seeds = build_study_spec(search="reward", name="x-autorl", **common)  # type: ignore[arg-type]
-        ht = client.create_study(ht_spec)
-        rl = client.create_study({**rl_spec, "trials": seeds})
+        pairs = []
+        for seed, suffix in ((5, ""), (1_000_008, "-retrain")):
+            ht_spec, _ = build_study_spec(search="none", name=f"x-ht{suffix}", seed=seed, **common)  # type: ignore[arg-type]
+            rl_spec, seeds = build_study_spec(
+                search="reward",
+                name=f"x-autorl{suffix}",
+                seed=seed,
+                **common,  # type: ignore[arg-type]
+            )
+            pairs.append(
+                (client.create_study(ht_spec), client.create_study({**rl_spec, "trials": seeds}))
+            )
         worker = subprocess.run(
             [sys.executable, "-m", "autorl.worker.cli", "--server", url, "--worker-id", "w",
-             "--outbox", str(tmp_path / "outbox"), "--max-trials", "2", "--poll-max", "1"],
+             "--outbox", str(tmp_path / "outbox"), "--max-trials", "4", "--poll-max", "1"],
             capture_output=True, text=True, timeout=300,
         )  # fmt: skip
         assert worker.returncode == 0, worker.stderr
-        (trained,) = client.all_trials(ht.id)
-        (copy,) = client.all_trials(rl.id)
-        first, second = sorted([trained, copy], key=lambda t: t.completed_at or 0)
-        assert second.reused_from == first.id and first.reused_from is None
-        assert second.metrics == first.metrics and second.value == first.value
-        assert "reused trial" in worker.stderr and worker.stderr.count("done: fitness=") == 1
-        assert client.get_trial(second.id).has_artifact
+        for ht, rl in pairs:
+            (trained,) = client.all_trials(ht.id)
+            (copy,) = client.all_trials(rl.id)
+            first, second = sorted([trained, copy], key=lambda t: t.completed_at or 0)
+            assert second.reused_from == first.id and first.reused_from is None
+            assert second.metrics == first.metrics and second.value == first.value
+            assert client.get_trial(second.id).has_artifact
+        assert worker.stderr.count("reused trial") == 2
+        assert worker.stderr.count("done: fitness=") == 2  # two agents trained for four trials
+        ht, rl = pairs[0]
+        arms = {"ht": fetch_study(client, ht, "ht"), "autorl": fetch_study(client, rl, "autorl")}
+        compute = build_report(arms, name="x")["compute"]
+        steps = int(next(iter(client.all_trials(ht.id))).metrics["train_steps"])  # type: ignore[index]
+        assert (compute["reused"], compute["train_steps_reused"]) == (1, steps)
+        assert compute["train_steps_used"] == steps  # the copy is no compute spent
