@@ -33,7 +33,7 @@ from sqlalchemy.orm import Session, aliased
 from .models import Artifact, Measurement, Study, Trial, TrialState
 from .transitions import Seen
 
-__all__ = ["Claimed", "claim", "complete_waiters", "copy_artifact_to_copies", "free_condition"]
+__all__ = ["Claimed", "claim", "complete_waiters", "free_condition"]
 
 ACTIVE, QUEUED = TrialState.ACTIVE.value, TrialState.QUEUED.value
 COMPLETED = TrialState.COMPLETED.value
@@ -209,16 +209,3 @@ def free_condition() -> ColumnElement[bool]:
     return Trial.waiting_for.is_(None) | ~(
         select(twin.id).where(and_(twin.id == Trial.waiting_for, twin.state.in_(OPEN))).exists()
     )
-
-
-def copy_artifact_to_copies(s: Session, trial_id: int) -> None:
-    """A policy that reached the server after its trial's completion (a lease that expired while
-    the server was away, then the completion): the copies made of that trial get it too."""
-    copies = s.scalars(
-        select(Trial.id).where(
-            Trial.reused_from == trial_id,
-            ~select(Artifact.trial_id).where(Artifact.trial_id == Trial.id).exists(),
-        )
-    ).all()
-    for target in copies:
-        _copy_artifact(s, trial_id, target)

@@ -114,9 +114,10 @@ def test_ids_are_never_reused_and_the_upgrade_keeps_every_row(db_url: str) -> No
     old.reflect(db.engine)
     now = datetime.now(timezone.utc)
     with db.engine.begin() as conn:
-        kept = conn.execute(
+        kept = conn.scalar(
             old.tables["studies"]
             .insert()
+            .returning(old.tables["studies"].c.id)
             .values(
                 name="kept",
                 goal="maximize",
@@ -130,8 +131,8 @@ def test_ids_are_never_reused_and_the_upgrade_keeps_every_row(db_url: str) -> No
                 state="running",
                 created_at=now,
             )
-        ).inserted_primary_key[0]
-        trial = old.tables["trials"].insert()
+        )
+        insert_trial = old.tables["trials"].insert().returning(old.tables["trials"].c.id)
         common = {
             "study_id": kept,
             "is_seed": False,
@@ -141,8 +142,8 @@ def test_ids_are_never_reused_and_the_upgrade_keeps_every_row(db_url: str) -> No
             "started_at": now,
             "worker_id": "w",
         }
-        done_id = conn.execute(
-            trial.values(
+        done_id = conn.scalar(
+            insert_trial.values(
                 number=0,
                 parameters={"x": 0.5},
                 state="completed",
@@ -151,16 +152,16 @@ def test_ids_are_never_reused_and_the_upgrade_keeps_every_row(db_url: str) -> No
                 completed_at=now,
                 **common,
             )
-        ).inserted_primary_key[0]
-        active_id = conn.execute(
-            trial.values(
+        )
+        active_id = conn.scalar(
+            insert_trial.values(
                 number=1,
                 parameters={"x": 0.25},
                 state="active",
                 lease_expires_at=now + timedelta(hours=1),
                 **common,
             )
-        ).inserted_primary_key[0]
+        )
         conn.execute(
             old.tables["measurements"]
             .insert()

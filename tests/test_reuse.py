@@ -124,17 +124,6 @@ def test_a_twin_that_ends_without_a_full_training_frees_its_waiter(
     assert store.claim(b.id, worker_id="w3", fingerprint=FP).action == "train"
 
 
-def test_a_policy_that_comes_after_the_completion_reaches_the_copies(store: Store) -> None:
-    a = lease(store, study(store, "a"), "w1")
-    store.claim(a.id, worker_id="w1", fingerprint=FP)
-    b = lease(store, study(store, "b"), "w2")
-    store.claim(b.id, worker_id="w2", fingerprint=FP)
-    store.complete(a.id, worker_id="w1", metrics={"fitness": 1.0}, fingerprint=FP)
-    assert not store.get_trial(b.id).has_artifact
-    store.put_artifact(a.id, worker_id="w1", content=b"late policy")
-    assert store.get_artifact(b.id)[0] == b"late policy"
-
-
 def test_a_copy_needs_the_objective_of_its_own_study(store: Store) -> None:
     a = lease(store, study(store, "a"), "w1")
     store.claim(a.id, worker_id="w1", fingerprint=FP)

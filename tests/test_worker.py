@@ -252,7 +252,8 @@ def test_stop_study_stops_training_early(sqlite_url: str, tmp_path: Path) -> Non
         c.stop_study(study)
         assert w.wait(timeout=120) == 0
         (trial,) = c.all_trials(study)
-        assert trial.state == "completed" and trial.metrics["study_stopped"] == 1.0
+        assert trial.state == "completed" and trial.metrics is not None
+        assert trial.metrics["study_stopped"] == 1.0
         assert trial.metrics["stopped_early"] == 0.0  # the study's stop, not a rule's
         assert trial.metrics["train_steps"] < 200_000
     stop_process(w)
@@ -271,7 +272,7 @@ class FakeClient:
         self.invalid = False
         # 200s whose answer does not fit, one per completion: "html", or the JSON object.
         self.odd_answer: list[object] = []
-        self.artifact_needs_completion = False  # the lease expired and went back to the queue
+        self.refuses_artifact = False  # the server will not take the policy (see Outbox._post)
         self.conflict_on_complete = False  # another worker took the trial over
         self.calls: list[tuple[str, int]] = []
         self.completed: set[int] = set()
@@ -300,15 +301,17 @@ class FakeClient:
             self._call("work", 0)
         return "next trial"
 
-    def heartbeat(self, trial_id: int, worker_id: str) -> Lease:
+    def heartbeat(self, trial_id: int, worker_id: str, **kw: Any) -> Lease:
         return self._call("heartbeat", trial_id)
 
-    def add_measurement(self, trial_id: int, worker_id: str, step: int, metrics: Any) -> Lease:
+    def add_measurement(
+        self, trial_id: int, worker_id: str, step: int, metrics: Any, **kw: Any
+    ) -> Lease:
         return self._call(f"measurement {step}", trial_id)
 
-    def upload_artifact(self, trial_id: int, worker_id: str, data: bytes) -> None:
-        if self.artifact_needs_completion and trial_id not in self.completed:
-            raise Conflict(409, "trial is queued, not leased to you")
+    def upload_artifact(self, trial_id: int, worker_id: str, data: bytes, **kw: Any) -> None:
+        if self.refuses_artifact:
+            raise Conflict(409, "trial 1 is completed: a finished trial's policy cannot change")
         self._call("upload", trial_id)
 
     def complete(self, trial_id: int, worker_id: str, metrics: Any, **kw: Any) -> None:
@@ -333,10 +336,10 @@ def test_the_outbox_keeps_results_until_the_server_takes_them(tmp_path: Path) ->
         box.deliver(FakeClient(down=99))  # type: ignore[arg-type]
     assert len(box.pending()) == 2
     back = FakeClient()
-    back.artifact_needs_completion = True
+    back.refuses_artifact = True  # a policy refused: the completion still goes, alone
     assert box.deliver(back) == 2  # type: ignore[arg-type]
-    assert back.calls == [("complete", 1), ("upload", 1), ("complete", 2)]
-    assert [p.name for p in box.dir.iterdir()] == [".lock"]
+    assert back.calls == [("complete", 1), ("complete", 2)]
+    assert sorted(p.name for p in box.dir.iterdir()) == [".autorl-outbox", ".lock"]
 
     box.put(Result(3, "w", metrics={"nope": 1.0}), None)
     rejecting = FakeClient()
@@ -370,15 +373,15 @@ def test_a_result_rides_on_the_next_lease_and_stays_until_acknowledged(tmp_path:
     assert box.deliver_then_lease(back, first, lease(back)) == "next trial"  # type: ignore[arg-type]
     # The curve, then the policy, then the completion and the next lease in one request.
     assert back.calls == [("measurement 100", 1), ("upload", 1), ("work+complete", 1)]
-    assert [p.name for p in box.dir.iterdir()] == [".lock"]
+    assert sorted(p.name for p in box.dir.iterdir()) == [".autorl-outbox", ".lock"]
 
-    # The lease expired and the trial is back in the queue: the completion alone (the policy
-    # after it), then a plain lease.
+    # The policy refused (the trial finished, or went to another attempt): the completion alone,
+    # which says why (never a policy after it), then a plain lease.
     late = FakeClient()
-    late.artifact_needs_completion = True
+    late.refuses_artifact = True
     second = box.put(Result(2, "w", metrics={"fitness": 2.0}), b"policy")
     assert box.deliver_then_lease(late, second, lease(late)) == "next trial"  # type: ignore[arg-type]
-    assert late.calls == [("complete", 2), ("upload", 2), ("work", 0)]
+    assert late.calls == [("complete", 2), ("work", 0)]
 
     # Refused as malformed: kept aside, and the next trial asked for without it.
     third = box.put(Result(3, "w", metrics={"nope": 1.0}), None)
