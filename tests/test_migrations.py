@@ -130,6 +130,7 @@ def test_ids_are_never_reused_and_the_upgrade_keeps_every_row(db_url: str) -> No
                 config={},
                 state="running",
                 created_at=now,
+                updated_at=now,
             )
         )
         insert_trial = old.tables["trials"].insert().returning(old.tables["trials"].c.id)
