@@ -79,6 +79,7 @@ from autorl.rl.spec import (
 from autorl.rl.studies import build_study_spec, check_parameters, validate_config
 
 from .experiment import ExperimentError
+from .launchers import WorkerSpec
 from .processes import LocalServer, ProcessError, WorkerPool, running_server_url
 from .runner import RunOptions, release_orphans, watch
 
@@ -438,7 +439,8 @@ def run_confirm(conf: Confirmation, opts: ConfirmOptions, console: Console) -> i
                 budget = left if opts.max_trials is None else min(left, opts.max_trials)
                 workers = max(1, min(opts.workers, budget))
                 per_worker = math.ceil(budget / workers) if opts.max_trials is not None else None
-                pool = WorkerPool(url, workers, opts.run_dir, max_trials=per_worker)
+                spec = WorkerSpec(url, workers, opts.run_dir, max_trials=per_worker)
+                pool = WorkerPool(spec)
                 pool.start()
                 title = (
                     f"{conf.name}: {len(conf.configurations)} configurations x {conf.seeds} seeds"

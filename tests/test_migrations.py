@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from datetime import datetime, timedelta, timezone
+from datetime import datetime, timezone
 
 import pytest
 from alembic.autogenerate import compare_metadata
@@ -54,39 +54,6 @@ def test_foreign_database_is_refused(sqlite_url: str) -> None:
     db.dispose()
 
 
-def test_studies_stopped_by_the_old_median_rule_keep_it_as_median_best(db_url: str) -> None:
-    """Migration 0008: `median` now names Vizier's rule; a stored study keeps the rule it ran."""
-    db = Database(db_url)
-    upgrade(db, "0007")
-    studies = Base.metadata.tables["studies"]  # unchanged since 0007: 0008 moves data only
-    with db.engine.begin() as conn:
-        for name, rule in (("old", "median"), ("other", "asha"), ("plain", None)):
-            conn.execute(
-                studies.insert().values(
-                    name=name,
-                    goal="maximize",
-                    metric="fitness",
-                    algorithm="random",
-                    parameters=[],
-                    max_trials=1,
-                    parallel_trials=1,
-                    seed=0,
-                    config={},
-                    state="running",
-                    created_at=datetime.now(timezone.utc),
-                    early_stopping=None if rule is None else {"rule": rule, "grace_steps": 5},
-                )
-            )
-    upgrade(db)
-    with db.engine.begin() as conn:
-        rows = conn.execute(select(studies.c.name, studies.c.early_stopping)).all()
-    assert dict(rows) == {
-        "old": {"rule": "median_best", "grace_steps": 5},
-        "other": {"rule": "asha", "grace_steps": 5},
-        "plain": None,
-    }
-
-
 def test_ids_are_never_reused_and_the_upgrade_keeps_every_row(db_url: str) -> None:
     """Migration 0006 (AUTOINCREMENT on SQLite) rebuilds tables that others refer to: every row
     survives it, and from then on a deleted study's id (and its trials') is not given again."""
@@ -108,70 +75,10 @@ def test_ids_are_never_reused_and_the_upgrade_keeps_every_row(db_url: str) -> No
             }
         )
 
-    # Rows as the schema at 0005 has them, written through its own tables (reflected): the
-    # store's models are the head's, whose later columns a 0005 database does not have yet.
-    old = MetaData()
-    old.reflect(db.engine)
-    now = datetime.now(timezone.utc)
-    with db.engine.begin() as conn:
-        kept = conn.scalar(
-            old.tables["studies"]
-            .insert()
-            .returning(old.tables["studies"].c.id)
-            .values(
-                name="kept",
-                goal="maximize",
-                metric="fitness",
-                algorithm="random",
-                parameters=[{"name": "x", "type": "float", "min": 0, "max": 1}],
-                max_trials=3,
-                parallel_trials=3,
-                seed=0,
-                config={},
-                state="running",
-                created_at=now,
-                updated_at=now,
-            )
-        )
-        insert_trial = old.tables["trials"].insert().returning(old.tables["trials"].c.id)
-        common = {
-            "study_id": kept,
-            "is_seed": False,
-            "attempt": 1,
-            "expirations": 0,
-            "created_at": now,
-            "started_at": now,
-            "worker_id": "w",
-        }
-        done_id = conn.scalar(
-            insert_trial.values(
-                number=0,
-                parameters={"x": 0.5},
-                state="completed",
-                metrics={"fitness": 1.0},
-                value=1.0,
-                completed_at=now,
-                **common,
-            )
-        )
-        active_id = conn.scalar(
-            insert_trial.values(
-                number=1,
-                parameters={"x": 0.25},
-                state="active",
-                lease_expires_at=now + timedelta(hours=1),
-                **common,
-            )
-        )
-        conn.execute(
-            old.tables["measurements"]
-            .insert()
-            .values(trial_id=done_id, step=1, metrics={"fitness": 0.5}, created_at=now)
-        )
-        conn.execute(old.tables["artifacts"].insert().values(
-            trial_id=done_id, content=b"policy", size=6, sha256="0" * 64, worker_id="w",
-            created_at=now,
-        ))  # fmt: skip
+    # Rows written as the code of 0005 wrote them, through its tables as they are (today's
+    # models have columns that later migrations add): a study, a completed trial with its
+    # learning curve and policy, and an active one.
+    done, active = _rows_at_0005(db)
     rows = ("studies", "trials", "measurements", "artifacts")
 
     def counts() -> dict[str, int]:
@@ -181,7 +88,7 @@ def test_ids_are_never_reused_and_the_upgrade_keeps_every_row(db_url: str) -> No
     before = counts()
     upgrade(db)
     assert counts() == before == {"studies": 1, "trials": 2, "measurements": 1, "artifacts": 1}
-    assert store.get_trial(done_id).has_artifact and store.get_trial(active_id).state == "active"
+    assert store.get_trial(done).has_artifact and store.get_trial(active).state == "active"
 
     newest = store.create_study(spec("newest"))
     (trial,) = store.lease(newest.id, worker_id="w", count=1, source=source)
@@ -194,3 +101,111 @@ def test_ids_are_never_reused_and_the_upgrade_keeps_every_row(db_url: str) -> No
         fk = conn.exec_driver_sql("PRAGMA foreign_keys").scalar() if db.backend == "sqlite" else 1
     assert fk == 1
     db.dispose()
+
+
+def _rows_at_0005(db: Database) -> tuple[int, int]:
+    """The rows of one study at revision 0005, written through the reflected tables; the ids
+    of its completed and its active trial."""
+    from datetime import datetime, timezone
+
+    from sqlalchemy import MetaData, insert
+
+    now = datetime.now(timezone.utc).replace(tzinfo=None)
+    tables = MetaData()
+    tables.reflect(db.engine, only=["studies", "trials", "measurements", "artifacts"])
+    space = [{"name": "x", "type": "float", "min": 0.0, "max": 1.0, "scale": "linear"}]
+    with db.engine.begin() as conn:
+
+        def insert_row(table: str, **values: object) -> int:
+            key = conn.execute(insert(tables.tables[table]).values(**values)).inserted_primary_key
+            assert key is not None
+            return int(key[0])
+
+        study = insert_row(
+            "studies",
+            name="kept",
+            state="running",
+            goal="maximize",
+            metric="fitness",
+            algorithm="random",
+            parameters=space,
+            max_trials=3,
+            parallel_trials=10,
+            seed=0,
+            config={},
+            created_at=now,
+            updated_at=now,
+        )
+        trial_ids = [
+            insert_row(
+                "trials",
+                study_id=study,
+                number=number,
+                state=state,
+                parameters={"x": 0.5},
+                is_seed=False,
+                worker_id="w",
+                attempt=1,
+                expirations=0,
+                lease_expires_at=now,
+                created_at=now,
+                started_at=now,
+                completed_at=now if state == "completed" else None,
+                metrics={"fitness": 1.0} if state == "completed" else None,
+                value=1.0 if state == "completed" else None,
+            )
+            for number, state in enumerate(("completed", "active"))
+        ]
+        done, active = trial_ids
+        conn.execute(
+            insert(tables.tables["measurements"]).values(
+                trial_id=done, step=1, metrics={"fitness": 0.5}, created_at=now
+            )
+        )
+        conn.execute(
+            insert(tables.tables["artifacts"]).values(
+                trial_id=done,
+                content=b"policy",
+                size=6,
+                sha256="0" * 64,
+                worker_id="w",
+                created_at=now,
+            )
+        )
+    return done, active
+
+
+def test_studies_stopped_by_the_old_median_rule_keep_it_as_median_best(db_url: str) -> None:
+    """Migration 0009: `median` now names Vizier's rule; a stored study keeps the rule it ran."""
+    db = Database(db_url)
+    upgrade(db, "0008")
+    old = MetaData()  # the tables as they are at 0008 (0009 moves data only)
+    old.reflect(db.engine)
+    studies = old.tables["studies"]
+    with db.engine.begin() as conn:
+        for name, rule in (("old", "median"), ("other", "asha"), ("plain", None)):
+            conn.execute(
+                studies.insert().values(
+                    name=name,
+                    goal="maximize",
+                    metric="fitness",
+                    algorithm="random",
+                    parameters=[],
+                    max_trials=1,
+                    parallel_trials=1,
+                    seed=0,
+                    config={},
+                    state="running",
+                    created_at=datetime.now(timezone.utc),
+                    updated_at=datetime.now(timezone.utc),
+                    early_stopping=None if rule is None else {"rule": rule, "grace_steps": 5},
+                )
+            )
+    upgrade(db)
+    with db.engine.begin() as conn:
+        rows = conn.execute(select(studies.c.name, studies.c.early_stopping)).all()
+    assert dict(rows) == {
+        "old": {"rule": "median_best", "grace_steps": 5},
+        "other": {"rule": "asha", "grace_steps": 5},
+        "plain": None,
+    }

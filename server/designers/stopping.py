@@ -8,7 +8,7 @@ Three rules, asked each time a trial posts a learning-curve point at step `s`:
   that reached `s`. Running and stopped-by-study trials are not counted; a trial the rule stopped
   early is completed (at fewer steps) and counts at the steps it reached.
 - median_best: the rule autorl called `median` before (studies made then keep it: migration
-  0008): the median of the other trials' *best* values up to `s`, counting every trial that has
+  0009): the median of the other trials' *best* values up to `s`, counting every trial that has
   reached `s`, running ones included. A best is never below a running average, and running
   trials count from the start, so it stops at least as aggressively as Vizier's rule, and
   earlier in a study (Optuna's MedianPruner compares with the others' values at the step).

@@ -42,4 +42,9 @@ def _work(store: Store, suggester: Suggester, body: wire.WorkRequest) -> wire.Wo
             fingerprint=done.fingerprint,
         )
         suggester.refresh_later(store, study_id)
-    return store.lease_any(worker_id=body.worker_id, executors=body.executors, source=suggester)
+    return store.lease_any(
+        worker_id=body.worker_id,
+        executors=body.executors,
+        capabilities=body.capabilities,
+        source=suggester,
+    )

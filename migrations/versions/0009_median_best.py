@@ -6,8 +6,8 @@ trial's best so far, running ones included, which stops more) is `median_best`
 (server/designers/stopping.py). A study's rule must not change under it mid-run, and a finished
 study's record must say what stopped its trials, so the stored ones are renamed.
 
-Revision ID: 0008
-Revises: 0007
+Revision ID: 0009
+Revises: 0008
 Create Date: 2026-12-17
 """
 
@@ -18,8 +18,8 @@ import json
 import sqlalchemy as sa
 from alembic import op
 
-revision = "0008"
-down_revision = "0007"
+revision = "0009"
+down_revision = "0008"
 branch_labels = None
 depends_on = None
 
