@@ -13,6 +13,7 @@ import pytest
 from test_envs import POINTMASS
 
 from autorl.cli.main import main
+from autorl.client import Client
 from autorl.rl.probe import probe
 from helpers import ROOT, server_process
 
@@ -50,6 +51,7 @@ def test_task_check_proposes_the_components_of_a_user_env() -> None:
     assert {"return", "length", "distance: final", "distance: final_minus_initial"} <= stats
     table = autorl(*args, "--steps", "100", pythonpath=True)
     assert table.returncode == 0 and "[env.components]" in table.stdout
+    assert "\\x0a" not in table.stdout  # (the CLI's console shows a newline in a string so)
     assert "--component distance=reward_distance" in table.stdout
 
 
@@ -58,11 +60,11 @@ def test_task_check_refuses_what_cannot_run_in_one_line(
 ) -> None:
     # A process of its own for one (the exit status and stderr as a shell sees them), in this
     # one for the others.
-    out = autorl("task", "check", "PointMassReach-v0", "--gym-package", "autorl_pointmass")
+    out = autorl("task", "check", "My-v0", "--gym-package", "autorl_no_such_package")
     assert out.returncode == 2 and out.stdout == ""
     assert out.stderr == (
-        "autorl: package 'autorl_pointmass' (for PointMassReach-v0) does not import: "
-        "ModuleNotFoundError: No module named 'autorl_pointmass'\n"
+        "autorl: package 'autorl_no_such_package' (for My-v0) does not import: "
+        "ModuleNotFoundError: No module named 'autorl_no_such_package'\n"
     )
     for args, message in (
         (("Nope-v0",), "cannot make env 'Nope-v0'"),
@@ -123,4 +125,15 @@ def test_study_create_declares_an_env_checked_here_first(
         assert main([*far, "--component", "a=reward_a", "--server", url, "--json"]) == 0
         out = capsys.readouterr()
         assert "not checked here" in out.err
-        assert json.loads(out.out)["requires"] == ["package:autorl_somewhere_else"]
+        far_study = json.loads(out.out)
+        assert far_study["requires"] == ["package:autorl_somewhere_else"]
+        # A worker without it asks for work (and gets Pusher's trial): status says what the
+        # other study waits for.
+        with Client(url) as c:
+            assert c.work("plain", ["autorl-worker"], capabilities=[]) is not None
+        assert main(["status", "--server", url]) == 0
+        words = " ".join(capsys.readouterr().out.split())  # (the terminal's width wraps lines)
+        assert (
+            f"study {far_study['id']} (far-v0-ppo-reward-task-s0): waiting for a worker with "
+            "package:autorl_somewhere_else"
+        ) in words
