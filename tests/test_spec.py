@@ -104,8 +104,12 @@ def test_the_paper_preset_and_protocol_in_study_definitions() -> None:
 
 def test_the_model_imports_without_torch() -> None:
     code = (
-        "import sys, autorl.rl.spec, autorl.rl.studies, autorl.rl.objectives, "
+        "import sys, autorl.rl.spec, autorl.rl.studies, autorl.rl.objectives, autorl.rl.envs, "
         "autorl.experiments.experiment, autorl.cli.main; "
+        # A declared env too: its package is never imported where the study is made.
+        "autorl.rl.studies.build_study_spec(task='My-v0', algorithm='ppo', search='reward', "
+        "objective='task', train_steps=10, eval_episodes=1, trials=1, parallel=1, "
+        "env={'packages': ['autorl_no_such_pkg'], 'components': {'a': 'reward_a'}}); "
         "assert not {'torch', 'gymnasium'} & set(sys.modules), 'torch or gymnasium imported'"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
