@@ -14,6 +14,10 @@ if [ ! -f "$RUN/autorl.db" ] && [ -f "$DIR/autorl.db" ]; then
   mkdir -p "$RUN" && cp "$DIR/autorl.db" "$RUN/autorl.db"
 fi
 mkdir -p "$RUN"
+# A database from an older chunk's code: its schema brought up to this code's (a no-op if current).
+if [ -f "$RUN/autorl.db" ]; then
+  .venv/bin/autorl db upgrade --db "sqlite:///$RUN/autorl.db" > /dev/null
+fi
 t0=$(date +%s)
 echo "$(date -u +%FT%TZ) start chunk of $K commit $(git rev-parse --short HEAD) on $(hostname) ($(nproc) cores, $(lscpu | sed -n 's/^Model name: *//p'))" >> "$DIR/runs.log"
 nice -n 19 .venv/bin/autorl confirm "$DIR/confirm.toml" --workers 2 --out "$RUN" --plain \
