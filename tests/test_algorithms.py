@@ -35,6 +35,7 @@ from autorl.rl.tasks import InvalidConfig
 from autorl.worker.algorithms import _action_noise as construct_noise
 from autorl.worker.algorithms import import_class, model_class
 from autorl.worker.evaluation import evaluate, load_policy
+from autorl.worker.policies import load_model
 from autorl.worker.training import train
 from helpers import ROOT, server_process
 
@@ -240,7 +241,7 @@ def test_sac_and_ppo_train_bit_for_bit_as_the_bare_library(case: str) -> None:
     config, cls_path, kwargs = FROZEN[case]
     config = {**config, "search": "reward", "eval_episodes": 1, "eval_interval": 0}
     cfg = validate_config(config)
-    ours = load_policy(train(config, WEIGHTS, seed=123).artifact).model
+    ours, _, _ = load_model(train(config, WEIGHTS, seed=123).artifact)
 
     n_envs = 1 if case == "sac" else 8
     venv: Any = DummyVecEnv([lambda: make_env(cfg.task, WEIGHTS)] * n_envs)
@@ -356,7 +357,7 @@ def test_a_tqc_study_runs_through_a_real_worker(sqlite_url: str, tmp_path: Path)
         assert trial.state == "completed", log.read_text()
         assert trial.has_artifact and len(c.get_trial(trial.id).measurements) == 2
         policy = load_policy(c.download_artifact(trial.id))
-        assert type(policy.model).__name__ == "TQC"
+        assert type(policy.model).__name__ == "TQCPolicy"  # the network the safe format rebuilds
         assert policy.meta["hyperparameters"]["top_quantiles_to_drop_per_net"] == 2
         # The worker's --tracker: the trial's TensorBoard run, named for study and trial.
         assert list((tmp_path / "tb" / f"{study.name}-trial-0").glob("events.out.tfevents.*"))

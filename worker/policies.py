@@ -464,16 +464,37 @@ def load_policy(
     _check_shapes(s, obs_space, act_space)
     cls = ALGORITHMS[s.cfg.algorithm].sb3_class(s.hp)
     policy_cls = cls.policy_aliases[get_algorithm(s.cfg.algorithm).policy]
-    kwargs = _sb3_kwargs(s)
     # ARS's policy takes no learning-rate schedule (it has no optimizer of its own).
     takes_lr = "lr_schedule" in inspect.signature(policy_cls).parameters
     schedule = (FloatSchedule(s.hp["learning_rate"]),) if takes_lr else ()
-    net = policy_cls(obs_space, act_space, *schedule, **kwargs.get("policy_kwargs", {}))
+    net = policy_cls(obs_space, act_space, *schedule, **_policy_kwargs(s, cls))
     state = s.documents[STATE]
     _load_state_dict(net, _field(state, "state_dicts", "policy"), s.tensors, "policy")
     net = net.to(device)
     net.set_training_mode(False)
     return Policy(net, _normalizer(s, _size(obs_space)), s.meta)
+
+
+def _policy_kwargs(s: _Settings, cls: type[BaseAlgorithm]) -> dict[str, Any]:
+    """The keyword arguments the algorithm itself gives its policy network: ours, as it
+    adjusts them (DDPG sets one critic, n_critics=1, where TD3's policy has two). Read off the
+    algorithm built without its model (no networks, no buffer), on the task's env (as many copies
+    as it trained with: PPO checks its batch against them)."""
+    task = s.cfg.resolved_task
+    env = DummyVecEnv([lambda: make_task_env(task)] * int(s.hp.get("n_envs", 1)))
+    build: Any = cls  # `_init_setup_model` is every concrete algorithm's, not BaseAlgorithm's
+    try:
+        probe = build(
+            get_algorithm(s.cfg.algorithm).policy,
+            env,
+            device="cpu",
+            verbose=0,
+            _init_setup_model=False,
+            **_sb3_kwargs(s),
+        )
+        return dict(probe.policy_kwargs)
+    finally:
+        env.close()
 
 
 def _size(space: gym.Space[Any]) -> int:
