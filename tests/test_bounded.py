@@ -165,7 +165,8 @@ def test_what_one_request_may_store_is_bounded() -> None:
 
 
 def test_the_stopping_rule_reads_only_what_is_new(store: Store) -> None:
-    study = store.create_study(_spec(early_stopping={"rule": "median", "min_trials": 2}))
+    # median_best: the rule that counts running trials, so it decides from the first points.
+    study = store.create_study(_spec(early_stopping={"rule": "median_best", "min_trials": 2}))
     trials = store.lease(study.id, worker_id="w", count=8, source=SUGGEST)
     curves: dict[int, list[tuple[int, float]]] = {t.id: [] for t in trials}
     decisions = []
@@ -177,7 +178,7 @@ def test_the_stopping_rule_reads_only_what_is_new(store: Store) -> None:
                 t.id, worker_id="w", step=step, metrics={"fitness": value}
             )
             others = [Curve(c, c[-1][0]) for tid, c in curves.items() if tid != t.id and c]
-            rule = StoppingRule(rule="median", min_trials=2)
+            rule = StoppingRule(rule="median_best", min_trials=2)
             want = should_stop(rule, goal="maximize", step=step, own=curves[t.id], others=others)
             decisions.append((answer.should_stop, want))
     assert all(got == want for got, want in decisions)  # the same as the rule on everything

@@ -11,7 +11,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import pytest
-from sqlalchemy import update
+from sqlalchemy import text, update
 
 from autorl.client import models as wire
 from autorl.server import queries
@@ -131,8 +131,15 @@ def test_nothing_kept_for_a_deleted_study_reaches_its_successor(tmp_path: Path) 
     prevents it): the new study with the deleted one's id gets suggestions of its own, whether
     or not the suggester was told of the delete (`forget`), and `forget` keeps nothing."""
     db = Database(f"sqlite:///{tmp_path / 'reused.db'}")
-    upgrade(db, "0005")
+    upgrade(db)
     store, suggester = Store(db), Suggester(background=False)
+
+    def reuse_ids() -> None:
+        # Today's schema with ids as before 0006: without its AUTOINCREMENT counter, SQLite
+        # gives a new row the largest id in the table plus one, i.e. the deleted study's.
+        with db.engine.begin() as conn:
+            conn.execute(text("DELETE FROM sqlite_sequence"))
+
     spec = wire.StudySpec.model_validate(
         {
             "name": "reused",
@@ -147,6 +154,7 @@ def test_nothing_kept_for_a_deleted_study_reaches_its_successor(tmp_path: Path) 
         (trial,) = store.lease(study.id, worker_id="w", count=1, source=suggester)
         store.complete(trial.id, worker_id="w", metrics={"fitness": 1.0})
         store.delete_study(study.id)
+        reuse_ids()
         if told:
             suggester.forget(store, study.id)
             kept = [*suggester._batches, *suggester._paces, *suggester._computing]
@@ -155,6 +163,7 @@ def test_nothing_kept_for_a_deleted_study_reaches_its_successor(tmp_path: Path) 
         again = store.create_study(spec)
         assert store.lease(again.id, worker_id="w", count=1, source=suggester)
         store.delete_study(again.id, force=True)
+        reuse_ids()
         ids += [study.id, again.id]
     assert len(set(ids)) == 1  # the same id every time: the case the caches must survive
     db.dispose()
