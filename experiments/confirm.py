@@ -49,7 +49,6 @@ import json
 import logging
 import math
 import re
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -78,7 +77,7 @@ from autorl.rl.spec import (
 )
 from autorl.rl.studies import build_study_spec, check_parameters, validate_config
 
-from .experiment import ExperimentError
+from .experiment import ExperimentError, read_toml
 from .launchers import WorkerSpec
 from .processes import LocalServer, ProcessError, WorkerPool, running_server_url
 from .runner import RunOptions, release_orphans, watch
@@ -334,12 +333,7 @@ def _validated(values: Mapping[str, Any]) -> Confirmation:
 
 def load_confirmation(path: str | Path) -> Confirmation:
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise ExperimentError(f"no confirmation file {path}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ExperimentError(f"{path}: {exc}") from exc
+    data = read_toml(path, "confirmation")
     try:
         return confirmation_from_toml(data, base=path.parent, name=path.stem.lower())
     except ExperimentError as exc:

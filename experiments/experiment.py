@@ -342,14 +342,19 @@ def experiment_from_toml(data: Mapping[str, Any], *, default_name: str) -> Exper
     return _validated(values)
 
 
-def load_experiment(path: str | Path) -> Experiment:
-    path = Path(path)
+def read_toml(path: Path, what: str) -> dict[str, Any]:
+    """A TOML file's contents, or ExperimentError saying it is missing or where it is wrong."""
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except FileNotFoundError as exc:
-        raise ExperimentError(f"no experiment file {path}") from exc
+        raise ExperimentError(f"no {what} file {path}") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ExperimentError(f"{path}: {exc}") from exc
+
+
+def load_experiment(path: str | Path) -> Experiment:
+    path = Path(path)
+    data = read_toml(path, "experiment")
     try:
         return experiment_from_toml(data, default_name=path.stem.lower())
     except ExperimentError as exc:

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -15,7 +14,6 @@ import pytest
 from autorl.client import Client
 from autorl.client import models as wire
 from autorl.rl.studies import build_study_spec
-from autorl.server.db import Database, ensure_schema
 from autorl.server.errors import ConflictError
 from autorl.server.store import Store
 from autorl.server.suggestions import Suggester
@@ -23,14 +21,6 @@ from autorl.server.suggestions import Suggester
 SUGGEST = Suggester(background=False)
 FP = "ab" * 32
 OTHER = "cd" * 32
-
-
-@pytest.fixture
-def store(db_url: str) -> Iterator[Store]:
-    db = Database(db_url)
-    ensure_schema(db)
-    yield Store(db, lease_seconds=60)
-    db.dispose()
 
 
 def study(store: Store, name: str, *, trials: int = 1, metric: str = "fitness") -> int:
