@@ -30,7 +30,7 @@ The file format (TOML; every key but `name` is optional, defaults are the quick 
     parallel = 2               # n_mc: trials of one arm trained at once
     ht_seeds = 3               # trials of the HT arm
     box = "default"            # the reward box: "default" | "paper"
-    early_stopping = "none"    # "none" | "median" | "asha": stop HP/AutoRL trials that lag
+    early_stopping = "none"    # "none" | "median" | "median_best" | "asha" (HP and AutoRL)
     quasi_random_start = false # the paper's protocol: no seed trial, n_mc quasi-random first
     retrain_seeds = 3          # then each arm's best re-trained on 3 fresh seeds (0: none)
 
@@ -138,7 +138,7 @@ class Experiment(BaseModel):
     retrain_seeds: Annotated[Int, Field(ge=0)] = 3
     # A rule (rl.studies.early_stopping_spec) for the searching arms, HP and AutoRL; HT's
     # seeds always train to the end (they are the baseline's spread, not a search).
-    early_stopping: Literal["none", "median", "asha"] = "none"
+    early_stopping: Literal["none", "median", "median_best", "asha"] = "none"
     preset: PresetName = "default"
     hyperparameters: FixedHyperparameters = Field(default_factory=dict)
     description: str = ""
@@ -342,14 +342,19 @@ def experiment_from_toml(data: Mapping[str, Any], *, default_name: str) -> Exper
     return _validated(values)
 
 
-def load_experiment(path: str | Path) -> Experiment:
-    path = Path(path)
+def read_toml(path: Path, what: str) -> dict[str, Any]:
+    """A TOML file's contents, or ExperimentError saying it is missing or where it is wrong."""
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except FileNotFoundError as exc:
-        raise ExperimentError(f"no experiment file {path}") from exc
+        raise ExperimentError(f"no {what} file {path}") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ExperimentError(f"{path}: {exc}") from exc
+
+
+def load_experiment(path: str | Path) -> Experiment:
+    path = Path(path)
+    data = read_toml(path, "experiment")
     try:
         return experiment_from_toml(data, default_name=path.stem.lower())
     except ExperimentError as exc:

@@ -34,6 +34,7 @@ from .models import (
     TrialState,
     Worker,
 )
+from .reuse import free_condition
 
 ACTIVE, QUEUED = TrialState.ACTIVE.value, TrialState.QUEUED.value
 
@@ -129,7 +130,8 @@ _EXPIRED = select(Trial.id, Trial.state, Trial.attempt, Trial.worker_id, Trial.e
 )
 _QUEUED = (
     select(Trial)
-    .where(Trial.study_id == bindparam("study_id"), Trial.state == QUEUED)
+    # Not a trial waiting for its twin's training (server/reuse.py) while the twin is open.
+    .where(Trial.study_id == bindparam("study_id"), Trial.state == QUEUED, free_condition())
     .order_by(Trial.number)
     .limit(bindparam("limit"))
 )
@@ -194,7 +196,7 @@ def expired_trials(s: Session, study_id: int, now: datetime) -> Sequence[Any]:
 
 
 def queued_trials(s: Session, study_id: int, limit: int) -> list[Trial]:
-    """The study's first `limit` queued trials, in number order."""
+    """The study's first `limit` queued trials that may be handed out, in number order."""
     return list(s.scalars(_QUEUED, {"study_id": study_id, "limit": limit}))
 
 
@@ -367,7 +369,9 @@ class Curves:
     checked_at: float = -math.inf
     # Per trial, its steps in order and the best (sign-adjusted) value up to each: a rule asks
     # for the best up to a step of each trial that reached it.
-    _prefix: dict[int, tuple[list[int], list[float | None]]] = field(default_factory=dict)
+    _prefix: dict[int, tuple[list[int], list[float | None], list[float | None]]] = field(
+        default_factory=dict
+    )
     _sign: float = 1.0
     rows_read: int = 0  # points read from the database so far (a figure for tests and benches)
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -397,35 +401,57 @@ class Curves:
             self._prefix.pop(tid, None)
             self.max_id = max(self.max_id, mid)
 
-    def others(self, own: int, step: int) -> list[Curve]:
-        """The other trials that have reached `step`, each as its best value up to it."""
+    def others(
+        self,
+        own: int,
+        step: int,
+        *,
+        average: bool = False,
+        completed: set[int] | None = None,
+    ) -> list[Curve]:
+        """The other trials that have reached `step`, each as its best value up to it (or, with
+        `average`, its running average up to it: Vizier's median rule); with `completed`, only
+        those trials, marked completed."""
         out = []
         for tid, points in self.values.items():
-            if tid == own or not points:
+            if tid == own or not points or (completed is not None and tid not in completed):
                 continue
-            steps, best = self._prefix_of(tid, points)
+            steps, best, mean = self._prefix_of(tid, points)
             if steps[-1] < step:
                 continue
-            b = best[bisect.bisect_right(steps, step) - 1]
-            if b is not None:  # the rule's best_up_to on one point: the best itself
-                out.append(Curve([(step, self._sign * b)], steps[-1]))
+            i = bisect.bisect_right(steps, step) - 1
+            b = mean[i] if average else best[i]
+            if b is not None:  # the rule's best_up_to (or running average) on one point: itself
+                done = completed is not None
+                out.append(Curve([(step, self._sign * b)], steps[-1], done))
         return out
 
     def _prefix_of(
         self, tid: int, points: dict[int, float | None]
-    ) -> tuple[list[int], list[float | None]]:
+    ) -> tuple[list[int], list[float | None], list[float | None]]:
+        """The trial's steps in order, and the (sign-adjusted) best and mean up to each."""
         cached = self._prefix.get(tid)
         if cached is None:
             steps = sorted(points)
             best: list[float | None] = []
+            mean: list[float | None] = []
             top: float | None = None
+            total, n = 0.0, 0
             for st in steps:
                 v = points[st]
-                if v is not None and (top is None or self._sign * v > top):
-                    top = self._sign * v
+                if v is not None:
+                    if top is None or self._sign * v > top:
+                        top = self._sign * v
+                    total, n = total + self._sign * v, n + 1
                 best.append(top)
-            cached = self._prefix[tid] = (steps, best)
+                mean.append(total / n if n else None)
+            cached = self._prefix[tid] = (steps, best, mean)
         return cached
+
+
+_COMPLETED_IDS = select(Trial.id).where(
+    Trial.study_id == bindparam("study_id"), Trial.state == TrialState.COMPLETED.value
+)
 
 
 def _points_query(study_id: int, value: Any, after_id: int) -> Any:
@@ -475,9 +501,12 @@ def early_stop(s: Session, trial_id: int, study: Study, step: int, curves: Curve
             )
         ).all()
     ]
+    # Vizier's median rule counts completed trials only, each by its running average.
+    vizier = spec.rule == "median"
+    done = set(s.scalars(_COMPLETED_IDS, {"study_id": study.id})) if vizier else None
     with curves.lock:
         _refresh_curves(s, study, curves, metric, sign)
-        others = curves.others(trial_id, step)
+        others = curves.others(trial_id, step, average=vizier, completed=done)
     curves.rows_read += len(own)
     rule = StoppingRule(
         rule=spec.rule,

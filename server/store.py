@@ -36,7 +36,7 @@ from sqlalchemy.orm import Session
 
 from autorl.client import models as wire
 
-from . import convert, transitions
+from . import convert, reuse, transitions
 from . import queries as q
 from .checkpoints import CheckpointHeader
 from .combiner import Combiner
@@ -174,6 +174,9 @@ class Store:
         self._capabilities: dict[str, tuple[list[str], float]] = {}  # worker -> stored, when
         self._running_lock = threading.Lock()
         self._leases: Combiner[_Ask, _Leased] = Combiner()
+        # Called with a study's id, after commit, when its trials got results other than by
+        # their own completion (copies of a reused training): the suggester's refresh hook.
+        self.outcome_listeners: list[Callable[[int], None]] = []
 
     # --- studies ------------------------------------------------------------------------------
 
@@ -209,6 +212,7 @@ class Store:
                 s.flush()
             except IntegrityError as exc:  # a concurrent create of the same name
                 raise ConflictError(f"a study named {spec.name!r} exists already") from exc
+            self._add_given_trials(s, study, spec.trials)
             out = self._study_out(s, study)
         self._forget_running()  # once committed: a list read before would lack the study
         return out
@@ -306,6 +310,17 @@ class Store:
                 raise InvalidArgumentError(str(exc)) from exc
             trial = self._new_seed_trial(s, study, params)
             return self._trial_out(s, trial)
+
+    def _add_given_trials(self, s: Session, study: Study, trials: list[wire.TrialCreate]) -> None:
+        """The trials a new study is created with (seed trials, numbered 0, 1, ...); raises
+        InvalidArgumentError naming the first whose parameters are outside the space."""
+        space = convert.search_space(study.parameters)
+        for i, body in enumerate(trials):
+            try:
+                params = space.check(body.parameters)
+            except SpaceError as exc:
+                raise InvalidArgumentError(f"trials[{i}]: {exc}") from exc
+            self._new_seed_trial(s, study, params)
 
     def get_trial(self, trial_id: int) -> wire.Trial:
         with self.db.transaction(write=False) as s:
@@ -561,18 +576,56 @@ class Store:
         metrics: dict[str, float] | None = None,
         infeasible_reason: str | None = None,
         attempt: int | None = None,
+        fingerprint: str | None = None,
     ) -> wire.Trial:
         """Finish a trial with its metrics (the objective among them) or as infeasible.
+
+        `fingerprint`: the training these metrics are a full result of (a later identical
+        training reuses them, and trials waiting for this one are completed as its copies);
+        None for a result that is not, e.g. one stopped early.
 
         Repeating the same completion returns the trial unchanged; a different outcome for a
         finished trial, or a completion by a worker that no longer holds it (or of an `attempt`
         whose lease has passed), is a ConflictError.
         """
         _, out = self._complete(
-            trial_id, worker_id, metrics, infeasible_reason, attempt, answer=True
+            trial_id, worker_id, metrics, infeasible_reason, attempt, fingerprint, answer=True
         )
         assert out is not None
         return out
+
+    def claim(
+        self, trial_id: int, *, worker_id: str, fingerprint: str, attempt: int | None = None
+    ) -> wire.Claim:
+        """Before training a trial it holds, a worker says what the training is (its
+        fingerprint): reuse a finished identical training, wait for one in progress, or train
+        (server/reuse.py). ConflictError when the worker (in `attempt`, when given) no longer
+        holds the trial."""
+        with self.db.transaction(write=True) as s:
+            trial, study, next_number = q.locked_trial_and_study(s, trial_id)
+            self._check_holder(trial, worker_id, allow_requeued=False, attempt=attempt)
+            got = reuse.claim(s, trial, study, fingerprint, self.clock())
+            if got.action != "train":
+                self._touch_worker(s, worker_id, None)
+            out = self._trial_out(s, got.trial, measurements=got.action == "reused")
+            last = got.action == "reused" and q.is_done(s, study, next_number)
+        if last:
+            with self.db.transaction(write=True) as s:
+                self._maybe_finish_study(s, q.study(s, study.id, lock=True))
+        if got.action == "reused":
+            self._notify({study.id})
+        return wire.Claim(action=got.action, trial=out, source_trial_id=got.source_trial_id)
+
+    def _notify(self, study_ids: set[int]) -> None:
+        for study_id in sorted(study_ids):
+            for listener in self.outcome_listeners:
+                listener(study_id)
+
+    def _finish_studies(self, study_ids: set[int]) -> None:
+        """Each study whose last trial may just have been completed by a copy."""
+        for study_id in sorted(study_ids):
+            with self.db.transaction(write=True) as s:
+                self._maybe_finish_study(s, q.study(s, study_id, lock=True))
 
     def finish(
         self,
@@ -582,12 +635,13 @@ class Store:
         metrics: dict[str, float] | None = None,
         infeasible_reason: str | None = None,
         attempt: int | None = None,
+        fingerprint: str | None = None,
     ) -> int:
         """`complete`, answering only the trial's study id: for POST /work, which then leases
         the worker's next trial and answers with that. It skips what that answer does not need:
         reading the learning curve and the artifact, and touching the worker (the lease does)."""
         study_id, _ = self._complete(
-            trial_id, worker_id, metrics, infeasible_reason, attempt, answer=False
+            trial_id, worker_id, metrics, infeasible_reason, attempt, fingerprint, answer=False
         )
         return study_id
 
@@ -598,6 +652,7 @@ class Store:
         metrics: dict[str, float] | None,
         infeasible_reason: str | None,
         attempt: int | None,
+        fingerprint: str | None = None,
         *,
         answer: bool,
     ) -> tuple[int, wire.Trial | None]:
@@ -621,11 +676,15 @@ class Store:
                 metrics=metrics,
                 value=value,
                 infeasible_reason=infeasible_reason,
+                fingerprint=fingerprint if metrics is not None else None,
             )
             if done is None:  # cannot happen while we hold the row lock; refuse rather than guess
                 raise self._lost(s, trial_id, worker_id)
             # Finished: nothing will resume from its checkpoint (its policy is the artifact).
             s.execute(delete(Checkpoint).where(Checkpoint.trial_id == trial.id))
+            copied: set[int] = set()
+            if done.fingerprint is not None:
+                copied = reuse.complete_waiters(s, done, self.clock())
             out = None
             if answer:
                 self._touch_worker(s, worker_id, None)
@@ -634,6 +693,9 @@ class Store:
         if last:  # a separate transaction: take the study lock holding no trial lock
             with self.db.transaction(write=True) as s:
                 self._maybe_finish_study(s, q.study(s, study.id, lock=True))
+        if copied:
+            self._finish_studies(copied)
+            self._notify(copied)
         return study.id, out
 
     def release(self, trial_id: int, *, worker_id: str, attempt: int | None = None) -> wire.Trial:

@@ -358,7 +358,7 @@ def test_a_tqc_study_runs_through_a_real_worker(sqlite_url: str, tmp_path: Path)
         assert trial.state == "completed", log.read_text()
         assert trial.has_artifact and len(c.get_trial(trial.id).measurements) == 2
         policy = load_policy(c.download_artifact(trial.id))
-        assert type(policy.model).__name__ == "TQC"
+        assert type(policy.model).__name__ == "TQCPolicy"  # the network the safe format rebuilds
         assert policy.meta["hyperparameters"]["top_quantiles_to_drop_per_net"] == 2
         # The worker's --tracker: the trial's TensorBoard run, named for study and trial.
         assert list((tmp_path / "tb" / f"{study.name}-trial-0").glob("events.out.tfevents.*"))

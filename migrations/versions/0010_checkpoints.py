@@ -4,8 +4,8 @@ One row per trial (the latest checkpoint replaces the one before), its bytes kep
 database as policy artifacts are (workers need no shared file system). Deleted with the trial,
 and when the trial completes (its result is the policy artifact, not the checkpoint).
 
-Revision ID: 0008
-Revises: 0007
+Revision ID: 0010
+Revises: 0009
 Create Date: 2026-12-17
 """
 
@@ -14,8 +14,8 @@ from __future__ import annotations
 import sqlalchemy as sa
 from alembic import op
 
-revision = "0008"
-down_revision = "0007"
+revision = "0010"
+down_revision = "0009"
 branch_labels = None
 depends_on = None
 
