@@ -1,4 +1,5 @@
-"""`autorl study list|show|stop|delete|create` and `autorl status`: the SDK from the shell."""
+"""`autorl study list|show|stop|delete|create` and `autorl status`: the SDK from the shell
+(`autorl study export|import`: study_file_cmds.py)."""
 
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ from autorl.client.models import (
 )
 from autorl.rl.algorithms import ALGORITHMS
 
+from . import study_file_cmds
 from .console import console
 
 M = TypeVar("M", bound=BaseModel)
@@ -59,6 +61,7 @@ def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], No
     add_create_options(create)
     client_options(create)
     create.set_defaults(func=create_study)
+    study_file_cmds.add_parsers(ssub, client_options)
 
 
 def add_create_options(p: argparse.ArgumentParser) -> None:
@@ -308,6 +311,13 @@ def _all_trials(c: Client, study_id: int) -> list[Trial | Raw]:
         return c.list_trials(study_id, offset=offset)
 
     return _pages(fetch, "trials", Trial, what="trial")
+
+
+def study_id(c: Client, ref: str) -> tuple[int, str]:
+    """The id and name of the study `ref` names (its id or its name), even if the rest of it
+    does not fit the wire models; NotFound if there is none."""
+    study = _lookup(c, ref)
+    return int(_field(study, "id")), str(_field(study, "name"))
 
 
 def _lookup(c: Client, ref: str) -> Study | Raw:

@@ -5,16 +5,19 @@ from __future__ import annotations
 import functools
 import hashlib
 import logging
+import os
 import random
 import ssl
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from typing import Any, TypeVar
+from pathlib import Path
+from typing import IO, Any, TypeVar
 
 import httpx
 from pydantic import BaseModel, ValidationError
 
 from . import models as m
+from . import study_file as sf
 from ._errors import (
     APIError,
     DigestMismatch,
@@ -330,6 +333,47 @@ class Client:
                 )
         return resp.content
 
+    # --- moving studies (the file's format: autorl.client.study_file) ------------------------
+
+    def export_study(
+        self, study_id: int, out: IO[bytes], *, artifacts: bool = False
+    ) -> sf.EndRecord:
+        """Write the study's file to `out` as the server streams it (bounded memory, however
+        large the study): the study, its trials and curves, and with `artifacts` their policies.
+        The end line's counts are the answer; UnexpectedResponse when the file lacks it (the
+        stream was cut off: discard what was written)."""
+        params = {"artifacts": "true" if artifacts else "false"}
+        path = f"{API}/studies/{study_id}/export"
+        resp = self._request("GET", path, params=params, stream=True)
+        tail = b""
+        try:
+            for chunk in resp.iter_bytes():
+                out.write(chunk)
+                tail = (tail + chunk)[-_END_LINE_MAX:]
+        except httpx.TransportError as exc:
+            raise ServerUnavailable(f"the export of study {study_id} broke off: {exc}") from exc
+        finally:
+            resp.close()
+        return _end_line(tail, study_id)
+
+    def import_study(self, file: str | os.PathLike[str], *, name: str | None = None) -> m.Study:
+        """Create a study on this server from a study file (`export_study`'s), streamed from
+        disk: all of it, or nothing and Invalid naming the first bad line, or Conflict when the
+        name is taken (give `name`). Not retried once the file may have reached the server."""
+        path = Path(file)
+        size = path.stat().st_size
+        return self._call(
+            "POST",
+            "/studies/import",
+            m.Study,
+            params=None if name is None else {"name": name},
+            content=_FileChunks(path),
+            headers={"Content-Type": sf.MEDIA_TYPE, "Content-Length": str(size)},
+            # The server checks every line, then writes them all, before it answers.
+            timeout=httpx.Timeout(None, connect=DEFAULT_TIMEOUT.connect),
+            idempotent=False,
+        )
+
     # --- service ------------------------------------------------------------------------------
 
     def status(self) -> m.Status:
@@ -356,13 +400,16 @@ class Client:
         *,
         idempotent: bool = True,
         retries: int | None = None,
+        stream: bool = False,
         **kw: Any,
     ) -> httpx.Response:
+        """`stream`: answer once the head has come, the body left to read (close the response);
+        an error's body is read first."""
         attempts = (self.retries if retries is None else retries) + 1
         for attempt in range(attempts):
             last = attempt == attempts - 1
             try:
-                resp = self._http.request(method, path, **kw)
+                resp = self._http.send(self._http.build_request(method, path, **kw), stream=stream)
             except (httpx.ConnectError, httpx.ConnectTimeout) as exc:
                 # The request never reached the server: safe to repeat whatever it was.
                 if last:
@@ -377,6 +424,9 @@ class Client:
             retry = resp.status_code in _RETRY_ALWAYS or (
                 idempotent and resp.status_code in _RETRY_IF_IDEMPOTENT
             )
+            if stream and (retry or resp.status_code >= 400):
+                resp.read()
+                resp.close()
             if retry and not last:
                 self._sleep(attempt, f"{method} {path}: HTTP {resp.status_code}")
                 continue
@@ -452,6 +502,33 @@ def _frame_columns(rows: list[dict[str, Any]]) -> list[str]:
     names = sorted({k for row in rows for k in row} - {*_FRAME_HEAD, *_FRAME_TAIL})
     params = [n for n in names if n.startswith("params_")]
     return [*_FRAME_HEAD, *params, *(n for n in names if n not in params), *_FRAME_TAIL]
+
+
+# The end line of a study file is short: this much of the stream's tail holds it whole.
+_END_LINE_MAX = 4096
+
+
+def _end_line(tail: bytes, study_id: int) -> sf.EndRecord:
+    last = tail.rstrip(b"\n").rsplit(b"\n", 1)[-1]
+    try:
+        return sf.EndRecord.model_validate_json(last)
+    except ValidationError as exc:
+        reason = UnexpectedResponse.describe(exc)
+        message = f"the export of study {study_id} ended without its end line: it was cut off"
+        raise UnexpectedResponse(message, reason, None) from None
+
+
+class _FileChunks:
+    """A file's bytes a MiB at a time, from its start on each iteration (so that httpx can send
+    it again when a connection failed before the server saw it)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def __iter__(self) -> Iterator[bytes]:
+        with self.path.open("rb") as f:
+            while chunk := f.read(1 << 20):
+                yield chunk
 
 
 def _body(spec: BaseModel | Mapping[str, Any]) -> Any:

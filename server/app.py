@@ -19,7 +19,7 @@ from . import __version__, http
 from .api import errors
 from .api.deps import require_token
 from .api.limits import BodyLimitMiddleware
-from .api.routes import activity, status, studies, trials, work
+from .api.routes import activity, status, studies, study_files, trials, work
 from .api.site import SiteGuardMiddleware
 from .config import Settings
 from .db import Database, DatabaseClock, ensure_schema
@@ -95,6 +95,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     def limit_for(method: str, path: str) -> int:
         if method == "PUT" and path.endswith("/artifact"):
             return settings.max_artifact_bytes
+        if method == "POST" and path == f"{API_PREFIX}/studies/import":
+            return settings.max_import_bytes
         return settings.max_body_bytes
 
     app.add_middleware(BodyLimitMiddleware, limit_for=limit_for, timeout_s=settings.body_timeout_s)
@@ -109,7 +111,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         responses=errors.responses(401, 403, 413, 415, 503),
     )
     # The workers' routes first: a request is matched against the routes in order.
-    for module in (work, trials, studies, status, activity):
+    for module in (work, trials, studies, study_files, status, activity):
         api.include_router(module.router)
     app.include_router(status.health_router)
     app.include_router(status.metrics_router)

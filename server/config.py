@@ -38,6 +38,8 @@ class Settings(BaseSettings):
     max_attempts: int = Field(default=3, ge=1)
     max_body_bytes: int = Field(default=1 << 20, gt=0)
     max_artifact_bytes: int = Field(default=256 << 20, gt=0)
+    # A study file given to POST /studies/import (its policies inline, base64: 4/3 their size).
+    max_import_bytes: int = Field(default=1 << 30, gt=0)
     worker_seen_seconds: float = Field(default=600.0, gt=0)
     # What one client may cost (server/http.py, api/limits.py): a request's head must arrive
     # whole within header_timeout_s and max_header_bytes, its body within body_timeout_s (plus

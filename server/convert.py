@@ -9,6 +9,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from autorl.client import models as wire
+from autorl.client import study_file as sf
 
 from .designers.space import (
     CategoricalParam,
@@ -151,3 +152,55 @@ def stored_parameter(raw: dict[str, Any]) -> wire.ParameterSpec:
 
 def early_stopping_column(spec: wire.EarlyStopping) -> dict[str, Any] | None:
     return None if spec.rule == "none" else spec.model_dump(exclude_none=True)
+
+
+# --- the study file (client/study_file.py): built without validation, so that a row today's
+# rules refuse is still exported (and named, by line, when a server is asked to import it)
+
+
+def study_record(study: Study) -> sf.StudyRecord:
+    return sf.StudyRecord.model_construct(
+        name=study.name,
+        goal=study.goal,
+        metric=study.metric,
+        algorithm=study.algorithm,
+        parameters=[stored_parameter(p) for p in study.parameters],
+        max_trials=study.max_trials,
+        parallel_trials=study.parallel_trials,
+        seed=study.seed,
+        config=study.config,
+        executor=study.executor,
+        early_stopping=wire.EarlyStopping.model_validate(study.early_stopping or {}),
+        state=study.state,
+        created_at=study.created_at,
+    )
+
+
+def trial_record(t: Trial, *, artifact: str | None) -> sf.TrialRecord:
+    """The trial as its wire form shows it (trial_out), less ids and curve, plus expirations;
+    `artifact`: its policy's SHA-256, None if it has none."""
+    return sf.TrialRecord.model_construct(
+        number=t.number,
+        state=t.state,
+        parameters=t.parameters,
+        is_seed=t.is_seed,
+        worker_id=t.worker_id,
+        attempt=t.attempt,
+        expirations=t.expirations,
+        lease_expires_at=t.lease_expires_at,
+        metrics=t.metrics,
+        value=t.value,
+        infeasible_reason=t.reason if t.state == TrialState.INFEASIBLE.value else None,
+        failure_reason=t.reason if t.state == TrialState.FAILED.value else None,
+        has_artifact=artifact is not None,
+        artifact_sha256=artifact,
+        created_at=t.created_at,
+        started_at=t.started_at,
+        completed_at=t.completed_at,
+    )
+
+
+def measurement_record(number: int, step: int, metrics: Any, at: Any) -> sf.MeasurementRecord:
+    return sf.MeasurementRecord.model_construct(
+        trial=number, step=step, metrics=metrics, created_at=at
+    )

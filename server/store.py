@@ -25,7 +25,7 @@ import hashlib
 import logging
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any, Protocol
@@ -35,8 +35,9 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from autorl.client import models as wire
+from autorl.client import study_file as sf
 
-from . import convert, transitions
+from . import convert, transfer, transitions
 from . import queries as q
 from .combiner import Combiner
 from .db import Database
@@ -172,12 +173,7 @@ class Store:
     def create_study(self, spec: wire.StudySpec) -> wire.Study:
         """Raises ConflictError when the name is taken, InvalidArgumentError when the study's
         designer cannot take its space."""
-        from .designers.registry import check_space  # scipy's import, paid at the server's start
-
-        try:
-            check_space(spec.algorithm, convert.search_space(spec.parameters))
-        except SpaceError as exc:
-            raise InvalidArgumentError(str(exc)) from exc
+        _check_designer(spec)
         with self.db.transaction(write=True) as s:
             if s.scalar(select(Study.id).where(Study.name == spec.name)) is not None:
                 raise ConflictError(f"a study named {spec.name!r} exists already")
@@ -640,6 +636,71 @@ class Store:
             if art is None:
                 raise NotFoundError(f"trial {trial_id} has no artifact")
             return art.content, art.sha256
+
+    # --- moving studies (server/transfer.py; the file: client/study_file.py) -------------------
+
+    def export_study(self, study_id: int, *, artifacts: bool) -> Iterator[Any]:
+        """The study's record, then each trial's record followed by its measurements and (with
+        `artifacts`) its transfer.Policy, in number order: what server/api/study_file.write
+        makes a file of. NotFoundError at once; the rest is read as it is consumed, a page per
+        read transaction, so a study that runs meanwhile is exported as each page found it."""
+        with self.db.transaction(write=False) as s:
+            record = convert.study_record(q.study(s, study_id))
+        return self._export(study_id, record, artifacts=artifacts)
+
+    def _export(self, study_id: int, record: sf.StudyRecord, *, artifacts: bool) -> Iterator[Any]:
+        yield record
+        after = -1
+        while True:
+            with self.db.transaction(write=False) as s:
+                page = transfer.trial_page(s, study_id, after, transfer.TRIAL_PAGE)
+            if not page:
+                return
+            curve = transfer.curve_after(self._read, [trial_id for trial_id, _ in page])
+            point = next(curve, None)
+            for trial_id, t in page:
+                yield t
+                while point is not None and point.trial == t.number:
+                    yield point
+                    point = next(curve, None)
+                if artifacts and t.has_artifact:
+                    with self.db.transaction(write=False) as s:
+                        policy = transfer.policy(s, trial_id, t.number)
+                    if policy is None:  # the file would lack what its trial line promises
+                        raise NotFoundError(f"trial {trial_id}'s policy went during the export")
+                    yield policy
+            after = page[-1][1].number
+
+    def _read(self, fn: Callable[[Session], Any]) -> Any:
+        with self.db.transaction(write=False) as s:
+            return fn(s)
+
+    def import_study(self, items: Iterable[transfer.Item]) -> wire.Study:
+        """Create a study with its trials, curves and policies from a checked study file
+        (server/api/study_file.read: the study first), in one transaction: all of it or
+        nothing. Raises ConflictError when the name is taken, InvalidArgumentError when the
+        study's designer cannot take its space. An active trial comes in queued (stopped, in a
+        stopped study): its lease was the source's (transfer.trial_row)."""
+        it = iter(items)
+        record = next(it)
+        assert isinstance(record, sf.StudyRecord)
+        _check_designer(record)
+        taken = ConflictError(
+            f"a study named {record.name!r} exists already; import it under another name "
+            "(the `name` query parameter; `autorl study import FILE --name NEW_NAME`)"
+        )
+        now = self.clock()
+        with self.db.transaction(write=True) as s:
+            if s.scalar(select(Study.id).where(Study.name == record.name)) is not None:
+                raise taken
+            try:
+                study = transfer.add_study(s, record, now)
+            except IntegrityError as exc:  # a concurrent create of the same name
+                raise taken from exc
+            transfer.add_contents(s, study, it, now)
+            out = self._study_out(s, study)
+        self._forget_running()
+        return out
 
     # --- status -------------------------------------------------------------------------------
 
@@ -1157,3 +1218,13 @@ class Store:
                     for w in workers
                 ],
             )
+
+
+def _check_designer(spec: wire.StudySpec) -> None:
+    """InvalidArgumentError when the study's designer cannot take its search space."""
+    from .designers.registry import check_space  # scipy's import, paid at the server's start
+
+    try:
+        check_space(spec.algorithm, convert.search_space(spec.parameters))
+    except SpaceError as exc:
+        raise InvalidArgumentError(str(exc)) from exc
