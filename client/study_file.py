@@ -160,9 +160,9 @@ class ArtifactRecord(_Request):
     worker_id: WorkerId | None = None
     created_at: AwareDatetime | None = None
 
-    def decoded(self) -> bytes:
-        """The content's bytes; ValueError when it is not base64 or fits neither size nor
-        digest."""
+    def decoded(self, *, verify: bool = True) -> bytes:
+        """The content's bytes; ValueError when it is not base64 or does not have its size or
+        (with `verify`) its digest."""
         try:
             data = base64.b64decode(self.content, validate=True)
         except ValueError as exc:
@@ -172,7 +172,7 @@ class ArtifactRecord(_Request):
                 f"artifact of trial {self.trial}: content holds {len(data)} bytes, size says "
                 f"{self.size}"
             )
-        digest = hashlib.sha256(data).hexdigest()
+        digest = hashlib.sha256(data).hexdigest() if verify else self.sha256
         if digest != self.sha256:
             raise ValueError(
                 f"artifact of trial {self.trial}: the content's sha256 is {digest}, the file "

@@ -77,6 +77,8 @@ def _spec() -> dict[str, Any]:
     return spec
 
 
+# A study file (POST /studies/import) is JSON Lines: text, sent as the string generated for it.
+schemathesis.serializer.alias("application/x-ndjson", "text/plain")
 schema = schemathesis.openapi.from_dict(_spec())
 
 

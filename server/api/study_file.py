@@ -10,7 +10,7 @@ inserts what it reads, in one transaction (Store.import_study).
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from typing import IO, Any
@@ -58,28 +58,33 @@ def _bad(number: int, message: str) -> _Bad:
 # --- reading ----------------------------------------------------------------------------------
 
 
-def read(file: IO[bytes], limits: Limits, *, name: str | None = None) -> Iterator[Item]:
+def read(
+    file: IO[bytes], limits: Limits, *, name: str | None = None, again: bool = False
+) -> Iterator[Item]:
     """The file's study, then each trial followed by its measurements and artifact, each checked;
     InvalidArgumentError naming the line of the first problem. `name`: the study's name instead
     of the file's. Nothing counts as read before the end line has been checked: consume it
-    all."""
+    all. `again`: these very bytes passed a read before, so the costly checks (the strict JSON
+    scan, the policies' digests) are skipped (the import's second read runs while the database
+    is locked)."""
+    parse = json.loads if again else _strict
     lines = _lines(file, limits.longest_line)
     first = next(lines, None)
     if first is None:
         raise InvalidArgumentError("the file is empty; export a study with `autorl study export`")
-    header = _header(*first)
+    header = _header(*first, parse)
     study_line = next(lines, None)
     if study_line is None:
         raise InvalidArgumentError("the file ends after its header, without the study")
-    study = _study(*study_line, name)
+    study = _study(*study_line, name, parse)
     yield study
-    check = _Checker(header, study)
+    check = _Checker(header, study, verify=not again)
     ended = False
     number = study_line[0]
     for number, raw in lines:
         if ended:
             raise _bad(number, "there is more after the end line")
-        record = _record(number, raw)
+        record = _record(number, raw, parse)
         if len(raw) > limits.line_bytes and not isinstance(record, sf.ArtifactRecord):
             raise _bad(
                 number,
@@ -113,30 +118,36 @@ def _lines(file: IO[bytes], limit: int) -> Iterator[tuple[int, bytes]]:
         yield number, raw
 
 
-def _document(number: int, raw: bytes) -> Any:
-    """The line as strict JSON: finite numbers, UTF-8 strings, bounded nesting."""
+def _strict(raw: bytes) -> Any:
+    """The line as strict JSON: finite numbers, UTF-8 strings, bounded nesting (ValueError)."""
     try:
-        check_body(raw)
+        return check_body(raw)
     except RequestValidationError as exc:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first.get("loc", ()) if p != "body")
-        raise _bad(number, f"{where + ': ' if where else ''}{first.get('msg')}") from None
-    document = json.loads(raw)
+        raise ValueError(f"{where + ': ' if where else ''}{first.get('msg')}") from None
+
+
+def _document(number: int, raw: bytes, parse: Callable[[bytes], Any]) -> Any:
+    try:
+        document = parse(raw)
+    except ValueError as exc:
+        raise _bad(number, str(exc)) from None
     if not isinstance(document, dict):
         raise _bad(number, f"holds a JSON {type(document).__name__}, not an object")
     return document
 
 
-def _record(number: int, raw: bytes) -> Any:
-    document = _document(number, raw)
+def _record(number: int, raw: bytes, parse: Callable[[bytes], Any]) -> Any:
+    document = _document(number, raw, parse)
     try:
         return sf.parse_record(document)
     except ValidationError as exc:
         raise _bad(number, _describe(exc, document)) from None
 
 
-def _header(number: int, raw: bytes) -> sf.Header:
-    document = _document(number, raw)
+def _header(number: int, raw: bytes, parse: Callable[[bytes], Any]) -> sf.Header:
+    document = _document(number, raw, parse)
     if document.get("format") != sf.FORMAT:
         raise _bad(
             number,
@@ -156,8 +167,10 @@ def _header(number: int, raw: bytes) -> sf.Header:
         raise _bad(number, _describe(exc, document)) from None
 
 
-def _study(number: int, raw: bytes, name: str | None) -> sf.StudyRecord:
-    document = _document(number, raw)
+def _study(
+    number: int, raw: bytes, name: str | None, parse: Callable[[bytes], Any]
+) -> sf.StudyRecord:
+    document = _document(number, raw, parse)
     if document.get("kind") != "study":
         raise _bad(number, f"the study must come after the header, not a {document.get('kind')!r}")
     if name is not None:
@@ -189,9 +202,10 @@ class _Checker:
     study's max_trials, each in a state it could be in, followed by its own curve in step order
     and by its artifact when it has one; then the end line's counts."""
 
-    def __init__(self, header: sf.Header, study: sf.StudyRecord) -> None:
+    def __init__(self, header: sf.Header, study: sf.StudyRecord, *, verify: bool) -> None:
         self.header = header
         self.study = study
+        self.verify = verify
         try:
             self.space: SearchSpace = search_space(study.parameters)
         except InvalidArgumentError as exc:
@@ -267,7 +281,7 @@ class _Checker:
                 f"the artifact of trial {t.number} ({a.size} bytes) is over this server's "
                 f"artifact limit of {limits.artifact_bytes} bytes (AUTORL_MAX_ARTIFACT_BYTES)"
             )
-        content = a.decoded()
+        content = a.decoded(verify=self.verify)
         self.policy_seen = True
         self.artifacts += 1
         return Policy(a.trial, content, a.sha256, a.worker_id, a.created_at)
@@ -306,11 +320,12 @@ def _state_problem(t: sf.TrialRecord, study: sf.StudyRecord) -> str | None:
     service's own transitions keep (server/transitions.py)."""
     finished = t.state in FINISHED
     if finished != (t.completed_at is not None):
-        return f"a {t.state} trial {'needs' if finished else 'has no'} completed_at"
+        which = "a finished" if finished else "an open"
+        return f"{which} trial ({t.state}) {'needs' if finished else 'has no'} completed_at"
     if t.has_artifact != (t.artifact_sha256 is not None):
         return "has_artifact and artifact_sha256 disagree (a policy has both, no policy neither)"
     if t.lease_expires_at is not None and t.state != "active":
-        return f"a {t.state} trial holds no lease (lease_expires_at)"
+        return f"only an active trial holds a lease (lease_expires_at); this one is {t.state}"
     if t.state == "active" and (t.worker_id is None or t.attempt < 1):
         return "an active trial needs its worker_id and an attempt of at least 1"
     if t.state == "completed":
@@ -320,7 +335,7 @@ def _state_problem(t: sf.TrialRecord, study: sf.StudyRecord) -> str | None:
             objective = t.metrics[study.metric]
             return f"value {t.value} is not its metrics' {study.metric!r} ({objective})"
     elif t.metrics is not None or t.value is not None:
-        return f"a {t.state} trial has no metrics or value"
+        return f"only a completed trial has metrics and a value; this one is {t.state}"
     if (t.state == "infeasible") != (t.infeasible_reason is not None):
         return "infeasible_reason goes with the infeasible state, and only with it"
     if t.failure_reason is not None and t.state != "failed":

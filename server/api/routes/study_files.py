@@ -4,6 +4,7 @@ format: client/study_file.py; its reading and writing: api/study_file.py)."""
 from __future__ import annotations
 
 import tempfile
+from collections.abc import Iterator
 from typing import IO, Annotated
 
 from fastapi import APIRouter, Query, Request
@@ -23,6 +24,7 @@ from ..params import StudyId
 router = APIRouter(prefix="/studies", tags=["studies"])
 # An import's body is kept in memory up to this size, in a temporary file past it.
 SPOOL_IN_MEMORY = 16 << 20
+CHUNK = 64 << 10  # bytes of the export sent at a time
 # Content types an import takes: JSON Lines under its registered-in-practice names.
 IMPORT_TYPES = (sf.MEDIA_TYPE, "application/jsonl")
 _FILE = {"schema": {"type": "string", "description": "a study file: JSON Lines"}}
@@ -48,10 +50,25 @@ def export_study(
     A file that lacks its last line (`"kind": "end"`) was cut off."""
     records = store.export_study(study_id, artifacts=artifacts)
     return StreamingResponse(
-        study_file.write(records, artifacts=artifacts),
+        _chunks(study_file.write(records, artifacts=artifacts)),
         media_type=sf.MEDIA_TYPE,
         headers={"Content-Disposition": f'attachment; filename="study-{study_id}.jsonl"'},
     )
+
+
+def _chunks(pieces: Iterator[bytes]) -> Iterator[bytes]:
+    """Lines joined into pieces of about CHUNK bytes: each piece is a hop to a thread (the
+    store reads there) and a message to the connection, far too many for one per line."""
+    held: list[bytes] = []
+    size = 0
+    for piece in pieces:
+        held.append(piece)
+        size += len(piece)
+        if size >= CHUNK:
+            yield b"".join(held)
+            held, size = [], 0
+    if held:
+        yield b"".join(held)
 
 
 @router.post(
@@ -102,4 +119,4 @@ def _import(
     for _ in study_file.read(spool, limits, name=name):
         pass
     spool.seek(0)
-    return store.import_study(study_file.read(spool, limits, name=name))
+    return store.import_study(study_file.read(spool, limits, name=name, again=True))
