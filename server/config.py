@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import ipaddress
 from pathlib import Path
 from typing import Annotated, Any
 
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from .process import is_loopback
 
 DEFAULT_PORT = 8765
 DEFAULT_DB_FILE = "autorl.db"
@@ -113,15 +114,6 @@ class Settings(BaseSettings):
             "--token-file (or AUTORL_TOKEN), "
             "or pass --insecure if the network is trusted"
         )
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def check_token(token: str) -> str:
