@@ -89,23 +89,48 @@ def worker_out(
 def study_out(study: Study, *, counts: dict[str, int], best: wire.Trial | None) -> wire.Study:
     return wire.Study(
         id=study.id,
-        name=study.name,
         state=study.state,  # type: ignore[arg-type]
-        goal=study.goal,  # type: ignore[arg-type]
-        metric=study.metric,
-        algorithm=study.algorithm,
-        parameters=[stored_parameter(p) for p in study.parameters],
-        max_trials=study.max_trials,
-        parallel_trials=study.parallel_trials,
-        seed=study.seed,
-        config=study.config,
-        executor=study.executor,
-        early_stopping=wire.EarlyStopping.model_validate(study.early_stopping or {}),
-        requires=list(study.requires or []),
+        **definition(study),
         counts=counts,
         best_trial=best,
         created_at=study.created_at,
     )
+
+
+def definition(study: Study) -> dict[str, Any]:
+    """The stored study as the fields of its definition (wire.StudySpec's)."""
+    return {
+        "name": study.name,
+        "goal": study.goal,
+        "metric": study.metric,
+        "algorithm": study.algorithm,
+        "parameters": [stored_parameter(p) for p in study.parameters],
+        "max_trials": study.max_trials,
+        "parallel_trials": study.parallel_trials,
+        "seed": study.seed,
+        "config": study.config,
+        "executor": study.executor,
+        "early_stopping": wire.EarlyStopping.model_validate(study.early_stopping or {}),
+        "requires": list(study.requires or []),
+    }
+
+
+def study_columns(spec: wire.StudySpec) -> dict[str, Any]:
+    """A definition as the columns of its row (the reverse of `definition`)."""
+    return {
+        "name": spec.name,
+        "goal": spec.goal,
+        "metric": spec.metric,
+        "algorithm": spec.algorithm,
+        "parameters": [p.model_dump(exclude_none=True) for p in spec.parameters],
+        "max_trials": spec.max_trials,
+        "parallel_trials": spec.parallel_trials,
+        "seed": spec.seed,
+        "config": spec.config,
+        "executor": spec.executor,
+        "early_stopping": early_stopping_column(spec.early_stopping),
+        "requires": list(spec.requires) or None,
+    }
 
 
 def trial_out(
@@ -117,28 +142,35 @@ def trial_out(
     return wire.Trial(
         id=t.id,
         study_id=t.study_id,
-        number=t.number,
-        state=t.state,  # type: ignore[arg-type]
-        parameters=t.parameters,
-        is_seed=t.is_seed,
-        worker_id=t.worker_id,
-        attempt=t.attempt,
-        lease_expires_at=t.lease_expires_at,
+        **_trial_fields(t, artifact),
         lease_seconds=lease_seconds if t.state == ACTIVE else None,
-        metrics=t.metrics,
-        value=t.value,
-        infeasible_reason=t.reason if t.state == TrialState.INFEASIBLE.value else None,
-        failure_reason=t.reason if t.state == TrialState.FAILED.value else None,
-        has_artifact=artifact is not None,
-        artifact_sha256=artifact,
-        created_at=t.created_at,
-        started_at=t.started_at,
-        completed_at=t.completed_at,
         measurements=[
             wire.Measurement(step=step, metrics=metrics, created_at=at)
             for step, metrics, at in curve
         ],
     )
+
+
+def _trial_fields(t: Trial, artifact: str | None) -> dict[str, Any]:
+    """What the wire shows of a trial and a study file holds of it alike."""
+    return {
+        "number": t.number,
+        "state": t.state,
+        "parameters": t.parameters,
+        "is_seed": t.is_seed,
+        "worker_id": t.worker_id,
+        "attempt": t.attempt,
+        "lease_expires_at": t.lease_expires_at,
+        "metrics": t.metrics,
+        "value": t.value,
+        "infeasible_reason": t.reason if t.state == TrialState.INFEASIBLE.value else None,
+        "failure_reason": t.reason if t.state == TrialState.FAILED.value else None,
+        "has_artifact": artifact is not None,
+        "artifact_sha256": artifact,
+        "created_at": t.created_at,
+        "started_at": t.started_at,
+        "completed_at": t.completed_at,
+    }
 
 
 def stored_parameter(raw: dict[str, Any]) -> wire.ParameterSpec:
@@ -161,44 +193,14 @@ def early_stopping_column(spec: wire.EarlyStopping) -> dict[str, Any] | None:
 
 def study_record(study: Study) -> sf.StudyRecord:
     return sf.StudyRecord.model_construct(
-        name=study.name,
-        goal=study.goal,
-        metric=study.metric,
-        algorithm=study.algorithm,
-        parameters=[stored_parameter(p) for p in study.parameters],
-        max_trials=study.max_trials,
-        parallel_trials=study.parallel_trials,
-        seed=study.seed,
-        config=study.config,
-        executor=study.executor,
-        early_stopping=wire.EarlyStopping.model_validate(study.early_stopping or {}),
-        state=study.state,
-        created_at=study.created_at,
+        **definition(study), state=study.state, created_at=study.created_at
     )
 
 
 def trial_record(t: Trial, *, artifact: str | None) -> sf.TrialRecord:
     """The trial as its wire form shows it (trial_out), less ids and curve, plus expirations;
     `artifact`: its policy's SHA-256, None if it has none."""
-    return sf.TrialRecord.model_construct(
-        number=t.number,
-        state=t.state,
-        parameters=t.parameters,
-        is_seed=t.is_seed,
-        worker_id=t.worker_id,
-        attempt=t.attempt,
-        expirations=t.expirations,
-        lease_expires_at=t.lease_expires_at,
-        metrics=t.metrics,
-        value=t.value,
-        infeasible_reason=t.reason if t.state == TrialState.INFEASIBLE.value else None,
-        failure_reason=t.reason if t.state == TrialState.FAILED.value else None,
-        has_artifact=artifact is not None,
-        artifact_sha256=artifact,
-        created_at=t.created_at,
-        started_at=t.started_at,
-        completed_at=t.completed_at,
-    )
+    return sf.TrialRecord.model_construct(**_trial_fields(t, artifact), expirations=t.expirations)
 
 
 def measurement_record(number: int, step: int, metrics: Any, at: Any) -> sf.MeasurementRecord:

@@ -171,7 +171,7 @@ class Database:
                     # The connection now (the first statement would take it anyway), so that
                     # the watchdog knows its socket for the whole transaction.
                     raw = session.connection().connection.dbapi_connection
-                    watched = self._watchdog.watch(raw)
+                    watched = session.info["autorl_watched"] = self._watchdog.watch(raw)
                 yield session
         except PoolTimeout as exc:
             log.warning("database pool exhausted: %s", exc)
@@ -188,6 +188,14 @@ class Database:
             session.close()  # its reset (a rollback) is a round trip too: still watched
             if watched is not None and self._watchdog is not None:
                 self._watchdog.forget(watched)
+
+    def still_going(self, session: Session) -> None:
+        """The transaction of `session` just finished a statement: the database is not frozen,
+        so the watchdog's limit counts from now (a long transaction of many short statements,
+        such as a study's import, is not taken for a hung one)."""
+        token = session.info.get("autorl_watched")
+        if token is not None and self._watchdog is not None:
+            self._watchdog.renew(token)
 
     def ping(self) -> None:
         """One round trip to the database (readiness); UnavailableError if it fails."""
@@ -227,6 +235,11 @@ class _Watchdog:
             self._next += 1
             self._watched[self._next] = (time.monotonic() + self.limit_s, dbapi_conn)
             return self._next
+
+    def renew(self, token: int) -> None:
+        with self._lock:
+            if token in self._watched:
+                self._watched[token] = (time.monotonic() + self.limit_s, self._watched[token][1])
 
     def forget(self, token: int) -> None:
         with self._lock:

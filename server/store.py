@@ -183,21 +183,7 @@ class Store:
         with self.db.transaction(write=True) as s:
             if s.scalar(select(Study.id).where(Study.name == spec.name)) is not None:
                 raise ConflictError(f"a study named {spec.name!r} exists already")
-            study = Study(
-                name=spec.name,
-                goal=spec.goal,
-                metric=spec.metric,
-                algorithm=spec.algorithm,
-                parameters=[p.model_dump(exclude_none=True) for p in spec.parameters],
-                max_trials=spec.max_trials,
-                parallel_trials=spec.parallel_trials,
-                seed=spec.seed,
-                config=spec.config,
-                executor=spec.executor,
-                early_stopping=convert.early_stopping_column(spec.early_stopping),
-                requires=list(spec.requires) or None,
-                state=StudyState.RUNNING.value,
-            )
+            study = Study(**convert.study_columns(spec), state=StudyState.RUNNING.value)
             s.add(study)
             try:
                 s.flush()
@@ -734,7 +720,7 @@ class Store:
                 study = transfer.add_study(s, record, now)
             except IntegrityError as exc:  # a concurrent create of the same name
                 raise taken from exc
-            transfer.add_contents(s, study, it, now)
+            transfer.add_contents(s, study, it, now, progress=lambda: self.db.still_going(s))
             out = self._study_out(s, study)
         self._forget_running()
         return out

@@ -9,7 +9,7 @@ Import writes what the checked file holds, in batches, inside the caller's one t
 from __future__ import annotations
 
 import functools
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
@@ -101,17 +101,7 @@ def policy(s: Session, trial_id: int, number: int) -> Policy | None:
 
 def add_study(s: Session, r: sf.StudyRecord, now: datetime) -> Study:
     study = Study(
-        name=r.name,
-        goal=r.goal,
-        metric=r.metric,
-        algorithm=r.algorithm,
-        parameters=[p.model_dump(exclude_none=True) for p in r.parameters],
-        max_trials=r.max_trials,
-        parallel_trials=r.parallel_trials,
-        seed=r.seed,
-        config=r.config,
-        executor=r.executor,
-        early_stopping=convert.early_stopping_column(r.early_stopping),
+        **convert.study_columns(r),
         state=r.state,
         created_at=r.created_at or now,
         updated_at=now,
@@ -121,8 +111,15 @@ def add_study(s: Session, r: sf.StudyRecord, now: datetime) -> Study:
     return study
 
 
-def add_contents(s: Session, study: Study, items: Iterable[Item], now: datetime) -> None:
-    """Insert the trials, measurements and artifacts of a checked file, in batches."""
+def add_contents(
+    s: Session,
+    study: Study,
+    items: Iterable[Item],
+    now: datetime,
+    progress: Callable[[], None] = lambda: None,
+) -> None:
+    """Insert the trials, measurements and artifacts of a checked file, in batches; `progress`
+    is called after each (Database.still_going: a long import is no hung transaction)."""
     batch = _Batch(s, study, now)
     for item in items:
         if isinstance(item, sf.TrialRecord):
@@ -132,8 +129,10 @@ def add_contents(s: Session, study: Study, items: Iterable[Item], now: datetime)
         elif isinstance(item, Policy):
             batch.flush()  # the artifact's trial needs its id
             _add_policy(s, batch.ids[item.trial], item, now)
+            progress()
         if len(batch.trials) >= _TRIAL_BATCH or len(batch.curve) >= _CURVE_BATCH:
             batch.flush()
+            progress()
     batch.flush()
 
 

@@ -8,10 +8,7 @@ import contextlib
 import hashlib
 import io
 import json
-import os
 import socket
-import subprocess
-import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
@@ -27,10 +24,11 @@ from autorl.client import Client, Conflict, Invalid, Unauthorized
 from autorl.client import models as wire
 from autorl.client import study_file as sf
 from autorl.server.db import Database, ensure_schema
+from autorl.server.models import Artifact, Measurement, Study, Trial
 from autorl.server.store import Store
 from autorl.server.suggestions import Suggester
 from autorl.server.transfer import CURVE_PAGE, TRIAL_PAGE
-from helpers import ROOT, PostgresCluster, server_process
+from helpers import PostgresCluster, server_process
 
 TOKEN = "study-files-token-0123456789"
 # The PostgreSQL server's limits are small, to be met by small files.
@@ -112,6 +110,7 @@ def populate(store: Store) -> None:
                 "seed": 7,
                 "config": {"task": "Hopper-v5", "nested": {"weights": [0.1, 1e-300, -2.5]}},
                 "executor": "autorl-worker",
+                "requires": ["package:gymnasium", "gpu"],
                 "early_stopping": {"rule": "median", "grace_steps": 100, "min_trials": 2},
             }
         )
@@ -144,25 +143,15 @@ def populate(store: Store) -> None:
     store.complete(first.id, worker_id="w-9", metrics={"fitness": 1.0})
 
 
-def autorl(*args: str) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "AUTORL_TOKEN": TOKEN}
-    return subprocess.run(
-        [sys.executable, "-m", "autorl.cli.main", *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        env=env,
-    )
-
-
 def cli(*args: str) -> tuple[int, str, str]:
-    """`autorl ARGS` in this process (the same code as the command, without an interpreter's
-    start per call): exit code, stdout, stderr."""
-    out, err = io.StringIO(), io.StringIO()
+    """`autorl ARGS` in this process (the command's own code, without an interpreter's start
+    per call), with the servers' token: exit code, stdout, stderr."""
+    out = io.TextIOWrapper(io.BytesIO(), encoding="utf-8")  # has the .buffer an export writes
+    err = io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         code = main([*args, "--token", TOKEN])
-    return code, out.getvalue(), err.getvalue()
+    out.flush()
+    return code, out.buffer.getvalue().decode(), err.getvalue()
 
 
 def export(side: Side, study: str, path: Path, *flags: str) -> list[dict[str, Any]]:
@@ -334,7 +323,7 @@ def good(sqlite_side: Side, tmp_path_factory: pytest.TempPathFactory) -> list[di
     ]
 
 
-Edit = Callable[[list[dict[str, Any]]], None]
+Edit = Callable[[list[dict[str, Any]]], object]
 
 
 def _trial(lines: list[dict[str, Any]], number: int) -> dict[str, Any]:
@@ -431,10 +420,10 @@ def test_a_wrong_digest_is_refused_and_nothing_is_stored(
     artifact["content"] = base64.b64encode(bytes(content)).decode()
     path = write_lines(tmp_path / "damaged.jsonl", lines)
     before = pg_side.rows()
-    done = autorl("study", "import", str(path), "--server", pg_side.url)
-    assert done.returncode == 1 and len(done.stderr.strip().splitlines()) == 1, done.stderr
-    assert "line 6: artifact of trial 0: the content's sha256 is" in done.stderr
-    assert "the file is damaged" in done.stderr and "Traceback" not in done.stderr
+    code, _, err = cli("study", "import", str(path), "--server", pg_side.url)
+    assert code == 1 and len(err.strip().splitlines()) == 1, err
+    assert "line 6: artifact of trial 0: the content's sha256 is" in err
+    assert "the file is damaged" in err
     # A digest made to match the damaged content is not its trial's.
     artifact["sha256"] = hashlib.sha256(bytes(content)).hexdigest()
     with pg_side.client() as c, pytest.raises(Invalid, match="not its trial's artifact_sha256"):
@@ -474,9 +463,9 @@ def test_a_taken_name_is_a_conflict_that_names_the_flag(
     path = write_lines(tmp_path / "twice.jsonl", good)
     first = import_(pg_side, path, "--name", "twice")
     before = pg_side.rows()
-    again = autorl("study", "import", str(path), "--server", pg_side.url, "--name", "twice")
-    assert again.returncode == 1 and "409: a study named 'twice' exists already" in again.stderr
-    assert "--name NEW_NAME" in again.stderr
+    code, _, err = cli("study", "import", str(path), "--server", pg_side.url, "--name", "twice")
+    assert code == 1 and "409: a study named 'twice' exists already" in err
+    assert "--name NEW_NAME" in err
     with pg_side.client() as c:
         with pytest.raises(Conflict):
             c.import_study(path, name="twice")
@@ -526,15 +515,46 @@ def raw_post(url: str, path: str, *, length: int) -> str:
 
 
 def test_export_errors_are_one_line(sqlite_side: Side, tmp_path: Path) -> None:
-    missing = autorl(
-        "study", "export", "nope", "--server", sqlite_side.url, "-o", str(tmp_path / "x")
-    )
-    assert missing.returncode == 1 and "no study named 'nope'" in missing.stderr
-    assert not (tmp_path / "x").exists()
+    target = tmp_path / "x.jsonl"
+    code, _, err = cli("study", "export", "nope", "--server", sqlite_side.url, "-o", str(target))
+    assert code == 1 and "no study named 'nope'" in err and not target.exists()
     nowhere = tmp_path / "no" / "such" / "dir" / "f.jsonl"
-    bad = autorl("study", "export", "moving", "--server", sqlite_side.url, "-o", str(nowhere))
-    assert bad.returncode == 2 and f"cannot write {nowhere}" in bad.stderr
-    absent = autorl("study", "import", str(tmp_path / "absent.jsonl"), "--server", sqlite_side.url)
-    assert absent.returncode == 2 and "no such file" in absent.stderr
-    out = autorl("study", "export", "done", "--server", sqlite_side.url)  # to standard output
-    assert out.returncode == 0 and json.loads(out.stdout.splitlines()[-1])["kind"] == "end"
+    code, _, err = cli("study", "export", "moving", "--server", sqlite_side.url, "-o", str(nowhere))
+    assert code == 2 and f"cannot write {nowhere}" in err
+    # Written whole, then refused its place (a folder is there): nothing is left behind.
+    folder = tmp_path / "taken"
+    folder.mkdir()
+    code, _, err = cli("study", "export", "moving", "--server", sqlite_side.url, "-o", str(folder))
+    assert code == 2 and f"cannot write {folder}" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["taken"] and not any(folder.iterdir())
+    absent = str(tmp_path / "absent.jsonl")
+    code, _, err = cli("study", "import", absent, "--server", sqlite_side.url)
+    assert code == 2 and "no such file" in err
+    code, out, _ = cli("study", "export", "done", "--server", sqlite_side.url)  # to stdout
+    assert code == 0 and json.loads(out.splitlines()[-1])["kind"] == "end"
+
+
+def test_the_file_carries_every_field_a_user_sees() -> None:
+    """A field added to the wire Study or Trial, or a column to their tables, fails here until
+    the study file carries it: a field of client/study_file.py's record, written by
+    server/convert.py (study_record, trial_record) and read by server/transfer.py (add_study,
+    trial_row), and documented in the README's "Moving a study" (or it is named below as one
+    the file leaves out, and the README says why)."""
+    study_fields = set(sf.StudyRecord.model_fields) - {"kind"}
+    assert set(wire.Study.model_fields) - study_fields == {"id", "counts", "best_trial"}
+    # The columns the file does not carry: ids, and the time of the last change (the import's).
+    assert {c.name for c in Study.__table__.columns} - study_fields == {"id", "updated_at"}
+    trial_fields = set(sf.TrialRecord.model_fields) - {"kind"}
+    # Ids; the curve (measurement lines); the lease's length (the server's setting) and whether
+    # the curve goes on past what GET /trials/{id} shows.
+    derived = {"id", "study_id", "measurements", "measurements_more", "lease_seconds"}
+    assert set(wire.Trial.model_fields) - trial_fields == derived
+    # `reason` is the wire's infeasible_reason or failure_reason, by state.
+    assert {c.name for c in Trial.__table__.columns} - trial_fields == {"id", "study_id", "reason"}
+    measurement_fields = set(sf.MeasurementRecord.model_fields)
+    assert {c.name for c in Measurement.__table__.columns} - measurement_fields == {
+        "id",
+        "trial_id",
+    }
+    artifact_fields = set(sf.ArtifactRecord.model_fields)
+    assert {c.name for c in Artifact.__table__.columns} - artifact_fields == {"trial_id"}
