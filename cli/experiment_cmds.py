@@ -23,6 +23,7 @@ from rich.table import Table
 from autorl.client import formatting as fmt
 from autorl.experiments.launchers import add_launcher_arguments, launcher_from_args
 from autorl.rl.algorithms import ALGORITHMS
+from autorl.rl.studies import EARLY_STOPPING
 
 from . import task_cmds
 from .console import console
@@ -57,6 +58,28 @@ def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], No
     add_launcher_arguments(run)
     run.set_defaults(func=run_cmd)
 
+    conf = sub.add_parser(
+        "confirm",
+        help="re-train given configurations on many fresh seeds beside a hand-tuned pool",
+        description="Train each configuration of a confirmation file (reward weights or "
+        "hyperparameters, given or read from a report's winners) on N fresh seeds and the "
+        "hand-tuned agent on M, never stopping early; then report each distribution and its "
+        "difference from the pool (bootstrap interval, permutation test, detectable effect). "
+        "Local service and workers on a SQLite file in the run folder; running the same "
+        "command again resumes.",
+    )
+    conf.add_argument("confirmation", type=Path, help="confirmation TOML file")
+    conf.add_argument("--workers", type=int, default=None, help="local workers (default: cores)")
+    conf.add_argument("--out", type=Path, default=None, help="run folder (./autorl-runs/<name>)")
+    conf.add_argument(
+        "--max-trials",
+        type=int,
+        default=None,
+        help="train at most this many more trials, then stop cleanly (a chunk of a long run)",
+    )
+    conf.add_argument("--plain", action="store_true", help="plain progress lines, no live table")
+    conf.set_defaults(func=confirm_cmd)
+
     rep = sub.add_parser("report", help="an experiment's comparison tables, JSON and plots")
     rep.add_argument("target", help="a run folder, or an experiment or study (id or name)")
     rep.add_argument("--top", type=int, default=5, help="mean and spread over the top k trials")
@@ -73,6 +96,12 @@ def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], No
     )
     cmp.add_argument("runs", nargs="+", type=Path, help="run folders (or their report.json)")
     cmp.add_argument("--out", type=Path, default=None, help="write compare.json here")
+    cmp.add_argument(
+        "--force",
+        action="store_true",
+        help="pool runs that are not seeds of one experiment (a run given twice, other "
+        "settings), marked in the output",
+    )
     cmp.add_argument("--json", action="store_true", help="print JSON instead of tables")
     cmp.set_defaults(func=compare_cmd)
 
@@ -130,7 +159,7 @@ def add_experiment_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--box", choices=["default", "paper"], default=None)
     p.add_argument(
         "--early-stopping",
-        choices=["none", "median", "asha"],
+        choices=list(EARLY_STOPPING),
         default=None,
         help="stop lagging HP and AutoRL trials from their learning curves (default none)",
     )
@@ -235,6 +264,37 @@ def run_cmd(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, previous)
 
 
+def confirm_cmd(args: argparse.Namespace) -> int:
+    _quiet_libraries()
+    from autorl.experiments.confirm import ConfirmOptions, load_confirmation, run_confirm
+    from autorl.experiments.experiment import ExperimentError
+    from autorl.experiments.processes import ProcessError
+
+    try:
+        conf = load_confirmation(args.confirmation)
+    except ExperimentError as exc:
+        print(f"autorl confirm: {exc}", file=sys.stderr)
+        return 2
+    workers = os.cpu_count() or 1 if args.workers is None else args.workers
+    if workers < 1 or (args.max_trials is not None and args.max_trials < 0):
+        print("autorl confirm: --workers must be >= 1 and --max-trials >= 0", file=sys.stderr)
+        return 2
+    opts = ConfirmOptions(
+        run_dir=args.out or Path("autorl-runs") / conf.name,
+        workers=workers,
+        live=False if args.plain else None,
+        max_trials=args.max_trials,
+    )
+    previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    try:
+        return run_confirm(conf, opts, console)
+    except (ExperimentError, ProcessError) as exc:
+        print(f"autorl confirm: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 # --- report -----------------------------------------------------------------------------------
 
 
@@ -292,15 +352,30 @@ def _read_report(path: Path) -> dict[str, Any]:
     return dict(json.loads(file.read_text()))
 
 
+def _read_definition(path: Path) -> dict[str, Any] | None:
+    """A run folder's experiment definition (experiment.json), for compare's checks."""
+    from autorl.experiments.experiment import Experiment
+
+    file = (path if path.is_dir() else path.parent) / "experiment.json"
+    if not file.exists():
+        return None
+    definition = Experiment.from_dict(json.loads(file.read_text())).definition()
+    return {k: v for k, v in definition.items() if k != "objective"}  # grouped by it below
+
+
 def compare_cmd(args: argparse.Namespace) -> int:
     from autorl.experiments.analysis import compare, figure3, print_compare, print_figure3
 
     try:
         reports = [_read_report(p) for p in args.runs]
-        by_objective: dict[str, list[dict[str, Any]]] = {}
-        for report in reports:
-            by_objective.setdefault(str(report.get("objective")), []).append(report)
-        result: dict[str, Any] = {o: compare(rs) for o, rs in by_objective.items()}
+        definitions = [_read_definition(p) for p in args.runs]
+        by_objective: dict[str, list[tuple[dict[str, Any], dict[str, Any] | None]]] = {}
+        for report, definition in zip(reports, definitions, strict=True):
+            by_objective.setdefault(str(report.get("objective")), []).append((report, definition))
+        result: dict[str, Any] = {
+            o: compare([r for r, _ in rs], [d for _, d in rs], force=args.force)
+            for o, rs in by_objective.items()
+        }
         if {"task", "standard"} <= set(by_objective):
             result["figure3"] = figure3(reports)
     except ValueError as exc:

@@ -24,6 +24,7 @@ from autorl.client.models import (
     TrialPage,
 )
 from autorl.rl.algorithms import ALGORITHMS
+from autorl.rl.studies import EARLY_STOPPING
 
 from . import study_file_cmds, task_cmds
 from .console import console
@@ -108,7 +109,7 @@ def add_create_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", default=None)
     p.add_argument(
         "--early-stopping",
-        choices=["none", "median", "asha"],
+        choices=list(EARLY_STOPPING),
         default="none",
         help="stop unpromising trials from their learning curves (needs --eval-interval > 0)",
     )

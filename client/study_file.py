@@ -34,9 +34,11 @@ from pydantic import AwareDatetime, Field, TypeAdapter, field_validator
 from .models import (
     INT32_MAX,
     NO_NUL_PATTERN,
+    Fingerprint,
     FiniteFloat,
     MetricName,
     MetricsField,
+    Name,
     ParamValue,
     StudySpec,
     StudyStateName,
@@ -58,6 +60,7 @@ __all__ = [
     "Record",
     "StudyRecord",
     "TrialRecord",
+    "TrialRef",
     "artifact_lines",
     "line",
     "parse_record",
@@ -99,9 +102,20 @@ class StudyRecord(StudySpec):
     created_at: AwareDatetime | None = None
 
 
+class TrialRef(_Request):
+    """Another trial, by number: of this study (`study` null), or of the study named `study`
+    (on the server the file is imported into; a reference to a trial that is not there becomes
+    null)."""
+
+    number: Number
+    study: Name | None = None
+
+
 class TrialRecord(_Request):
     """A trial as GET /trials/{id} shows it, less its ids and its curve (the measurement lines
-    after it), plus `expirations`: the leases of it that expired (max_attempts counts them)."""
+    after it), the trials it names by TrialRef (`reused_from`, `waiting_for`), plus
+    `expirations` (the leases of it that expired, which max_attempts counts) and `fingerprint`
+    (the training it is, which a later identical training reuses: server/reuse.py)."""
 
     kind: Literal["trial"] = "trial"
     number: Number
@@ -121,6 +135,9 @@ class TrialRecord(_Request):
     created_at: AwareDatetime | None = None
     started_at: AwareDatetime | None = None
     completed_at: AwareDatetime | None = None
+    reused_from: TrialRef | None = None  # completed as a copy of that trial's training
+    waiting_for: TrialRef | None = None  # queued behind that identical training, in progress
+    fingerprint: Fingerprint | None = None
 
     @field_validator("metrics")
     @classmethod

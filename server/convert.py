@@ -3,7 +3,7 @@ object leaves the store. Pure: no queries (the store fetches what these need fir
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from pydantic import ValidationError
@@ -170,6 +170,8 @@ def _trial_fields(t: Trial, artifact: str | None) -> dict[str, Any]:
         "created_at": t.created_at,
         "started_at": t.started_at,
         "completed_at": t.completed_at,
+        "reused_from": t.reused_from,
+        "waiting_for": t.waiting_for if t.state == TrialState.QUEUED.value else None,
     }
 
 
@@ -197,10 +199,18 @@ def study_record(study: Study) -> sf.StudyRecord:
     )
 
 
-def trial_record(t: Trial, *, artifact: str | None) -> sf.TrialRecord:
-    """The trial as its wire form shows it (trial_out), less ids and curve, plus expirations;
-    `artifact`: its policy's SHA-256, None if it has none."""
-    return sf.TrialRecord.model_construct(**_trial_fields(t, artifact), expirations=t.expirations)
+def trial_record(
+    t: Trial, *, artifact: str | None, refs: Mapping[int, sf.TrialRef]
+) -> sf.TrialRecord:
+    """The trial as its wire form shows it (trial_out), less ids and curve, plus expirations
+    and fingerprint; `artifact`: its policy's SHA-256, None if it has none; `refs`: the trials
+    it names (reused_from, waiting_for), by id (one that is gone: none)."""
+    fields = _trial_fields(t, artifact)
+    for name in ("reused_from", "waiting_for"):
+        fields[name] = None if fields[name] is None else refs.get(fields[name])
+    return sf.TrialRecord.model_construct(
+        **fields, expirations=t.expirations, fingerprint=t.fingerprint
+    )
 
 
 def measurement_record(number: int, step: int, metrics: Any, at: Any) -> sf.MeasurementRecord:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import insert, select
+from sqlalchemy import bindparam, insert, select, update
 from sqlalchemy.orm import Session
 
 from autorl.client import study_file as sf
@@ -64,7 +64,26 @@ def trial_page(s: Session, study_id: int, after: int, limit: int) -> list[tuple[
         )
     )
     digests = q.artifact_digests(s, [t.id for t in rows])
-    return [(t.id, convert.trial_record(t, artifact=digests.get(t.id))) for t in rows]
+    named = {i for t in rows for i in (t.reused_from, t.waiting_for) if i is not None}
+    refs = trial_refs(s, study_id, named)
+    return [(t.id, convert.trial_record(t, artifact=digests.get(t.id), refs=refs)) for t in rows]
+
+
+def trial_refs(s: Session, study_id: int, ids: Iterable[int]) -> dict[int, sf.TrialRef]:
+    """The trials of these ids that exist, by number (and by their study's name when it is not
+    `study_id`)."""
+    ids = sorted(ids)
+    if not ids:
+        return {}
+    rows = s.execute(
+        select(Trial.id, Trial.study_id, Trial.number, Study.name)
+        .join(Study, Study.id == Trial.study_id)
+        .where(Trial.id.in_(ids))
+    )
+    return {
+        tid: sf.TrialRef.model_construct(number=n, study=None if sid == study_id else name)
+        for tid, sid, n, name in rows
+    }
 
 
 def curve_page(
@@ -134,6 +153,7 @@ def add_contents(
             batch.flush()
             progress()
     batch.flush()
+    batch.link()
 
 
 class _Batch:
@@ -142,10 +162,21 @@ class _Batch:
         self.trials: list[sf.TrialRecord] = []
         self.curve: list[sf.MeasurementRecord] = []
         self.ids: dict[int, int] = {}  # trial number -> the id this database gave it
+        # (trial number, column, the trial it names): set once every trial has its id
+        self.refs: list[tuple[int, str, sf.TrialRef]] = []
 
     def flush(self) -> None:
         conn = self.s.connection()
         if self.trials:
+            for t in self.trials:
+                self.refs += [
+                    (t.number, column, ref)
+                    for column, ref in (
+                        ("reused_from", t.reused_from),
+                        ("waiting_for", t.waiting_for),
+                    )
+                    if ref is not None
+                ]
             rows = [trial_row(t, self.study, self.now) for t in self.trials]
             ids = conn.execute(_INSERT_TRIALS, rows).scalars().all()
             self.ids.update(zip((t.number for t in self.trials), ids, strict=True))
@@ -164,6 +195,37 @@ class _Batch:
                 ],
             )
             self.curve = []
+
+    def link(self) -> None:
+        """The trials each trial names, as this database's ids: of this study by number, of
+        another by its name and number (none when it is not here)."""
+        for column in ("reused_from", "waiting_for"):
+            rows = [
+                {"b_id": self.ids[number], "b_to": self._resolve(ref)}
+                for number, name, ref in self.refs
+                if name == column
+            ]
+            rows = [r for r in rows if r["b_to"] is not None]
+            if rows:
+                self.s.connection().execute(_LINKS[column], rows)
+
+    def _resolve(self, ref: sf.TrialRef) -> int | None:
+        if ref.study is None:
+            return self.ids.get(ref.number)
+        return self.s.scalar(
+            select(Trial.id)
+            .join(Study, Study.id == Trial.study_id)
+            .where(Study.name == ref.study, Trial.number == ref.number)
+        )
+
+
+_LINKS = {
+    column: update(Trial)
+    .where(Trial.id == bindparam("b_id"))
+    .values({column: bindparam("b_to")})
+    .execution_options(synchronize_session=False)
+    for column in ("reused_from", "waiting_for")
+}
 
 
 def trial_row(t: sf.TrialRecord, study: Study, now: datetime) -> dict[str, Any]:
@@ -185,6 +247,9 @@ def trial_row(t: sf.TrialRecord, study: Study, now: datetime) -> dict[str, Any]:
         "created_at": t.created_at or now,
         "started_at": t.started_at,
         "completed_at": t.completed_at,
+        "fingerprint": t.fingerprint,
+        "reused_from": None,  # ids of this database: set by _Batch.link
+        "waiting_for": None,
     }
     if t.state == TrialState.ACTIVE.value:
         running = study.state == StudyState.RUNNING.value

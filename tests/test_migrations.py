@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from datetime import datetime, timezone
+
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
-from sqlalchemy import inspect, text
+from sqlalchemy import MetaData, inspect, select, text
 
 from autorl.server.db import Database, current_revision, ensure_schema, head_revision, upgrade
 from autorl.server.errors import SchemaOutdatedError
@@ -171,3 +173,39 @@ def _rows_at_0005(db: Database) -> tuple[int, int]:
             )
         )
     return done, active
+
+
+def test_studies_stopped_by_the_old_median_rule_keep_it_as_median_best(db_url: str) -> None:
+    """Migration 0009: `median` now names Vizier's rule; a stored study keeps the rule it ran."""
+    db = Database(db_url)
+    upgrade(db, "0008")
+    old = MetaData()  # the tables as they are at 0008 (0009 moves data only)
+    old.reflect(db.engine)
+    studies = old.tables["studies"]
+    with db.engine.begin() as conn:
+        for name, rule in (("old", "median"), ("other", "asha"), ("plain", None)):
+            conn.execute(
+                studies.insert().values(
+                    name=name,
+                    goal="maximize",
+                    metric="fitness",
+                    algorithm="random",
+                    parameters=[],
+                    max_trials=1,
+                    parallel_trials=1,
+                    seed=0,
+                    config={},
+                    state="running",
+                    created_at=datetime.now(timezone.utc),
+                    updated_at=datetime.now(timezone.utc),
+                    early_stopping=None if rule is None else {"rule": rule, "grace_steps": 5},
+                )
+            )
+    upgrade(db)
+    with db.engine.begin() as conn:
+        rows = conn.execute(select(studies.c.name, studies.c.early_stopping)).all()
+    assert dict(rows) == {
+        "old": {"rule": "median_best", "grace_steps": 5},
+        "other": {"rule": "asha", "grace_steps": 5},
+        "plain": None,
+    }

@@ -34,6 +34,7 @@ TOKEN = "study-files-token-0123456789"
 # The PostgreSQL server's limits are small, to be met by small files.
 PG_LIMITS = {"AUTORL_MAX_IMPORT_BYTES": str(2 << 20), "AUTORL_MAX_ARTIFACT_BYTES": str(4096)}
 SUGGEST = Suggester(background=False)
+F1, F2 = "f1" * 16, "f2" * 16  # two trainings' fingerprints
 
 
 @dataclass(frozen=True)
@@ -138,6 +139,21 @@ def populate(store: Store) -> None:
         store.complete(t.id, worker_id="w-1", metrics={"fitness": float(t.number)})
     assert store.get_study(done.id).state == "completed"
 
+    # Reuse (server/reuse.py): a copy of a finished training, a trial waiting for one in
+    # progress, and a copy of another study's training.
+    twins = store.create_study(wire.StudySpec(name="twins", algorithm="random", max_trials=4))
+    first, copy, trainer = store.lease(twins.id, worker_id="w-1", count=3, source=SUGGEST)
+    assert store.claim(first.id, worker_id="w-1", fingerprint=F1).action == "train"
+    store.complete(first.id, worker_id="w-1", metrics={"fitness": 3.5}, fingerprint=F1)
+    assert store.claim(copy.id, worker_id="w-1", fingerprint=F1).action == "reused"
+    assert store.claim(trainer.id, worker_id="w-1", fingerprint=F2).action == "train"
+    (waiter,) = store.lease(twins.id, worker_id="w-2", count=1, source=SUGGEST)
+    assert store.claim(waiter.id, worker_id="w-2", fingerprint=F2).action == "deferred"
+    store.release(trainer.id, worker_id="w-1")  # its twin waits on, for whoever trains it
+    reuser = store.create_study(wire.StudySpec(name="reuser", algorithm="random", max_trials=1))
+    (elsewhere,) = store.lease(reuser.id, worker_id="w-3", count=1, source=SUGGEST)
+    assert store.claim(elsewhere.id, worker_id="w-3", fingerprint=F1).action == "reused"
+
     held = store.create_study(wire.StudySpec(name="held", algorithm="random", max_trials=3))
     first, _ = store.lease(held.id, worker_id="w-9", count=2, source=SUGGEST)
     store.complete(first.id, worker_id="w-9", metrics={"fitness": 1.0})
@@ -211,6 +227,43 @@ def test_round_trip_sqlite_to_postgresql_and_back_is_exact(
     states = [x["state"] for x in moving if x["kind"] == "trial"]
     assert states == ["completed", "infeasible", "failed", "queued"]
     assert [x["kind"] for x in moving].count("measurement") == 3
+
+
+def test_reuse_moves_with_its_trials(sqlite_side: Side, pg_side: Side, tmp_path: Path) -> None:
+    """A trial reused from another, or waiting for one, names it by number (and by study name
+    when it is of another study); the import finds it there, or names none."""
+    reuser = export(sqlite_side, "reuser", tmp_path / "reuser.jsonl", "--artifacts")
+    (elsewhere,) = [x for x in reuser if x["kind"] == "trial"]
+    assert elsewhere["reused_from"] == {"number": 0, "study": "twins"}
+    assert elsewhere["fingerprint"] == F1
+    with pg_side.client() as c:
+        # The study it was copied from is not on this server yet: the copy names none.
+        alone = c.all_trials(import_(pg_side, tmp_path / "reuser.jsonl", "--name", "reuser-0"))
+        assert alone[0].reused_from is None and alone[0].metrics == {"fitness": 3.5}
+        twins = export(sqlite_side, "twins", tmp_path / "twins.jsonl", "--artifacts")
+        trials = [x for x in twins if x["kind"] == "trial"]
+        assert [(x["state"], x["reused_from"], x["waiting_for"]) for x in trials] == [
+            ("completed", None, None),
+            ("completed", {"number": 0, "study": None}, None),
+            ("queued", None, None),
+            ("queued", None, {"number": 2, "study": None}),
+        ]
+        assert [x["fingerprint"] for x in trials] == [F1, F1, F2, F2]
+        twins_id = import_(pg_side, tmp_path / "twins.jsonl")
+        again = export(pg_side, str(twins_id), tmp_path / "twins-pg.jsonl", "--artifacts")
+        assert without_header(again) == without_header(twins)
+        moved = c.all_trials(twins_id)
+        assert moved[1].reused_from == moved[0].id and moved[3].waiting_for == moved[2].id
+        reuser_id = import_(pg_side, tmp_path / "reuser.jsonl")
+        assert c.all_trials(reuser_id)[0].reused_from == moved[0].id
+        back = export(pg_side, "reuser", tmp_path / "reuser-pg.jsonl", "--artifacts")
+        assert without_header(back) == without_header(reuser)
+    bad = [x for x in twins if x["kind"] != "trial" or x["number"] != 3]
+    bad[-1]["trials"] -= 1
+    bad[1]["name"] = "twins-bad"
+    with pg_side.client() as c, pytest.raises(Invalid, match="names trial 3 of this study"):
+        lines = [{**x, "reused_from": {"number": 3}} if x.get("number") == 1 else x for x in bad]
+        c.import_study(write_lines(tmp_path / "bad.jsonl", lines))
 
 
 def test_without_artifacts_the_copy_has_no_policies(

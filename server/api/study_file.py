@@ -211,6 +211,7 @@ class _Checker:
         except InvalidArgumentError as exc:
             raise InvalidArgumentError(f"line 2: study: {exc}") from None
         self.trials = self.measurements = self.artifacts = 0
+        self.named = -1  # the largest number of this study's trials that a trial names
         self.trial: sf.TrialRecord | None = None
         self.last_step = -1
         self.policy_seen = False
@@ -247,6 +248,9 @@ class _Checker:
             raise ValueError(f"trial {t.number}: {exc}") from None
         self.trials += 1
         self.open += t.state in wire.OPEN_STATES
+        for ref in (t.reused_from, t.waiting_for):
+            if ref is not None and ref.study is None:
+                self.named = max(self.named, ref.number)
         self.trial, self.last_step, self.policy_seen = t, -1, False
         return t.model_copy(update={"parameters": parameters})
 
@@ -294,6 +298,11 @@ class _Checker:
             said = getattr(e, what)
             if said != n:
                 raise ValueError(f"the end line counts {said} {what}, the file holds {n}")
+        if self.named >= self.trials:
+            raise ValueError(
+                f"a trial names trial {self.named} of this study (reused_from or waiting_for), "
+                f"which holds {self.trials}"
+            )
         if self.study.state == "completed" and (self.trials != self.study.max_trials or self.open):
             raise ValueError(
                 f"the study is completed but holds {self.trials} trials of its "
@@ -319,9 +328,18 @@ def _state_problem(t: sf.TrialRecord, study: sf.StudyRecord) -> str | None:
     """What in the trial contradicts its state (and its study's), or None. The same rules the
     service's own transitions keep (server/transitions.py)."""
     finished = t.state in FINISHED
-    if finished != (t.completed_at is not None):
-        which = "a finished" if finished else "an open"
-        return f"{which} trial ({t.state}) {'needs' if finished else 'has no'} completed_at"
+    # (A trial stopped while it waited for an identical training has no completed_at.)
+    if finished and t.completed_at is None and t.state != "stopped":
+        return f"a finished trial ({t.state}) needs completed_at"
+    if not finished and t.completed_at is not None:
+        return f"an open trial ({t.state}) has no completed_at"
+    if t.reused_from is not None and t.state != "completed":
+        return f"only a completed trial is reused from another; this one is {t.state}"
+    if t.waiting_for is not None and t.state != "queued":
+        return f"only a queued trial waits for another; this one is {t.state}"
+    for ref in (t.reused_from, t.waiting_for):
+        if ref is not None and ref.study is None and ref.number == t.number:
+            return "a trial cannot be reused from, or wait for, itself"
     if t.has_artifact != (t.artifact_sha256 is not None):
         return "has_artifact and artifact_sha256 disagree (a policy has both, no policy neither)"
     if t.lease_expires_at is not None and t.state != "active":

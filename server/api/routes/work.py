@@ -39,6 +39,7 @@ def _work(store: Store, suggester: Suggester, body: wire.WorkRequest) -> wire.Wo
             metrics=done.metrics,
             infeasible_reason=done.infeasible_reason,
             attempt=done.attempt,
+            fingerprint=done.fingerprint,
         )
         suggester.refresh_later(store, study_id)
     return store.lease_any(
