@@ -3,7 +3,7 @@
 #   export AUTORL_TOKEN=$(python3 -c 'import secrets; print(secrets.token_urlsafe(24))')
 #   docker compose up -d --build --scale worker=8
 #   autorl run examples/quick.toml --server http://127.0.0.1:8765 --detach
-#   autorl report walker2d-ppo-quick --server http://127.0.0.1:8765
+#   autorl report hopper-ppo-quick --server http://127.0.0.1:8765
 #
 # Workers on other machines join with `autorl-worker --server http://THIS_HOST:8765` and the
 # same AUTORL_TOKEN. `docker compose stop worker` sends SIGTERM: each worker gives its trial

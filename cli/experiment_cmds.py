@@ -31,7 +31,9 @@ def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], No
         help="run an experiment: HT vs HP vs AutoRL (local service and workers, or a server)",
         description="Run the paper's comparison for one task, algorithm and objective. Without "
         "--server: an embedded service on a SQLite file in the run folder and N local workers. "
-        "Running the same command again resumes.",
+        "Running the same command again resumes. The flags below override the file's values; "
+        "without a file they change the quick experiment's (examples/quick.toml), whose values "
+        "are the defaults shown.",
     )
     run.add_argument("experiment", nargs="?", help="experiment TOML file (default: the quick one)")
     run.add_argument("--workers", type=int, default=None, help="local workers (default: cores)")
@@ -96,27 +98,65 @@ def _run_option(p: argparse.ArgumentParser) -> None:
 
 
 def add_experiment_options(p: argparse.ArgumentParser) -> None:
-    """The flags of `autorl study create`, defining (or overriding) the experiment."""
+    """The flags that define (or override) the experiment; as for `autorl study create`. Each
+    help names its default as the experiment model holds it (the quick experiment's): the model
+    imports pydantic and the RL domain, no torch."""
+    from autorl.experiments.experiment import QUICK
+
+    def default(key: str) -> str:
+        return f"default {getattr(QUICK, key)}"
+
     p.add_argument("--name", default=None, help="experiment name (names the studies and folder)")
-    p.add_argument("--task", default=None, help="default Walker2d-v5")
-    p.add_argument("--algorithm", choices=["sac", "ppo"], default=None, help="default ppo")
-    p.add_argument("--objective", choices=["task", "standard"], default=None, help="default task")
-    p.add_argument("--train-steps", type=int, default=None, help="per trial (default 30000)")
-    p.add_argument("--eval-episodes", type=int, default=None, help="per policy (default 5)")
-    p.add_argument("--eval-interval", type=int, default=None, help="default 5000; 0: no curve")
-    p.add_argument("--trials", type=int, default=None, help="n_g of HP and AutoRL (default 8)")
-    p.add_argument("--parallel", type=int, default=None, help="n_mc per arm (default 2)")
-    p.add_argument("--ht-seeds", type=int, default=None, help="HT trials (default 3)")
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--box", choices=["default", "paper"], default=None)
+    p.add_argument("--task", default=None, help=default("task"))
+    p.add_argument("--algorithm", choices=["sac", "ppo"], default=None, help=default("algorithm"))
+    p.add_argument(
+        "--objective", choices=["task", "standard"], default=None, help=default("objective")
+    )
+    p.add_argument(
+        "--train-steps", type=int, default=None, help=f"per trial ({default('train_steps')})"
+    )
+    p.add_argument(
+        "--eval-episodes", type=int, default=None, help=f"per policy ({default('eval_episodes')})"
+    )
+    p.add_argument(
+        "--eval-interval",
+        type=int,
+        default=None,
+        help="steps between learning-curve points (default a tenth of --train-steps; 0: none)",
+    )
+    p.add_argument(
+        "--trials", type=int, default=None, help=f"n_g of HP and AutoRL ({default('trials')})"
+    )
+    p.add_argument(
+        "--parallel", type=int, default=None, help=f"n_mc per arm ({default('parallel')})"
+    )
+    p.add_argument("--ht-seeds", type=int, default=None, help=f"HT trials ({default('ht_seeds')})")
+    p.add_argument(
+        "--retrain-seeds",
+        type=int,
+        default=None,
+        help="fresh seeds each arm's best is re-trained on after the search; 0: none "
+        f"({default('retrain_seeds')})",
+    )
+    p.add_argument("--seed", type=int, default=None, help=f"the study seed ({default('seed')})")
+    p.add_argument(
+        "--box",
+        choices=["default", "paper"],
+        default=None,
+        help=f"the reward weights' box ({default('box')})",
+    )
     p.add_argument(
         "--early-stopping",
         choices=["none", "median", "asha"],
         default=None,
-        help="stop lagging HP and AutoRL trials from their learning curves (default none)",
+        help="stop lagging HP and AutoRL trials from their learning curves "
+        f"({default('early_stopping')})",
     )
     p.add_argument(
-        "--preset", choices=["default", "paper"], default=None, help="hand-tuned hyperparameters"
+        "--preset",
+        choices=["default", "paper"],
+        default=None,
+        help=f"hand-tuned hyperparameters ({default('preset')})",
     )
     p.add_argument(
         "--quasi-random-start",
@@ -142,6 +182,7 @@ def experiment_from_args(args: argparse.Namespace) -> Any:
         "trials": args.trials,
         "parallel": args.parallel,
         "ht_seeds": args.ht_seeds,
+        "retrain_seeds": args.retrain_seeds,
         "seed": args.seed,
         "box": args.box,
         "early_stopping": args.early_stopping,

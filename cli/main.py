@@ -21,7 +21,7 @@ from . import db_cmds, experiment_cmds, server_cmds, study_cmds
 EXAMPLES = """examples:
   autorl server --db sqlite:///autorl.db         the service on 127.0.0.1:8765
   autorl run examples/quick.toml --workers 2     an experiment with a local service and workers
-  autorl report autorl-runs/walker2d-ppo-quick   its tables, report.json and plots
+  autorl report autorl-runs/hopper-ppo-quick    its tables, report.json and plots
   autorl study list --server http://HOST:8765    the studies of a service
 
 `autorl COMMAND --help` describes each command."""

@@ -11,32 +11,11 @@ Each arm is one study on the server, named `<experiment>-<arm>`:
 Every arm has the same per-trial budget (training steps, evaluation episodes) and the same study
 seed, so all policies are scored on the same evaluation start states.
 
-The file format (TOML; every key but `name` is optional, defaults are the quick experiment's):
-
-    name = "walker2d-ppo-quick"
-    description = "..."
-    task = "Walker2d-v5"
-    algorithm = "ppo"          # "ppo" | "sac"
-    objective = "task"         # the fitness: "task" (distance, height) | "standard" (return)
-    seed = 0
-
-    [budget]                   # per trial, the same in every arm
-    train_steps = 30000
-    eval_episodes = 5          # Monte Carlo rollouts that score each policy (the paper: 50)
-    eval_interval = 5000       # a learning-curve point every this many steps (0: none)
-
-    [search]
-    trials = 8                 # n_g of the HP and AutoRL arms (each)
-    parallel = 2               # n_mc: trials of one arm trained at once
-    ht_seeds = 3               # trials of the HT arm
-    box = "default"            # the reward box: "default" | "paper"
-    early_stopping = "none"    # "none" | "median" | "asha": stop HP/AutoRL trials that lag
-    quasi_random_start = false # the paper's protocol: no seed trial, n_mc quasi-random first
-    retrain_seeds = 3          # then each arm's best re-trained on 3 fresh seeds (0: none)
-
-    [hyperparameters]          # fixed for every arm (SB3 names); see `arm_spec`
-    preset = "default"         # the hand-tuned values they override: "default" | "paper"
-    n_envs = 8
+The file format is docs/experiments.md's ("The experiment file"): TOML, every key optional.
+The defaults are this model's, and they are the quick experiment's (`QUICK`, examples/quick.toml,
+`autorl run` without a file or flags); `autorl run --help` and the docs' sample file show the
+same values (tests/test_experiment.py compares them). In a file `name` defaults to the file's
+name.
 
 The file maps onto the `Experiment` model: an unknown key or a bad value is refused with its
 location in the file (`search.trials: Input should be greater than or equal to 1 (got 0)`).
@@ -110,20 +89,26 @@ class Experiment(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
+    # The defaults are the quick experiment (QUICK below; its name and description are labels,
+    # not settings): Hopper-v5 with PPO at 100k steps is the smallest budget at which agents
+    # visibly learn on a laptop (the hand-tuned agent starts to hop between 100k and 150k
+    # steps: docs/results/hopper-ppo-laptop/); 2 + 4 + 4 trials and one re-training seed per arm
+    # take about ten minutes on 2 cores.
     name: str
-    task: TaskName = "Walker2d-v5"
+    task: TaskName = "Hopper-v5"
     algorithm: AlgorithmName = "ppo"
     objective: Literal["task", "standard"] = "task"
     seed: Annotated[Int, Field(ge=0)] = 0
-    train_steps: PositiveInt = 30_000
+    train_steps: PositiveInt = 100_000
     eval_episodes: PositiveInt = 5
-    eval_interval: Annotated[Int, Field(ge=0)] | None = 5_000
-    trials: PositiveInt = 8
+    # None: a tenth of train_steps (`curve_interval`), also after train_steps is changed.
+    eval_interval: Annotated[Int, Field(ge=0)] | None = None
+    trials: PositiveInt = 4
     parallel: PositiveInt = 2
-    ht_seeds: PositiveInt = 3
+    ht_seeds: PositiveInt = 2
     box: Literal["default", "paper"] = "default"
     quasi_random_start: StrictBool = False
-    retrain_seeds: Annotated[Int, Field(ge=0)] = 3
+    retrain_seeds: Annotated[Int, Field(ge=0)] = 1
     # A rule (rl.studies.early_stopping_spec) for the searching arms, HP and AutoRL; HT's
     # seeds always train to the end (they are the baseline's spread, not a search).
     early_stopping: Literal["none", "median", "asha"] = "none"
@@ -154,6 +139,14 @@ class Experiment(BaseModel):
 
     def arm_trials(self, arm: str) -> int:
         return self.ht_seeds if arm == "ht" else self.trials
+
+    @property
+    def curve_interval(self) -> int:
+        """Steps between learning-curve points (0: none): eval_interval, or when left out a
+        tenth of train_steps (as rl.studies.build_study_spec picks)."""
+        if self.eval_interval is None:
+            return max(self.train_steps // 10, 1)
+        return self.eval_interval
 
     @property
     def total_trials(self) -> int:
@@ -207,6 +200,7 @@ class Experiment(BaseModel):
         out = self.to_dict()
         for key in ("name", "description", "parallel"):
             out.pop(key)
+        out["eval_interval"] = self.curve_interval  # left out or given: the same curve
         for key, default in _LATER_DEFAULTS.items():
             if out[key] == default:
                 out.pop(key)
@@ -218,7 +212,9 @@ class Experiment(BaseModel):
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Experiment:
-        return _validated(dict(data))
+        """A stored run's experiment.json. A setting added after the run was stored takes the
+        value it had then (_LATER_DEFAULTS), not today's default."""
+        return _validated({**_LATER_DEFAULTS, **data})
 
     def with_overrides(self, **overrides: Any) -> Experiment:
         """A copy with the given fields changed (None values are ignored)."""
@@ -237,21 +233,11 @@ class Experiment(BaseModel):
             )
 
 
-# The quick experiment, also `autorl run` without a file: Walker2d-v5 with PPO, 3 + 8 + 8 trials
-# of 30k steps, about ten minutes on a 2-core laptop (docs/experiments.md has the measurements).
-# `autorl run` without a file (examples/quick.toml says the same). Hopper-v5 with PPO at 100k
-# steps is the smallest budget at which agents visibly learn on a laptop (the hand-tuned agent
-# starts to hop between 100k and 150k steps: docs/results/hopper-ppo-laptop/); 2 + 4 + 4 trials
-# and one re-training seed per arm take about ten minutes on 2 cores.
+# The quick experiment: `autorl run` without a file, examples/quick.toml (which states every
+# value), and what the defaults of a file or of flags are.
 QUICK = Experiment(
     name="hopper-ppo-quick",
     description="HT vs HP vs AutoRL on Hopper-v5 with PPO, 100k steps (~10 min on 2 cores)",
-    task="Hopper-v5",
-    train_steps=100_000,
-    eval_interval=10_000,
-    trials=4,
-    ht_seeds=2,
-    retrain_seeds=1,
 )
 
 # TOML layout: section -> keys; None is the top level.
@@ -270,7 +256,8 @@ _LAYOUT: dict[str | None, tuple[str, ...]] = {
     "hyperparameters": ("preset",),  # and the hyperparameters themselves
 }
 _SECTION = {key: section for section, keys in _LAYOUT.items() if section for key in keys}
-# Settings added after runs were stored: left out of `definition` at these values.
+# Settings added after runs were stored, at the value they had before (their default then):
+# left out of `definition` at these values, and a stored run that lacks one had this value.
 _LATER_DEFAULTS: dict[str, Any] = {
     "early_stopping": "none",
     "preset": "default",

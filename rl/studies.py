@@ -91,6 +91,12 @@ def early_stopping_spec(
         raise InvalidConfig(
             f"early_stopping={rule!r} judges learning curves: give an eval_interval > 0"
         )
+    if eval_interval > train_steps:
+        raise InvalidConfig(
+            f"early_stopping={rule!r} judges learning curves, and eval_interval={eval_interval} "
+            f"> train_steps={train_steps} draws none: give an eval_interval <= train_steps "
+            "(left out: a tenth of it)"
+        )
     if rule == "median":
         return {"rule": "median", "grace_steps": train_steps // 4, "min_trials": 3}
     return {"rule": "asha", "min_step": max(train_steps // 9, 1), "eta": 3, "min_trials": 3}

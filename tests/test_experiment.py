@@ -336,9 +336,68 @@ def test_run_against_a_separately_started_server(tmp_path: Path, sqlite_url: str
 # --- the experiment model ---------------------------------------------------------------------
 
 
-def test_the_quick_example_is_the_default_experiment() -> None:
+def _docs_sample() -> Experiment:
+    """The sample file of docs/experiments.md ("The experiment file")."""
+    import re
+    import tomllib
+
+    from autorl.experiments.experiment import experiment_from_toml
+
+    text = (ROOT / "docs" / "experiments.md").read_text().split("## The experiment file", 1)[1]
+    block = re.search(r"```toml\n(.*?)```", text, re.S)
+    assert block is not None
+    return experiment_from_toml(tomllib.loads(block.group(1)), default_name="sample")
+
+
+def test_one_source_for_the_defaults() -> None:
+    """The model's defaults are the quick experiment, and the quick file, a flag-only run,
+    `autorl run --help` and the docs' sample file all say the same."""
+    assert Experiment(name=QUICK.name, description=QUICK.description) == QUICK
     assert load_experiment(ROOT / "examples" / "quick.toml") == QUICK
-    assert QUICK.total_trials == 2 + 4 + 4
+    assert experiment_cmds.experiment_from_args(_run_args()) == QUICK
+    assert _docs_sample() == QUICK
+    assert (QUICK.task, QUICK.train_steps, QUICK.total_trials, QUICK.retrain_seeds) == (
+        "Hopper-v5",
+        100_000,
+        2 + 4 + 4,
+        1,
+    )
+    parser = argparse.ArgumentParser()
+    experiment_cmds.add_parsers(parser.add_subparsers(), lambda p: None)
+    run = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    helps = {a.dest: a.help or "" for a in run.choices["run"]._actions}
+    shown = [k for k in Experiment.model_fields if k in helps and "default" in helps[k]]
+    assert len(shown) >= 14
+    for key in shown:
+        value = QUICK.curve_interval if key == "eval_interval" else getattr(QUICK, key)
+        assert f"default {value}" in helps[key] or (
+            key == "eval_interval" and "default a tenth of --train-steps" in helps[key]
+        ), key
+    a_file = Experiment(name="x", train_steps=2048)  # eval_interval left out: a tenth
+    assert (
+        a_file.curve_interval == 204 and a_file.arm_spec("hp")[0]["config"]["eval_interval"] == 204
+    )
+    flags = experiment_cmds.experiment_from_args(_run_args("--train-steps", "2048"))
+    assert flags.curve_interval == 204
+
+
+def test_stored_runs_keep_the_settings_they_had() -> None:
+    """A run stored before a setting existed had that setting's value of then, not today's
+    default (re-training: 3 seeds), so it resumes as the same experiment."""
+    old = {k: v for k, v in QUICK.to_dict().items() if k != "retrain_seeds"}
+    assert Experiment.from_dict(old).retrain_seeds == 3
+    assert Experiment.from_dict(QUICK.to_dict()) == QUICK
+    assert Experiment.from_dict({**QUICK.to_dict(), "eval_interval": 10_000}).digest() == (
+        QUICK.digest()
+    )
+
+
+def test_early_stopping_without_curve_points_is_refused() -> None:
+    with pytest.raises(ExperimentError, match="eval_interval=5000 > train_steps=2048"):
+        QUICK.with_overrides(train_steps=2048, eval_interval=5000, early_stopping="median")
+    QUICK.with_overrides(train_steps=2048, early_stopping="median")  # a tenth: points to judge
+    args = _run_args("--retrain-seeds", "0", "--trials", "3")
+    assert experiment_cmds.experiment_from_args(args).retrain_seeds == 0
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.name)
