@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from typing import Any
 
 
@@ -17,15 +18,21 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from autorl.server.config import Settings
+    from autorl.server.config import DEFAULT_DB_FILE
     from autorl.server.db import Database, current_revision, head_revision, upgrade
+    from autorl.server.errors import DatabaseURLError, SchemaOutdatedError, UnavailableError
 
-    url = args.db or os.environ.get("AUTORL_DATABASE_URL") or Settings().database_url
-    db = Database(url)
+    url = args.db or os.environ.get("AUTORL_DATABASE_URL") or DEFAULT_DB_FILE
     try:
-        if args.action == "upgrade":
-            upgrade(db)
-        print(f"database revision: {current_revision(db)} (code head: {head_revision(db)})")
-    finally:
-        db.dispose()
+        # `current` only reads: it creates no database file (nor its folder).
+        db = Database(url, create=args.action == "upgrade")
+        try:
+            if args.action == "upgrade":
+                upgrade(db)
+            print(f"database revision: {current_revision(db)} (code head: {head_revision(db)})")
+        finally:
+            db.dispose()
+    except (DatabaseURLError, UnavailableError, SchemaOutdatedError) as exc:
+        print(f"autorl db {args.action}: {exc}", file=sys.stderr)
+        return 2
     return 0

@@ -23,6 +23,7 @@ from rich.table import Table
 from autorl.client import formatting as fmt
 
 from .console import console
+from .options import server_named, server_url
 
 
 def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], None]) -> None:
@@ -216,6 +217,10 @@ def run_cmd(args: argparse.Namespace) -> int:
     from autorl.experiments.processes import ProcessError
     from autorl.experiments.runner import RunOptions, run_experiment
 
+    if args.server is not None:
+        from autorl.client._client import check_base_url
+
+        check_base_url(args.server)  # WrongServer before anything is made
     try:
         experiment = experiment_from_args(args)
     except ExperimentError as exc:
@@ -275,6 +280,14 @@ def report_cmd(args: argparse.Namespace) -> int:
     from autorl.experiments.runner import save_report
 
     ref, out, args.run = args.target, args.out, None
+    if "/" in args.target and not Path(args.target).is_dir() and not server_named(args):
+        # A path (no experiment's name has a '/'), not a name to look up on the default server.
+        print(
+            f"autorl report: no run folder {args.target}{_runs_here()}; an experiment or "
+            "study on a server is named without a '/' (with --server URL)",
+            file=sys.stderr,
+        )
+        return 2
     if Path(args.target).is_dir():  # a run folder: its experiment, and the report goes there
         args.run = Path(args.target)
         experiment_file = args.run / "experiment.json"
@@ -334,6 +347,26 @@ def compare_cmd(args: argparse.Namespace) -> int:
 
 # --- policies ---------------------------------------------------------------------------------
 
+RUNS = Path("autorl-runs")  # where `autorl run` puts its run folders by default
+
+
+def _runs_here() -> str:
+    runs = sorted(str(p.parent) for p in RUNS.glob("*/autorl.db"))
+    shown = ", ".join(runs[:5]) + (", ..." if len(runs) > 5 else "")
+    return f" (run folders here: {shown})" if runs else ""
+
+
+def unreachable_hint(args: argparse.Namespace) -> str:
+    """What to add to "cannot reach" when no server was named: a local run's folder is what a
+    user who just ran `autorl run` most likely meant."""
+    if server_named(args):
+        return ""
+    if getattr(args, "command", None) == "report":
+        return f"; a local run's report: autorl report autorl-runs/NAME{_runs_here()}"
+    if getattr(args, "run", False) is None:
+        return f"; a local run's trials: add --run autorl-runs/NAME{_runs_here()}"
+    return ""
+
 
 @contextmanager
 def client_for(args: argparse.Namespace) -> Iterator[Any]:
@@ -343,7 +376,7 @@ def client_for(args: argparse.Namespace) -> Iterator[Any]:
     from autorl.experiments.processes import LocalServer, running_server_url
 
     if args.run is None:
-        with Client(args.server, token=args.token) as c:
+        with Client(server_url(args), token=args.token) as c:
             yield c
         return
     if not (args.run / "autorl.db").exists():

@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import sys
 from collections.abc import Sequence
 
 from . import db_cmds, experiment_cmds, server_cmds, study_cmds
+from .options import client_options
 
 EXAMPLES = """examples:
   autorl server --db sqlite:///autorl.db         the service on 127.0.0.1:8765
@@ -25,20 +25,6 @@ EXAMPLES = """examples:
   autorl study list --server http://HOST:8765    the studies of a service
 
 `autorl COMMAND --help` describes each command."""
-
-
-def _client_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--server",
-        default=os.environ.get("AUTORL_SERVER", "http://127.0.0.1:8765"),
-        help="the service's URL (AUTORL_SERVER)",
-    )
-    p.add_argument(
-        "--token",
-        default=os.environ.get("AUTORL_TOKEN"),
-        help="the server's bearer token, if it has one (AUTORL_TOKEN)",
-    )
-    p.add_argument("--json", action="store_true", help="print JSON instead of tables")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -53,10 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     server_cmds.add_parser(sub)
     db_cmds.add_parser(sub)
-    study_cmds.add_parsers(sub, _client_options)
+    study_cmds.add_parsers(sub, client_options)
     # No import guard: experiment_cmds imports the worker's and report's libraries only inside
     # the command that needs them, so the module itself always imports.
-    experiment_cmds.add_parsers(sub, _client_options)
+    experiment_cmds.add_parsers(sub, client_options)
     return parser
 
 
@@ -67,11 +53,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     logging.getLogger("httpx").setLevel(logging.WARNING)
-    from autorl.client import AutorlClientError
+    # Alembic announces each of its plugins at INFO when it is imported: nothing to act on.
+    logging.getLogger("alembic.runtime.plugins").setLevel(logging.WARNING)
+    from autorl.client import AutorlClientError, ServerUnavailable, WrongServer
     from autorl.client.formatting import text
 
     try:
         return int(args.func(args) or 0)
+    except WrongServer as exc:  # a URL that no waiting will fix: refused at once
+        print(f"autorl: --server: {text(exc)}", file=sys.stderr)
+        return 2
+    except ServerUnavailable as exc:
+        print(f"autorl: {text(exc)}{experiment_cmds.unreachable_hint(args)}", file=sys.stderr)
+        return 1
     except AutorlClientError as exc:  # its message may quote the server: text, not control codes
         print(f"autorl: {text(exc)}", file=sys.stderr)
         return 1

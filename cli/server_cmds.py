@@ -53,8 +53,23 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
+# The settings that flags give, by field: an error names the flag when the value came from one.
+FLAGS = {
+    "database_url": "--db",
+    "host": "--host",
+    "port": "--port",
+    "token": "--token",
+    "lease_seconds": "--lease-seconds",
+    "insecure": "--insecure",
+}
+
+
 def settings_from(args: argparse.Namespace) -> Any:
-    from autorl.server.config import Settings
+    """Settings from the flags over the AUTORL_* variables; ValueError in one line naming each
+    bad setting by its flag or variable (`--port: must be 1..65535 (got 99999)`)."""
+    from pydantic import ValidationError
+
+    from autorl.server.config import Settings, settings_error
 
     given = {
         "database_url": args.db,
@@ -64,20 +79,23 @@ def settings_from(args: argparse.Namespace) -> Any:
         "lease_seconds": args.lease_seconds,
         "insecure": args.insecure or None,
     }
-    return Settings(**{k: v for k, v in given.items() if v is not None})
+    given = {k: v for k, v in given.items() if v is not None}
+    try:
+        return Settings(**given)
+    except ValidationError as exc:
+        raise ValueError(settings_error(exc, {k: FLAGS[k] for k in given})) from None
 
 
 def run(args: argparse.Namespace) -> int:
     import uvicorn
-    from pydantic import ValidationError
 
     from autorl.server.app import create_app
-    from autorl.server.errors import SchemaOutdatedError
+    from autorl.server.errors import DatabaseURLError, SchemaOutdatedError, UnavailableError
 
     try:
         settings = settings_from(args)
         settings.check_exposure()
-    except (ValidationError, ValueError) as exc:
+    except ValueError as exc:
         print(f"autorl server: {exc}", file=sys.stderr)
         return 2
     common: dict[str, Any] = {
@@ -96,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
             )
         else:
             uvicorn.run(create_app(settings), **common)
-    except SchemaOutdatedError as exc:
+    except (SchemaOutdatedError, DatabaseURLError, UnavailableError) as exc:  # at start-up
         print(f"autorl server: {exc}", file=sys.stderr)
         return 2
     return 0

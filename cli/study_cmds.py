@@ -24,6 +24,7 @@ from autorl.client.models import (
 )
 
 from .console import console
+from .options import server_url
 
 M = TypeVar("M", bound=BaseModel)
 # An item of a server's answer that does not fit the wire models: shown as far as it goes.
@@ -31,7 +32,7 @@ Raw = dict[str, Any]
 
 
 def client_from(args: argparse.Namespace) -> Client:
-    return Client(args.server, token=args.token)
+    return Client(server_url(args), token=args.token)
 
 
 def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], None]) -> None:
@@ -110,10 +111,15 @@ def status(args: argparse.Namespace) -> int:
         print(st.model_dump_json(indent=2))
         return 0
     lat = st.suggestion_latency_ms
+    p50, p99 = lat.get("p50"), lat.get("p99")
+    suggest = (
+        "no suggestions made yet"
+        if p50 is None
+        else f"suggest p50 {fmt.number(p50)} ms p99 {fmt.number(p99)} ms"
+    )
     console.print(
         f"autorl {st.version} on {st.database}, up {st.uptime_seconds:.0f}s; "
-        f"{len(st.workers)} workers seen; {st.completed_per_hour:.1f} trials/h; "
-        f"suggest p50 {lat.get('p50')} ms p99 {lat.get('p99')} ms; "
+        f"{len(st.workers)} workers seen; {st.completed_per_hour:.1f} trials/h; {suggest}; "
         f"GP fits {st.gp_fits} (failures {st.gp_fit_failures})"
     )
     _print_status_studies(st.studies)
@@ -263,7 +269,18 @@ def create_study(args: argparse.Namespace) -> int:
         quasi_random_start=args.quasi_random_start,
     )
     with client_from(args) as c:
-        study = c.create_study(spec)
+        try:
+            study = c.create_study(spec)
+        except Conflict:
+            if c.find_study(spec["name"]) is None:  # another conflict than the name
+                raise
+            print(
+                f"autorl: a study named {fmt.text(spec['name'])} exists already (see `autorl study "
+                "show` for its settings): give this one another --name, or delete that one "
+                "first (autorl study delete)",
+                file=sys.stderr,
+            )
+            return 1
         for body in seed_trials:
             c.add_trial(study.id, body["parameters"])
         study = c.get_study(study.id)

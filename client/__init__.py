@@ -13,6 +13,7 @@ from ._errors import (
     ServerUnavailable,
     Unauthorized,
     UnexpectedResponse,
+    WrongServer,
 )
 
 __all__ = [
@@ -27,6 +28,7 @@ __all__ = [
     "ServerUnavailable",
     "Unauthorized",
     "UnexpectedResponse",
+    "WrongServer",
     "models",
     "walk_pages",
 ]

@@ -14,7 +14,14 @@ import httpx
 from pydantic import BaseModel, ValidationError
 
 from . import models as m
-from ._errors import APIError, NotFound, ServerUnavailable, UnexpectedResponse, error_for
+from ._errors import (
+    APIError,
+    NotFound,
+    ServerUnavailable,
+    UnexpectedResponse,
+    WrongServer,
+    error_for,
+)
 
 log = logging.getLogger("autorl.client")
 T = TypeVar("T", bound=BaseModel)
@@ -60,7 +67,8 @@ class Client:
         headers = {"User-Agent": "autorl-client"}
         if token:
             headers["Authorization"] = f"Bearer {token}"
-        self.url = url.rstrip("/")
+        self.url = check_base_url(url)
+        self._base_checked = False  # whether /healthz answered as autorl's (see _not_found)
         self.retries = retries
         self.backoff = backoff
         self.max_backoff = max_backoff
@@ -306,16 +314,58 @@ class Client:
             if retry and not last:
                 self._sleep(attempt, f"{method} {path}: HTTP {resp.status_code}")
                 continue
+            if resp.status_code == 404:
+                raise self._not_found(resp)
             if resp.status_code >= 400:
                 raise _api_error(resp)
             return resp
         raise AssertionError("unreachable")
+
+    def _not_found(self, resp: httpx.Response) -> APIError | WrongServer:
+        """NotFound, or WrongServer when the 404 is not autorl's (no study or trial named: a
+        route this URL does not have) and /healthz does not answer as autorl's either, i.e. the
+        URL is no autorl server's base. Checked once per client, on the first such 404."""
+        err = _api_error(resp)
+        unnamed = err.code is None or err.message == "Not Found"  # Starlette's route miss
+        if self._base_checked or not unnamed or resp.request.url.path.endswith("/healthz"):
+            return err
+        try:
+            health = self._request("GET", "/healthz", retries=0)
+            ok = health.json() == {"status": "ok"}
+        except (ServerUnavailable, APIError, WrongServer, ValueError):
+            ok = False
+        if ok:
+            self._base_checked = True
+            return err
+        request = f"{resp.request.method} {resp.request.url.path}"
+        bare = self.url.removesuffix(API) if self.url.endswith(API) else None
+        form = f"{bare}, without {API}" if bare else "http://HOST:PORT (the server's own address)"
+        return WrongServer(
+            f"{self.url} is not an autorl server's address: {request} and /healthz answered "
+            f"404 there; give the base URL, {form}"
+        )
 
     def _sleep(self, attempt: int, why: str) -> None:
         # Full jitter: a hundred workers that lost the server together do not return together.
         delay = random.uniform(0, min(self.max_backoff, self.backoff * 2**attempt))
         log.info("retrying in %.1fs after %s", delay, why)
         time.sleep(delay)
+
+
+def check_base_url(url: str) -> str:
+    """The server URL without a trailing slash; WrongServer if it cannot be one (no http:// or
+    https://, no host), saying the form it takes."""
+    base = url.strip().rstrip("/")
+    try:
+        parsed = httpx.URL(base)
+    except httpx.InvalidURL:
+        parsed = None
+    if parsed is None or parsed.scheme not in ("http", "https") or not parsed.host:
+        example = url.strip().split("://", 1)[-1].strip("/") or "HOST:PORT"
+        raise WrongServer(
+            f"server URL {url!r} needs http:// or https:// and a host: e.g. http://{example}"
+        )
+    return base
 
 
 def walk_pages(fetch: Callable[[int], tuple[Sequence[X], int]]) -> Iterator[X]:

@@ -1,6 +1,8 @@
 """The SDK's exception tree.
 
 AutorlClientError
+├── WrongServer            the URL is no autorl server's base (no http(s)://, or it answers 404
+│                          where an autorl server answers): fix the URL; never retried
 ├── ServerUnavailable      the server could not be reached (after retries)
 ├── UnexpectedResponse     the server said yes, in a body that does not fit the wire models
 └── APIError               the server answered with an error status
@@ -23,6 +25,12 @@ class AutorlClientError(Exception):
 
 class ServerUnavailable(AutorlClientError):
     pass
+
+
+class WrongServer(AutorlClientError, ValueError):
+    """The client's URL cannot be an autorl server's base: it has no http:// or https://, or
+    what answers there is not autorl (a 404 for the API's routes and for /healthz, as when the
+    URL ends in /api/v1). Unlike ServerUnavailable, waiting does not help."""
 
 
 class UnexpectedResponse(AutorlClientError):

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import ipaddress
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
-from pydantic import Field, SecretStr, field_validator
+import annotated_types
+from pydantic import Field, SecretStr, ValidationError, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 DEFAULT_PORT = 8765
@@ -21,7 +24,7 @@ class Settings(BaseSettings):
 
     database_url: str = Field(default_factory=lambda: sqlite_url(DEFAULT_DB_FILE))
     host: str = "127.0.0.1"
-    port: int = Field(default=DEFAULT_PORT, ge=0, le=65535)
+    port: int = Field(default=DEFAULT_PORT, ge=1, le=65535)
     token: SecretStr | None = None
     insecure: bool = False
     lease_seconds: float = Field(default=300.0, gt=0)
@@ -54,6 +57,51 @@ class Settings(BaseSettings):
             f"refusing to listen on {self.host} without a token: set AUTORL_TOKEN / --token, "
             "or pass --insecure if the network is trusted"
         )
+
+
+# What a setting must be, by the kind of value it holds, for the one-line errors below.
+_KINDS = {int: "an integer", float: "a number", bool: "true or false", str: "text"}
+_SECRET = frozenset({"token"})  # never echoed back
+
+
+def settings_error(exc: ValidationError, flags: Mapping[str, str]) -> str:
+    """One line for a Settings that did not validate: each bad setting by the name it was given
+    under (its flag when it came from `flags`, a field -> flag map of those given, else its
+    AUTORL_ variable), what it must be, and what it got, e.g.
+    `--port: must be 1..65535 (got 99999)`, `AUTORL_LEASE_SECONDS: must be a number > 0 (got
+    'abc')`."""
+    parts = []
+    for err in exc.errors(include_url=False):
+        field = str(err["loc"][0]) if err["loc"] else ""
+        name = flags.get(field) or f"AUTORL_{field.upper()}"
+        if err["type"] == "value_error":  # a validator's own words
+            text = str(err["msg"]).removeprefix("Value error, ")
+        else:
+            text = _must_be(field)
+        if field not in _SECRET and err["type"] != "value_error":
+            text += f" (got {err['input']!r})"
+        parts.append(f"{name}: {text}")
+    return "; ".join(parts)
+
+
+def _must_be(field: str) -> str:
+    info = Settings.model_fields.get(field)
+    if info is None:
+        return "is not a valid setting"
+    kind = next((v for k, v in _KINDS.items() if info.annotation is k), "valid")
+    bounds: dict[str, Any] = {}
+    for meta in info.metadata:
+        for attr in ("ge", "gt", "le", "lt"):
+            if isinstance(meta, getattr(annotated_types, attr.capitalize())):
+                bounds[attr] = getattr(meta, attr)
+    if "ge" in bounds and "le" in bounds:
+        return f"must be {bounds['ge']}..{bounds['le']}"
+    limits = [
+        f"{op} {bounds[a]}"
+        for a, op in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))
+        if a in bounds
+    ]
+    return " ".join([f"must be {kind}", *limits])
 
 
 def is_loopback(host: str) -> bool:

@@ -20,15 +20,17 @@ from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
-from sqlalchemy import Engine, create_engine, event, inspect, text
-from sqlalchemy.exc import DBAPIError, OperationalError
+from sqlalchemy import Engine, create_engine, event, inspect, make_url, text
+from sqlalchemy.exc import ArgumentError, DBAPIError, OperationalError
 from sqlalchemy.orm import Session
 
-from .errors import SchemaOutdatedError, UnavailableError
+from .errors import DatabaseURLError, SchemaOutdatedError, UnavailableError
 
 log = logging.getLogger(__name__)
 
 SQLITE_BUSY_TIMEOUT_S = 30.0
+BACKENDS = ("sqlite", "postgresql")
+_URL_FORMS = "sqlite:///PATH (or a file's path) or postgresql://USER:PASSWORD@HOST/DB"
 _PG_MIGRATION_LOCK = 0x6175746F726C  # "autorl": an advisory lock id for concurrent upgrades
 
 
@@ -40,6 +42,16 @@ def normalize_url(url: str) -> str:
         if url.startswith(prefix):
             return "postgresql+psycopg://" + url[len(prefix) :]
     return url
+
+
+def _sqlite_file(path: Path, *, create: bool) -> None:
+    if create:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    elif not path.is_file():
+        raise DatabaseURLError(
+            f"no SQLite database at {path} (nothing was created): give the file of an existing "
+            "one, or make one with `autorl db upgrade --db URL` or by starting `autorl server`"
+        )
 
 
 def _configure_sqlite(engine: Engine) -> None:
@@ -68,16 +80,28 @@ class Database:
     crosses into the API layer.
     """
 
-    def __init__(self, url: str, *, pool_size: int = 10) -> None:
+    def __init__(self, url: str, *, pool_size: int = 10, create: bool = True) -> None:
+        """`create=False` (a command that only reads): a SQLite file that does not exist is
+        DatabaseURLError, and neither it nor its folder is made. Raises DatabaseURLError for a
+        URL of another kind of database."""
         self.url = normalize_url(url)
         self.backend = self.url.split(":", 1)[0].split("+", 1)[0]
+        try:
+            self.safe_url = make_url(self.url).render_as_string(hide_password=True)
+        except ArgumentError as exc:
+            raise DatabaseURLError(f"cannot read the database URL {url!r}: {exc}") from None
+        if self.backend not in BACKENDS:
+            raise DatabaseURLError(
+                f"unsupported database {self.safe_url}: autorl stores its studies in SQLite or "
+                f"PostgreSQL; give --db (AUTORL_DATABASE_URL) as {_URL_FORMS}"
+            )
         kwargs: dict[str, Any] = {"pool_pre_ping": True}
         if self.backend == "sqlite":
             kwargs["connect_args"] = {"timeout": SQLITE_BUSY_TIMEOUT_S, "check_same_thread": False}
             kwargs.update(pool_size=pool_size, max_overflow=2 * pool_size)
             if self.url.rstrip("/") in ("sqlite:", "sqlite://") or ":memory:" in self.url:
-                raise ValueError("an in-memory SQLite database cannot be shared; give a file")
-            Path(self.url.split("///", 1)[-1]).parent.mkdir(parents=True, exist_ok=True)
+                raise DatabaseURLError("an in-memory SQLite database cannot be shared; give a file")
+            _sqlite_file(Path(self.url.split("///", 1)[-1]), create=create)
         else:
             kwargs.update(pool_size=pool_size, max_overflow=2 * pool_size)
         self.engine = create_engine(self.url, **kwargs)
@@ -186,8 +210,22 @@ def head_revision(db: Database) -> str | None:
     return ScriptDirectory.from_config(alembic_config(db)).get_current_head()
 
 
+@contextmanager
+def reachable(db: Database) -> Iterator[None]:
+    """Start-up's first contact with the database: a database that is down or refuses the
+    connection is UnavailableError in one line that names it (password hidden)."""
+    try:
+        yield
+    except OperationalError as exc:
+        reason = str(exc.orig).strip().splitlines()[0] if exc.orig else str(exc)
+        raise UnavailableError(
+            f"cannot connect to the database {db.safe_url}: {reason} (is it running, and is "
+            "--db / AUTORL_DATABASE_URL right?)"
+        ) from None
+
+
 def current_revision(db: Database) -> str | None:
-    with db.engine.connect() as conn:
+    with reachable(db), db.engine.connect() as conn:
         return MigrationContext.configure(conn).get_current_revision()
 
 
@@ -195,7 +233,7 @@ def upgrade(db: Database, revision: str = "head") -> None:
     """Apply migrations, serialized across processes (PostgreSQL advisory lock; on SQLite each
     migration's own BEGIN IMMEDIATE does it)."""
     if db.backend == "postgresql":
-        with db.engine.connect() as conn:
+        with reachable(db), db.engine.connect() as conn:
             conn.execute(text("SELECT pg_advisory_lock(:k)"), {"k": _PG_MIGRATION_LOCK})
             conn.commit()
             try:
@@ -213,7 +251,7 @@ def _upgrade_sqlite(db: Database, revision: str) -> None:
     would empty the tables that refer to it. They are off for the upgrade (a pragma that acts
     only outside a transaction: the connection is in autocommit, see _configure_sqlite), checked
     after it, and on again."""
-    with db.engine.connect() as conn:
+    with reachable(db), db.engine.connect() as conn:
         raw = conn.connection.driver_connection
         assert raw is not None
         raw.execute("PRAGMA foreign_keys=OFF")

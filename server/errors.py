@@ -50,3 +50,11 @@ class UnavailableError(AutorlError):
 
 class SchemaOutdatedError(AutorlError):
     code = "schema_outdated"
+
+
+class DatabaseURLError(AutorlError, ValueError):
+    """A database URL this service cannot use: not SQLite or PostgreSQL, an in-memory SQLite,
+    or (for a command that only reads) a SQLite file that does not exist. Raised at start-up,
+    never by a request."""
+
+    code = "invalid"

@@ -14,7 +14,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from autorl.client import Client
+from autorl.client import Client, WrongServer
 
 from .loop import Worker, WorkerOptions, default_worker_id
 from .outbox import OutboxInUse
@@ -61,7 +61,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--max-trials", type=_positive, default=None, help="exit after this many trials")
     p.add_argument(
-        "--exit-when-idle", action="store_true", help="exit when no running study is left for it"
+        "--exit-when-idle",
+        action="store_true",
+        help="exit (0) once nothing can come to this worker: no running study meant for it has "
+        "a queued trial or room for another, and every trial other workers hold has had its "
+        "lease renewed since it began to wait (a dead worker's trial comes back to it when the "
+        "lease expires)",
     )
     p.add_argument(
         "--outbox",
@@ -114,7 +119,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         torch_threads=args.torch_threads or None,
         poll_max_s=args.poll_max,
     )
-    with Client(args.server, token=args.token, retries=CLIENT_RETRIES) as client:
+    try:
+        client = Client(args.server, token=args.token, retries=CLIENT_RETRIES)
+    except WrongServer as exc:  # no scheme: no waiting fixes it (a server that is down: retried)
+        logging.getLogger("autorl.worker").error("--server: %s", exc)
+        return 2
+    with client:
         try:
             worker = Worker(client, options)
         except OutboxInUse as exc:

@@ -40,6 +40,7 @@ from autorl.client import (
     ServerUnavailable,
     Unauthorized,
     UnexpectedResponse,
+    WrongServer,
     walk_pages,
 )
 from autorl.client import formatting as fmt
@@ -69,7 +70,8 @@ class Interrupted(Exception):
 
 
 class Fatal(Exception):
-    """The server refuses this worker itself (a wrong token, a malformed worker id): exit."""
+    """The server refuses this worker itself (a wrong token, a malformed worker id), or the URL
+    is no autorl server's: exit."""
 
 
 def default_worker_id() -> str:
@@ -285,6 +287,9 @@ class Worker:
         self.outbox = Outbox(outbox_dir(self.outbox_root, options.worker_id))
         self.shutdown = threading.Event()
         self.trials_done = 0
+        # --exit-when-idle: the trials other workers held when this one found nothing to do,
+        # with their lease's end as first seen (see _finished).
+        self._held: dict[int, datetime | None] = {}
 
     def install_signal_handlers(self) -> None:
         def handler(signum: int, _frame: FrameType | None) -> None:
@@ -334,6 +339,8 @@ class Worker:
                 work = None
             except (Unauthorized, Invalid) as exc:
                 raise Fatal(f"the server refuses this worker: {exc}") from exc
+            except WrongServer as exc:  # not an autorl server's address: waiting will not help
+                raise Fatal(f"--server: {exc}") from exc
             except APIError as exc:  # e.g. a proxy in front of a restarting server
                 log.warning("the server answered %s; trying again", exc)
                 work = None
@@ -345,6 +352,7 @@ class Worker:
                 self._sleep(idle)
                 continue
             idle = 0
+            self._held.clear()
             self.run_trial(work)
 
     def _deliver_everything(self) -> None:
@@ -484,19 +492,36 @@ class Worker:
         return Result(trial.id, wid, metrics=metrics), out.artifact
 
     def _finished(self) -> bool:
-        """Nothing left for this worker: no result waits on disk and no running study meant for
-        it (one whose trials are all leased may still hand one back, so it keeps the worker)."""
+        """Whether nothing can come to this worker any more (--exit-when-idle), asked when the
+        server had no trial for it: no result waits on disk; no running study meant for it holds
+        a queued trial or room for another (those are handed out as soon as a running trial
+        ends); and every trial that other workers hold has had its lease renewed since this
+        worker began to wait, so its holder is alive and will finish it. A trial whose holder
+        died is not renewed: it comes back when its lease expires and this worker takes it.
+        Anything it cannot read keeps it (a wrong guess here would leave work undone)."""
         if self.outbox.pending():
             return False
+        held: dict[int, datetime | None] = {}
         try:
-            mine = (
-                s
-                for s in walk_pages(self._study_page)
-                if s.get("state") == "running" and s.get("executor") == EXECUTOR
-            )
-            return next(mine, None) is None
-        except AutorlClientError:
+            for study in walk_pages(self._study_page):
+                if study.get("state") != "running" or study.get("executor") != EXECUTOR:
+                    continue
+                counts, total = study.get("counts"), study.get("max_trials")
+                if not isinstance(counts, dict) or not isinstance(total, int):
+                    return False
+                if counts.get("queued") or sum(counts.values()) < total:
+                    return False
+                if counts.get("active"):
+                    for trial in self.client.iter_trials(int(study["id"]), state="active"):
+                        held[trial.id] = trial.lease_expires_at
+        except (AutorlClientError, TypeError, ValueError):
             return False
+        renewed = all(
+            first is not None and now is not None and now > first
+            for first, now in ((self._held.get(t), expires) for t, expires in held.items())
+        )
+        self._held = {t: self._held.get(t, expires) for t, expires in held.items()}
+        return renewed
 
     def _study_page(self, offset: int) -> tuple[list[dict[str, Any]], int]:
         """A page of studies as plain dicts, read leniently: one odd study (it does not fit the
