@@ -31,6 +31,11 @@ def text(value: Any) -> str:
     return "".join(c if c.isprintable() else _escape(c) for c in s)
 
 
+def count(n: int, noun: str) -> str:
+    """`n` and the noun, plural unless n is 1: "1 fresh seed", "3 fresh seeds"."""
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
+
 def number(value: Any, digits: int = 4) -> str:
     """A float to `digits` significant digits; None or a non-finite float as "-" (nothing to
     show); anything else (an int, a categorical value) as str() has it."""

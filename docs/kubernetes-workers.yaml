@@ -1,6 +1,7 @@
 # autorl workers as a Kubernetes Job (the "work queue" pattern): `parallelism` pods each run
-# `autorl-worker --exit-when-idle` against one autorl server; a pod exits 0 once the server has
-# no trial left to hand out, and the Job is complete when its pods have all finished.
+# `autorl-worker --exit-when-idle` against one autorl server; a pod exits 0 once no trial can
+# come to it (none queued, no room for another, and every trial other pods hold renewed by its
+# holder), and the Job is complete when its pods have all finished.
 #
 #   kubectl create secret generic autorl --from-literal=token="$AUTORL_TOKEN"
 #   kubectl apply -f docs/kubernetes-workers.yaml

@@ -277,8 +277,8 @@ def print_retrain(summary: Mapping[str, Any] | None, console: Console) -> None:
         "arm",
         "values by seed",
         "mean ± 95% CI",
-        title=f"headline: each arm's best configuration re-trained on {summary['seeds']} fresh "
-        "seeds (the same for every arm)",
+        title="headline: each arm's best configuration re-trained on "
+        f"{fmt.count(summary['seeds'], 'fresh seed')} (the same for every arm)",
     )
     table.title_justify = "left"
     for arm, s in summary["arms"].items():

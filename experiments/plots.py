@@ -23,7 +23,7 @@ from typing import Any
 from matplotlib.axes import Axes
 from matplotlib.colors import to_rgba
 from matplotlib.figure import Figure
-from matplotlib.ticker import MaxNLocator
+from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator, NullFormatter
 
 from .experiment import ARM_LABELS
 from .report import ArmData, stopped_early
@@ -62,13 +62,11 @@ def _plot_seed_band(ax: Axes, data: ArmData, key: str, color: str) -> None:
     ax.fill_between(steps, lo, hi, color=color, alpha=0.15)
 
 
-def _plot_arm_curve(ax: Axes, arm: str, data: ArmData, key: str) -> None:
-    color = COLORS.get(arm, "grey")
-    if arm == "ht" and len(data.curves) > 1:
-        _plot_seed_band(ax, data, key, color)
+def _best_curve(arm: str, data: ArmData, key: str) -> tuple[list[int], list[float], str] | None:
+    """The arm's best trial's curve (its final evaluation as the last point) and its label."""
     best = data.best
     if best is None or best.id not in data.curves:
-        return
+        return None
     steps, values = _curve(data.curves[best.id], key)
     final = _final_point(data, best.id, key)
     if final is not None and (not steps or final[0] > steps[-1]):
@@ -76,7 +74,28 @@ def _plot_arm_curve(ax: Axes, arm: str, data: ArmData, key: str) -> None:
     label = f"{ARM_LABELS[arm]} best (#{best.number})"
     if stopped_early(best):
         label += ", stopped early"
-    ax.plot(steps, values, color=color, marker=".", label=label)
+    return steps, values, label
+
+
+def _plot_best_curves(ax: Axes, arms: Mapping[str, ArmData], key: str) -> None:
+    """Each arm's best curve. Arms whose best is the same agent (the hand-tuned seed trial is
+    trial 0 of every arm) draw the same line: the later ones are drawn thinner on top of the
+    earlier, so that every arm's colour shows, and their labels say so."""
+    curves = {arm: c for arm, data in arms.items() if (c := _best_curve(arm, data, key))}
+    for arm, (steps, values, label) in curves.items():
+        same = [a for a, c in curves.items() if (c[0], c[1]) == (steps, values)]
+        later = len(same) - 1 - same.index(arm)  # identical curves still to be drawn over it
+        if same.index(arm) > 0:
+            label += f" = {ARM_LABELS[same[0]]}'s"
+        ax.plot(
+            steps,
+            values,
+            color=COLORS.get(arm, "grey"),
+            marker=".",
+            linewidth=1.5 + 2.5 * later,
+            markersize=6 + 4 * later,
+            label=label,
+        )
 
 
 def learning_curves(arms: Mapping[str, ArmData], path: Path, *, objective: str) -> Path:
@@ -89,8 +108,10 @@ def learning_curves(arms: Mapping[str, ArmData], path: Path, *, objective: str) 
         ("fitness", "cross-evaluation"),
         strict=True,
     ):
-        for arm, data in arms.items():
-            _plot_arm_curve(ax, arm, data, key)
+        ht = arms.get("ht")
+        if ht is not None and len(ht.curves) > 1:
+            _plot_seed_band(ax, ht, key, COLORS["ht"])
+        _plot_best_curves(ax, arms, key)
         ax.set_xlabel("training steps")
         ax.set_ylabel(_METRIC_LABELS[key])
         ax.set_title(f"{title}: {_METRIC_LABELS[key]}")
@@ -146,13 +167,23 @@ def parameters_vs_fitness(data: ArmData, path: Path, *, title: str) -> Path | No
         if best is not None and spec.name in best.parameters:
             ax.scatter([best.parameters[spec.name]], [best.value], color="black", marker="*", s=90)
         if spec.scale == "log":
-            ax.set_xscale("log")
+            _log_axis(ax)
         ax.set_xlabel(spec.name)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("fitness")
     fig.suptitle(title)
     fig.savefig(path, dpi=110)
     return path
+
+
+def _log_axis(ax: Axes) -> None:
+    """A log x axis whose labels fit a narrow panel: matplotlib labels minor ticks too when the
+    range is under two decades (a learning rate's 6e-5..4e-4 gave four overlapping labels): at
+    most three labels, 1, 2 and 5 times the powers of ten, none on minor ticks."""
+    ax.set_xscale("log")
+    ax.xaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0), numticks=3))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:.0e}".replace("e-0", "e-")))
+    ax.xaxis.set_minor_formatter(NullFormatter())
 
 
 def _scatter(

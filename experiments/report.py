@@ -275,8 +275,13 @@ def _pct(v: float | None) -> str:
     return "-" if v is None else f"{v:+.1f}%"
 
 
-def _pm(mean: float | None, std: float | None) -> str:
-    return "-" if mean is None else f"{fmt.number(mean)} ± {fmt.number(std, 3)}"
+def _pm(mean: float | None, std: float | None, n: int | None = None) -> str:
+    """Mean ± spread; a mean of one value (n=1) has no spread to show, not a spread of 0."""
+    if mean is None:
+        return "-"
+    if n is not None and n < 2:
+        return f"{fmt.number(mean)} (n={n})"
+    return f"{fmt.number(mean)} ± {fmt.number(std, 3)}"
 
 
 def fitness_label(report: Mapping[str, Any]) -> str:
@@ -314,7 +319,7 @@ def comparison_table(report: Mapping[str, Any]) -> Table:
             ARM_LABELS.get(arm, arm),
             done,
             fmt.number(s["best_fitness"]) + (" †" if best_stopped else ""),
-            _pm(s["top_mean"], s["top_std"]),
+            _pm(s["top_mean"], s["top_std"], s["top_n"]),
             _pct(imp.get(f"{arm}_over_ht")) if arm != "ht" else "",
             _pct(imp.get(f"{arm}_over_hp")) if arm == "autorl" else "",
         )
@@ -332,8 +337,8 @@ def cross_table(report: Mapping[str, Any]) -> Table:
         table.add_row(
             ARM_LABELS.get(arm, arm),
             f"#{c['number']} (id {c['trial_id']})",
-            _pm(c["task_objective_mean"], c["task_objective_std"]),
-            _pm(c["standard_return_mean"], c["standard_return_std"]),
+            _pm(c["task_objective_mean"], c["task_objective_std"], report.get("eval_episodes")),
+            _pm(c["standard_return_mean"], c["standard_return_std"], report.get("eval_episodes")),
             fmt.number(c["episode_length_mean"]),
         )
     return table

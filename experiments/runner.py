@@ -23,6 +23,7 @@ from typing import Any
 from rich.console import Console
 
 from autorl.client import Client, ServerUnavailable
+from autorl.client import formatting as fmt
 from autorl.client.models import ParameterSpec, Study
 
 from .experiment import ARMS, Experiment, ExperimentError
@@ -226,8 +227,8 @@ def _title(experiment: Experiment, where: str) -> str:
 
 def _retrain_title(experiment: Experiment, where: str) -> str:
     return (
-        f"{experiment.name}: re-training each arm's best on {experiment.retrain_seeds} fresh "
-        f"seeds ({where})"
+        f"{experiment.name}: re-training each arm's best on "
+        f"{fmt.count(experiment.retrain_seeds, 'fresh seed')} ({where})"
     )
 
 

@@ -31,7 +31,17 @@ class ConflictError(AutorlError):
 
 
 class InvalidArgumentError(AutorlError, ValueError):
+    """A request that does not fit the study. `loc` names the field (as a 422's `errors` do,
+    e.g. ("body", "metrics")); empty when no one field is to blame."""
+
     code = "invalid"
+
+    def __init__(
+        self, message: str, *, loc: tuple[str | int, ...] = (), kind: str = "value_error"
+    ) -> None:
+        super().__init__(message)
+        self.loc = loc
+        self.kind = kind
 
 
 class PayloadTooLargeError(AutorlError):

@@ -283,7 +283,7 @@ class Store:
             try:
                 params = convert.search_space(study.parameters).check(parameters)
             except SpaceError as exc:
-                raise InvalidArgumentError(str(exc)) from exc
+                raise InvalidArgumentError(str(exc), loc=("body", "parameters")) from exc
             trial = self._new_seed_trial(s, study, params)
             return self._trial_out(s, trial)
 
@@ -522,7 +522,9 @@ class Store:
             self._check_holder(trial, worker_id, allow_requeued=True)
             if metrics is not None and study.metric not in metrics:
                 raise InvalidArgumentError(
-                    f"metrics lack the study's objective {study.metric!r} (got {sorted(metrics)})"
+                    f"metrics lack the study's objective {study.metric!r} (got {sorted(metrics)})",
+                    loc=("body", "metrics", study.metric),
+                    kind="missing",
                 )
             value = None if metrics is None else float(metrics[study.metric])
             done = transitions.complete(

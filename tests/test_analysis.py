@@ -183,3 +183,38 @@ def test_figure3_and_the_compare_command(tmp_path: Path, capsys: pytest.CaptureF
     saved = json.loads((tmp_path / "cmp" / "compare.json").read_text())
     assert set(saved) == {"task", "standard", "figure3"}
     assert main(["compare", str(tmp_path / "nothing")]) != 0
+
+
+def test_one_value_has_no_spread_and_one_seed_is_singular() -> None:
+    """A top-1 mean prints without "± 0" (one trial has no spread to show, not a spread of 0),
+    and one re-training seed is "1 fresh seed"."""
+    from rich.console import Console
+
+    from autorl.experiments.analysis import print_retrain
+    from autorl.experiments.report import comparison_table
+
+    arm = {
+        "completed": 1,
+        "max_trials": 1,
+        "infeasible": 0,
+        "failed": 0,
+        "best": None,
+        "best_fitness": 2.5,
+        "top_mean": 2.5,
+        "top_std": 0.0,
+        "top_n": 1,
+    }
+    report = {"top": 5, "arms": {"ht": arm}, "improvement_percent": {}}
+    console = Console(width=200, record=True)
+    console.print(comparison_table(report))
+    print_retrain(
+        {
+            "seeds": 1,
+            "arms": {"ht": {"values": [2.5], "mean": 2.5, "ci": None, "n": 1}},
+            "paired": {},
+        },
+        console,
+    )
+    out = console.export_text()
+    assert "2.5 (n=1)" in out and "± 0" not in out
+    assert "1 fresh seed " in out and "1 fresh seeds" not in out

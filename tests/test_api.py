@@ -327,6 +327,11 @@ def test_missing_objective_and_ambiguous_outcome(client: Client, http: httpx.Cli
     (t,) = client.suggest(study.id, "w1", 1)
     with pytest.raises(Invalid, match="objective 'fitness'"):
         client.complete(t.id, "w1", {"return": 1.0})
+    r = http.post(f"/trials/{t.id}/complete", json={"worker_id": "w1", "metrics": {"x": 1}})
+    assert r.status_code == 422  # a 422 from the study's own checks lists its field too
+    assert r.json()["errors"] == [
+        {"loc": ["body", "metrics", "fitness"], "msg": r.json()["detail"], "type": "missing"}
+    ]
     r = http.post(f"/trials/{t.id}/complete", json={"worker_id": "w1"})
     assert r.status_code == 422 and "exactly one" in r.json()["detail"]
     r = http.post(

@@ -322,6 +322,11 @@ def test_study_page_follows_the_study_without_reload(
     page = tab.open(f"#/studies/{sid}")
     page.wait_for_selector(f"#trials tr[data-trial-id='{running.id}'][data-state='active']")
     assert tab.count("chart-history") == 2
+    # Trial numbers 0 and 1: whole-number ticks only, no 0.2, 0.4, ...
+    ticks = page.evaluate(
+        "() => Chart.getChart('chart-history').scales.x.ticks.map((t) => t.value)"
+    )
+    assert ticks and all(float(t).is_integer() for t in ticks), ticks
     page.evaluate("() => { window.notReloaded = true; }")
     with Client(url) as c:
         c.add_measurement(running.id, "worker-b", 9000, {"fitness": 1.0})

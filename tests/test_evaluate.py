@@ -110,5 +110,20 @@ def test_video_renders_a_rollout_offscreen(
     assert mp4.read_bytes()[4:8] == b"ftyp"  # an MP4 container
     gif = tmp_path / "best.gif"
     assert main([*args, "--out", str(gif)]) == 0
-    capsys.readouterr()
+    played = json.loads(capsys.readouterr().out)
     assert gif.read_bytes()[:6] == b"GIF89a"
+    from PIL import Image
+
+    with Image.open(gif) as im:  # a delay browsers honour, and the rate it plays at reported
+        assert im.info["duration"] >= 20 and played["fps"] == 1000 / im.info["duration"]
+
+
+def test_a_gif_plays_in_about_real_time() -> None:
+    from autorl.experiments.video import gif_timing
+
+    assert gif_timing(125) == (4, 30)  # Hopper's 8 ms steps: browsers would show 100 ms each
+    assert gif_timing(125 / 4) == (1, 30)  # --every 4 (the default)
+    for fps in (10, 24, 25, 30, 50, 60, 62.5, 125, 500, 1000):
+        k, delay = gif_timing(fps)
+        assert delay >= 20 and delay % 10 == 0
+        assert abs(delay - 1000 * k / fps) <= 0.1 * 1000 * k / fps + 1e-9

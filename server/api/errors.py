@@ -71,7 +71,10 @@ async def _domain_error(_req: Request, exc: Exception) -> JSONResponse:
     headers = {"WWW-Authenticate": "Bearer"} if status == 401 else None
     if status == 503:
         headers = {"Retry-After": "1"}
-    return JSONResponse(_body(exc.code, exc.message), status_code=status, headers=headers)
+    extra = {}
+    if isinstance(exc, InvalidArgumentError):  # every 422 lists its bad fields, as FastAPI's do
+        extra["errors"] = [{"loc": list(exc.loc), "msg": exc.message, "type": exc.kind}]
+    return JSONResponse(_body(exc.code, exc.message, **extra), status_code=status, headers=headers)
 
 
 def _where(loc: tuple[object, ...]) -> str:

@@ -93,7 +93,9 @@ def list_trials(
     if updated_since is None:
         return store.list_trials(study_id, state=state, offset=offset, limit=limit)
     if state is not None:
-        raise InvalidArgumentError("give either state or updated_since, not both")
+        raise InvalidArgumentError(
+            "give either state or updated_since, not both", loc=("query", "updated_since")
+        )
     since = updated_since if updated_since.tzinfo else updated_since.replace(tzinfo=timezone.utc)
     return store.trials_changed_since(study_id, since=since, offset=offset, limit=limit)
 

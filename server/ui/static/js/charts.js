@@ -6,7 +6,9 @@ const PALETTE = ["#2563eb", "#dc2626", "#16a34a", "#9333ea", "#ea580c", "#0891b2
   "#4d7c0f", "#7c3aed", "#b45309"];
 export const color = (i) => PALETTE[i % PALETTE.length];
 
-export function chart(canvas, type, { xTitle, yTitle, xType = "linear", legend = false, ...rest }) {
+// xInteger: an axis of counts (trial numbers): whole-number ticks only (Chart.js would put 0.2,
+// 0.4, ... between two trials).
+export function chart(canvas, type, { xTitle, yTitle, xType = "linear", legend = false, xInteger = false, ...rest }) {
   return new Chart(canvas, {
     type,
     data: { datasets: [] },
@@ -20,7 +22,7 @@ export function chart(canvas, type, { xTitle, yTitle, xType = "linear", legend =
         tooltip: rest.tooltip || {},
       },
       scales: {
-        x: { type: xType, title: { display: !!xTitle, text: xTitle } },
+        x: { type: xType, title: { display: !!xTitle, text: xTitle }, ticks: xInteger ? { precision: 0 } : {} },
         y: { title: { display: !!yTitle, text: yTitle } },
       },
       indexAxis: rest.indexAxis,

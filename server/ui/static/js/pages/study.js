@@ -189,7 +189,7 @@ function makeCharts(st, s, unit) {
   };
   const pointTip = { callbacks: { label: (c) => c.raw.tip || `${num(c.raw.x)}, ${num(c.raw.y)}` } };
   return {
-    history: chart(st.el.history, "scatter", { xTitle: "trial number", yTitle, legend: true, tooltip: pointTip, onClick: open }),
+    history: chart(st.el.history, "scatter", { xTitle: "trial number", xInteger: true, yTitle, legend: true, tooltip: pointTip, onClick: open }),
     curves: chart(st.el.curves, "line", { xTitle: "training step", yTitle, tooltip: pointTip }),
     scatter: chart(st.el.scatter, "scatter", { yTitle, tooltip: pointTip, onClick: open }),
     importance: chart(st.el.importance, "bar", { indexAxis: "y", xTitle: "share of fitness variance explained (η²)" }),
