@@ -21,6 +21,7 @@ from typing import Any
 from rich.table import Table
 
 from autorl.client import formatting as fmt
+from autorl.rl.algorithms import ALGORITHMS
 
 from .console import console
 from .options import server_named, server_url
@@ -109,7 +110,12 @@ def add_experiment_options(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--name", default=None, help="experiment name (names the studies and folder)")
     p.add_argument("--task", default=None, help=default("task"))
-    p.add_argument("--algorithm", choices=["sac", "ppo"], default=None, help=default("algorithm"))
+    p.add_argument(
+        "--algorithm",
+        choices=list(ALGORITHMS),
+        default=None,
+        help=f"{default('algorithm')} (docs/rl.md)",
+    )
     p.add_argument(
         "--objective", choices=["task", "standard"], default=None, help=default("objective")
     )
@@ -426,9 +432,11 @@ def best_cmd(args: argparse.Namespace) -> int:
             note = ""
             if s["stopped_early"]:
                 note = f", stopped early at {s['train_steps']:.0f} of {s['budget_steps']} steps"
+            if "sb3_model" in s:  # built here from the safe parts, for SB3's own tools
+                note += f"; SB3's own format (pickles): {s['sb3_model']}"
             console.print(
-                f"{s['study']}: trial {s['trial_id']} (fitness {fmt.number(s['fitness'])}{note}) "
-                f"-> {s['policy']}"
+                f"{s['study']}: trial {s['trial_id']} (fitness {fmt.number(s['fitness'])}) "
+                f"-> {s['policy']}{note}"
             )
     return 0
 
@@ -443,7 +451,7 @@ def video_cmd(args: argparse.Namespace) -> int:
     with client_for(args) as c:
         trial = resolve_trial(c, args.trial)
         study = c.get_study(trial.study_id)
-        policy = load_policy(download_policy(c, trial))
+        policy = load_policy(download_policy(c, trial), study.config, trial.parameters)
     try:
         result = record(
             policy,

@@ -41,6 +41,7 @@ from pydantic import (
     model_validator,
 )
 
+from autorl.rl.algorithms import hyperparameter_space
 from autorl.rl.spec import (
     AlgorithmName,
     FixedHyperparameters,
@@ -51,9 +52,6 @@ from autorl.rl.spec import (
     error_lines,
 )
 from autorl.rl.studies import build_study_spec
-from autorl.rl.tasks import (
-    hyperparameter_space,
-)
 
 __all__ = [
     "ARMS",

@@ -14,6 +14,7 @@ the reason, in one log line, and the worker goes on with other work.
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import queue
 import random
@@ -45,6 +46,7 @@ from autorl.client import (
 )
 from autorl.client import formatting as fmt
 from autorl.client.models import Lease, Study, Trial, Work
+from autorl.rl.spec import TrackerConfig
 from autorl.rl.studies import EXECUTOR, check_parameters, trial_seed, validate_config
 from autorl.rl.tasks import Diverged, InvalidConfig
 
@@ -69,6 +71,22 @@ class Interrupted(Exception):
     """Raised from the training hooks to abandon a run (shutdown, or the lease was lost)."""
 
 
+def workers_own() -> tuple[type[BaseException], ...]:
+    """The failures of training that are the worker's own, not the trial's: its install is
+    broken (a library does not import: torch, MuJoCo's bindings, gymnasium's MuJoCo envs), so
+    every trial would fail the same way. (Its outbox's disk failing is the worker's too; that
+    happens outside training, in Outbox.put, and ends the worker as before.) Everything else a
+    trial's training raises is the trial's."""
+    from gymnasium.error import DependencyNotInstalled  # loaded with training, not before
+
+    return (ImportError, DependencyNotInstalled)
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
 class Fatal(Exception):
     """The server refuses this worker itself (a wrong token, a malformed worker id), or the URL
     is no autorl server's: exit."""
@@ -91,6 +109,8 @@ class WorkerOptions:
     poll_min_s: float = 1.0
     poll_max_s: float = 30.0
     progress_every_s: float = 30.0
+    # Trackers every trial of this worker is written to, besides its study's (worker/trackers.py).
+    trackers: tuple[TrackerConfig, ...] = ()
 
 
 class _Follower(threading.Thread):
@@ -129,6 +149,7 @@ class _Follower(threading.Thread):
         self._pending: list[tuple[Point, Path | None]] = []
         self._failing = False
         self._unreadable = False
+        self.trackers: Any = None  # the trial's Trackers, when it has any (set before training)
 
     def run(self) -> None:
         last_log, last_steps = time.monotonic(), 0
@@ -241,6 +262,15 @@ class _Follower(threading.Thread):
             )
             path = None
         self.measurements.put((point, path))
+        if self.trackers is not None:
+            self.trackers.log(num_timesteps, metrics)  # queued: the trackers' own thread writes
+
+
+def _finish_trackers(
+    trackers: Any, *, metrics: dict[str, float] | None = None, reason: str | None = None
+) -> None:
+    if trackers is not None:
+        trackers.finish(metrics, reason)
 
 
 def _object(value: object) -> dict[str, Any]:
@@ -290,6 +320,8 @@ class Worker:
         # --exit-when-idle: the trials other workers held when this one found nothing to do,
         # with their lease's end as first seen (see _finished).
         self._held: dict[int, datetime | None] = {}
+        # The result of the trial just trained, on disk: it rides on the next request for work.
+        self._just_done: Path | None = None
 
     def install_signal_handlers(self) -> None:
         def handler(signum: int, _frame: FrameType | None) -> None:
@@ -328,7 +360,7 @@ class Worker:
                 break
             try:
                 self._deliver_everything()
-                work = self.client.work(self.opts.worker_id, [EXECUTOR])
+                work = self._ask_for_work()
             except UnexpectedResponse as exc:
                 work = None
                 if self._refuse_unreadable(exc):
@@ -356,9 +388,23 @@ class Worker:
             self.run_trial(work)
 
     def _deliver_everything(self) -> None:
-        """This worker's outbox, then what workers that stopped left beside it."""
-        self.outbox.deliver(self.client)
+        """This worker's outbox (but the result that goes with the next lease), then what
+        workers that stopped left beside it."""
+        self.outbox.deliver(self.client, skip=self._just_done)
         adopt_orphans(self.outbox_root, self.outbox.dir, self._deliver_orphan)
+
+    def _ask_for_work(self) -> Work | None:
+        """One POST /work that completes the trial just trained, if any, and leases the next:
+        one round trip per trial. After a failure the result is delivered alone (complete),
+        with the rest of the outbox."""
+        finished, self._just_done = self._just_done, None
+
+        def lease(done: dict[str, Any] | None) -> Work | None:
+            return self.client.work(self.opts.worker_id, [EXECUTOR], finished=done)
+
+        if finished is None:
+            return lease(None)
+        return self.outbox.deliver_then_lease(self.client, finished, lease)
 
     def _deliver_orphan(self, box: Outbox) -> None:
         if box.pending():
@@ -413,11 +459,12 @@ class Worker:
         )
         follower.start()
         interrupted: Interrupted | None = None
+        kept: Path | None = None
         try:
             result, artifact = self._train(trial, study, follower)
             if not follower.lost.is_set():
                 # On disk first, before anything else can go wrong: the server may be down.
-                self.outbox.put(result, artifact)
+                kept = self.outbox.put(result, artifact)
         except Interrupted as exc:
             interrupted = exc
         finally:
@@ -432,12 +479,8 @@ class Worker:
             self.outbox.drop_points(trial.id)  # its next attempt draws its own curve
             self._release(trial)
             return
-        try:
-            self.outbox.deliver(self.client)
-        except (ServerUnavailable, APIError) as exc:
-            log.warning(
-                "result of trial %d kept on disk until the server is back (%s)", trial.id, exc
-            )
+        # Posted with the next request for work (or by _drain_outbox if there is none).
+        self._just_done = kept
         self.trials_done += 1
 
     def _train(
@@ -450,6 +493,8 @@ class Worker:
         if unreadable is not None:
             log.error("trial %d is infeasible: %s", trial.id, unreadable)
             return Result(trial.id, wid, infeasible_reason=unreadable), None
+        trackers = self._trackers(trial, study)
+        follower.trackers = trackers
         try:
             out = train(
                 study.config,
@@ -458,21 +503,34 @@ class Worker:
                 hooks=follower,
                 device=self.opts.device,
                 torch_threads=self.opts.torch_threads,
+                log_outputs=trackers.sb3_outputs if trackers is not None else (),
             )
         except InvalidConfig as exc:
             log.error("trial %d is infeasible: invalid config: %s", trial.id, exc)
+            _finish_trackers(trackers, reason=f"invalid config: {exc}")
             return Result(trial.id, wid, infeasible_reason=f"invalid config: {exc}"), None
         except Diverged as exc:
             log.warning("trial %d diverged: %s", trial.id, exc)
+            _finish_trackers(trackers, reason=f"diverged: {exc}")
             return Result(trial.id, wid, infeasible_reason=f"diverged: {exc}"), None
-        except Interrupted:
+        except Interrupted as exc:
+            _finish_trackers(trackers, reason=f"interrupted: {exc}")
             raise
-        except Exception:
-            # Not the trial's fault as far as we know (a bug, out of memory, a broken install):
-            # the lease is left to expire, so the server retries the trial elsewhere and fails it
-            # after its max attempts; this worker stops rather than eat more trials.
-            log.exception("trial %d: unexpected error; the worker stops", trial.id)
+        except workers_own():
+            # A broken install (torch or MuJoCo cannot load): every trial would fail here, so
+            # the lease is left to expire (the trial runs elsewhere) and this worker stops.
+            log.exception("trial %d: this worker cannot train (its install); it stops", trial.id)
             raise
+        except Exception as exc:
+            # Anything else is the trial's: out of memory (MemoryError, numpy's
+            # _ArrayMemoryError, torch.OutOfMemoryError), a native library's error raised as an
+            # exception, a size nobody refused. One study must not stop every worker that leases
+            # it: the trial completes as infeasible with the reason, the worker goes on.
+            reason = f"training failed: {_first_line(exc)}"
+            log.exception("trial %d is infeasible: %s", trial.id, reason)
+            del exc
+            gc.collect()  # what the failed run allocated, before the next trial
+            return Result(trial.id, wid, infeasible_reason=reason), None
         metrics = dict(out.metrics)
         # A trial the study's early-stopping rule stopped is a normal completed trial evaluated
         # at `train_steps` < the budget; one stopped with its study says so apart.
@@ -480,6 +538,7 @@ class Worker:
         metrics["stopped_early"] = 1.0 if early else 0.0
         if out.stopped_early and not early:
             metrics["study_stopped"] = 1.0
+        _finish_trackers(trackers, metrics=metrics)
         log.info(
             "trial %d done: fitness=%.4g in %d steps (%.0f steps/s, %.0fs)%s",
             trial.id,
@@ -490,6 +549,44 @@ class Worker:
             " (stopped early)" if out.stopped_early else "",
         )
         return Result(trial.id, wid, metrics=metrics), out.artifact
+
+    def _trackers(self, trial: Trial, study: Study) -> Any:
+        """The trial's Trackers (its study's and this worker's), or None when it has none. The
+        config was read by _unreadable already; what it says of trackers cannot fail a trial."""
+        cfg = validate_config(study.config)
+        configs = [*cfg.trackers, *self.opts.trackers]
+        if not configs:
+            return None
+        from autorl.rl.algorithms import effective_hyperparameters
+
+        from .trackers import RunInfo, Trackers
+
+        params = check_parameters(cfg, trial.parameters)
+        overrides = {**cfg.hyperparameters, **(params if cfg.search == "hyperparameters" else {})}
+        try:
+            hp = effective_hyperparameters(cfg.algorithm, cfg.preset, overrides, cfg.train_steps)
+        except InvalidConfig:
+            hp = overrides  # train() says why; the run still shows what was asked for
+        run = RunInfo(
+            study=study.name,
+            study_id=study.id,
+            trial_id=trial.id,
+            trial_number=trial.number,
+            attempt=trial.attempt,
+            worker_id=self.opts.worker_id,
+            algorithm=cfg.algorithm,
+            task=cfg.task,
+            search=cfg.search,
+            weights=params if cfg.search == "reward" else {},
+            hyperparameters=hp,
+        )
+        try:
+            return Trackers(configs, run)
+        except Exception:  # a tracker never fails a trial
+            log.exception(
+                "trial %d: trackers could not be set up; it trains without them", trial.id
+            )
+            return None
 
     def _finished(self) -> bool:
         """Whether nothing can come to this worker any more (--exit-when-idle), asked when the
