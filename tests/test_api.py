@@ -19,7 +19,7 @@ from anyio.from_thread import start_blocking_portal
 from threadpoolctl import threadpool_limits
 
 from autorl.client import Client, Conflict, Invalid, NotFound, PayloadTooLarge, Unauthorized
-from helpers import ROOT, server_process
+from helpers import ROOT, free_port, server_process
 
 TOKEN = "test-token-0123456789abcdef"
 _names = count()
@@ -393,7 +393,7 @@ def test_refuses_public_address_without_token(tmp_path: Path) -> None:
             "--host",
             "0.0.0.0",
             "--port",
-            "0",
+            str(free_port()),  # refused before it listens
         ],
         cwd=ROOT,
         capture_output=True,
