@@ -252,7 +252,8 @@ def test_stop_study_stops_training_early(sqlite_url: str, tmp_path: Path) -> Non
         c.stop_study(study)
         assert w.wait(timeout=120) == 0
         (trial,) = c.all_trials(study)
-        assert trial.state == "completed" and trial.metrics["study_stopped"] == 1.0
+        assert trial.state == "completed" and trial.metrics is not None
+        assert trial.metrics["study_stopped"] == 1.0
         assert trial.metrics["stopped_early"] == 0.0  # the study's stop, not a rule's
         assert trial.metrics["train_steps"] < 200_000
     stop_process(w)
@@ -336,7 +337,7 @@ def test_the_outbox_keeps_results_until_the_server_takes_them(tmp_path: Path) ->
     back.artifact_needs_completion = True
     assert box.deliver(back) == 2  # type: ignore[arg-type]
     assert back.calls == [("complete", 1), ("upload", 1), ("complete", 2)]
-    assert [p.name for p in box.dir.iterdir()] == [".lock"]
+    assert sorted(p.name for p in box.dir.iterdir()) == [".autorl-outbox", ".lock"]
 
     box.put(Result(3, "w", metrics={"nope": 1.0}), None)
     rejecting = FakeClient()
@@ -370,7 +371,7 @@ def test_a_result_rides_on_the_next_lease_and_stays_until_acknowledged(tmp_path:
     assert box.deliver_then_lease(back, first, lease(back)) == "next trial"  # type: ignore[arg-type]
     # The curve, then the policy, then the completion and the next lease in one request.
     assert back.calls == [("measurement 100", 1), ("upload", 1), ("work+complete", 1)]
-    assert [p.name for p in box.dir.iterdir()] == [".lock"]
+    assert sorted(p.name for p in box.dir.iterdir()) == [".autorl-outbox", ".lock"]
 
     # The lease expired and the trial is back in the queue: the completion alone (the policy
     # after it), then a plain lease.
