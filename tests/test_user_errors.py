@@ -133,13 +133,12 @@ def test_hints_at_a_local_run(
     one_line(capsys, ["evaluate", "quick-hp"], 1, "cannot reach", "--run", "autorl-runs/quick")
 
 
-def worker(url: str, tmp: Path, *argv: str) -> subprocess.Popen[str]:
+def worker(url: str, tmp: Path, *argv: str) -> subprocess.Popen[bytes]:
     env = {**os.environ, "XDG_STATE_HOME": str(tmp / "state")}
     return subprocess.Popen(
         [sys.executable, "-m", "autorl.worker.cli", "--server", url, "--poll-max", "1", *argv],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
-        text=True,
         env=env,
         start_new_session=True,  # its own process group: stop_process ends it and its children
     )
@@ -148,7 +147,7 @@ def worker(url: str, tmp: Path, *argv: str) -> subprocess.Popen[str]:
 def test_the_worker_refuses_a_wrong_server_and_retries_a_down_one(url: str, tmp_path: Path) -> None:
     for wrong, form in ((url.removeprefix("http://"), f"e.g. {url}"), (f"{url}/api/v1", url)):
         w = worker(wrong, tmp_path)
-        out, _ = w.communicate(timeout=60)
+        out = w.communicate(timeout=60)[0].decode()
         assert w.returncode == 2, out
         assert form in out and "Traceback" not in out
     down = worker(f"http://127.0.0.1:{free_port()}", tmp_path, "--exit-when-idle")
@@ -183,7 +182,7 @@ def test_exit_when_idle_leaves_what_others_hold(url: str, tmp_path: Path) -> Non
             while w.poll() is None and time.monotonic() < deadline:
                 c.heartbeat(work.trial.id, "holder")
                 time.sleep(0.3)
-            out, _ = w.communicate(timeout=10)
+            out = w.communicate(timeout=10)[0].decode()
         finally:
             stop_process(w)
         assert w.returncode == 0 and "no work left" in out, out
