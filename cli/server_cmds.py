@@ -25,7 +25,20 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--host", help="address to listen on (AUTORL_HOST; default 127.0.0.1)")
     p.add_argument("--port", type=int, help="port (AUTORL_PORT; default 8765)")
     p.add_argument(
-        "--token", help="a secret every /api/v1 call must carry as a bearer token (AUTORL_TOKEN)"
+        "--token-file",
+        help="a file holding the secret every /api/v1 call must carry as a bearer token "
+        "(AUTORL_TOKEN_FILE; or the token itself in AUTORL_TOKEN)",
+    )
+    p.add_argument(
+        "--token",
+        help="the token itself: visible to every local user in the process list; prefer "
+        "--token-file or AUTORL_TOKEN",
+    )
+    p.add_argument(
+        "--allowed-host",
+        action="append",
+        help="a host name (the Host header) to answer to besides 127.0.0.1, localhost, ::1 and "
+        "--host; repeatable; '*' for any (AUTORL_ALLOWED_HOSTS, comma-separated)",
     )
     p.add_argument(
         "--lease-seconds",
@@ -59,6 +72,8 @@ FLAGS = {
     "host": "--host",
     "port": "--port",
     "token": "--token",
+    "token_file": "--token-file",
+    "allowed_hosts": "--allowed-host",
     "lease_seconds": "--lease-seconds",
     "insecure": "--insecure",
 }
@@ -76,6 +91,8 @@ def settings_from(args: argparse.Namespace) -> Any:
         "host": args.host,
         "port": args.port,
         "token": args.token,
+        "token_file": args.token_file,
+        "allowed_hosts": args.allowed_host,
         "lease_seconds": args.lease_seconds,
         "insecure": args.insecure or None,
     }
@@ -87,22 +104,32 @@ def settings_from(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    import uvicorn
-
-    from autorl.server.app import create_app
-    from autorl.server.errors import DatabaseURLError, SchemaOutdatedError, UnavailableError
-
+    if args.token:
+        print(
+            "autorl server: warning: --token shows the token to every local user (ps, "
+            "/proc/PID/cmdline); use --token-file FILE or AUTORL_TOKEN",
+            file=sys.stderr,
+        )
     try:
         settings = settings_from(args)
         settings.check_exposure()
     except ValueError as exc:
         print(f"autorl server: {exc}", file=sys.stderr)
         return 2
+    # Only now: a refusal above then costs no import of the server (nor its log lines).
+    import uvicorn
+
+    from autorl.server.app import create_app
+    from autorl.server.errors import DatabaseURLError, SchemaOutdatedError, UnavailableError
+
+    _raise_open_files(settings.max_connections)
     common: dict[str, Any] = {
         "host": settings.host,
         "port": settings.port,
         "log_level": args.log_level,
         "timeout_graceful_shutdown": 10,
+        # Head deadlines and size, a connection cap (the limits come from the settings).
+        "http": "autorl.server.http:GuardedHTTP",
     }
     try:
         if args.workers > 1:
@@ -120,11 +147,35 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _raise_open_files(connections: int) -> None:
+    """Room in the open-files limit for `connections` and the rest (database, files): the soft
+    limit up to the hard one if need be, so that connections meet the 503 of the connection cap,
+    not a failed accept() that takes /healthz down with them."""
+    try:
+        import resource
+    except ImportError:  # not on this platform
+        return
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    want = connections + 256
+    if soft != resource.RLIM_INFINITY and soft < want:
+        new = want if hard == resource.RLIM_INFINITY else min(want, hard)
+        resource.setrlimit(resource.RLIMIT_NOFILE, (new, hard))
+        if new < want:
+            print(
+                f"autorl server: warning: the open-files limit ({hard}) is below "
+                f"AUTORL_MAX_CONNECTIONS + 256 ({want}); lower it, or raise the limit",
+                file=sys.stderr,
+            )
+
+
 def _as_environment(settings: Any) -> dict[str, str]:
     env = {
         "AUTORL_DATABASE_URL": settings.database_url,
         "AUTORL_LEASE_SECONDS": str(settings.lease_seconds),
         "AUTORL_MAX_ATTEMPTS": str(settings.max_attempts),
+        # The names the parent knew from --host and --allowed-host (the children see no flags).
+        "AUTORL_HOST": settings.host,
+        "AUTORL_ALLOWED_HOSTS": ",".join(settings.allowed_hosts),
     }
     if settings.token is not None:
         env["AUTORL_TOKEN"] = settings.token.get_secret_value()

@@ -91,7 +91,7 @@ class Experiment(BaseModel):
     # not settings): Hopper-v5 with PPO at 100k steps is the smallest budget at which agents
     # visibly learn on a laptop (the hand-tuned agent starts to hop between 100k and 150k
     # steps: docs/results/hopper-ppo-laptop/); 2 + 4 + 4 trials and one re-training seed per arm
-    # take about ten minutes on 2 cores.
+    # take about 13 minutes on 2 quiet cores (docs/experiments.md).
     name: str
     task: TaskName = "Hopper-v5"
     algorithm: AlgorithmName = "ppo"
@@ -235,7 +235,7 @@ class Experiment(BaseModel):
 # value), and what the defaults of a file or of flags are.
 QUICK = Experiment(
     name="hopper-ppo-quick",
-    description="HT vs HP vs AutoRL on Hopper-v5 with PPO, 100k steps (~10 min on 2 cores)",
+    description="HT vs HP vs AutoRL on Hopper-v5 with PPO, 100k steps (~13 min on 2 cores)",
 )
 
 # TOML layout: section -> keys; None is the top level.
