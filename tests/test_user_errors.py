@@ -55,8 +55,10 @@ def test_server_settings_and_databases(
         env.setenv("AUTORL_LEASE_SECONDS", "abc")
         err = one_line(capsys, ["server"], 2)
         assert err == "autorl server: AUTORL_LEASE_SECONDS: must be a number > 0 (got 'abc')"
-    err = one_line(capsys, ["server", "--token", "short-secret"], 2, "--token:", "16 characters")
-    assert "short-secret" not in err  # a secret is never echoed
+    with monkeypatch.context() as env:  # (--token would add a warning line: it shows in ps)
+        env.setenv("AUTORL_TOKEN", "short-secret")
+        err = one_line(capsys, ["server"], 2, "AUTORL_TOKEN:", "16 characters")
+        assert "short-secret" not in err  # a secret is never echoed
     one_line(
         capsys,
         ["server", "--db", "mysql://x/y"],
