@@ -24,6 +24,7 @@ from autorl.client.models import (
 )
 from autorl.rl.algorithms import ALGORITHMS
 
+from . import task_cmds
 from .console import console
 from .options import server_url
 
@@ -63,7 +64,12 @@ def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], No
 
 
 def add_create_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--task", default="Walker2d-v5")
+    p.add_argument(
+        "--task",
+        default="Walker2d-v5",
+        help="a built-in task, or any gymnasium env id declared with --component (and the other "
+        "env flags)",
+    )
     p.add_argument(
         "--algorithm",
         choices=list(ALGORITHMS),
@@ -105,6 +111,7 @@ def add_create_options(p: argparse.ArgumentParser) -> None:
         default="none",
         help="stop unpromising trials from their learning curves (needs --eval-interval > 0)",
     )
+    task_cmds.add_env_options(p)
 
 
 def status(args: argparse.Namespace) -> int:
@@ -150,6 +157,14 @@ def _print_status_studies(studies: Sequence[StudyStatus | Raw]) -> None:
             fmt.number(s.best_value),
         )
     console.print(table)
+    for s in studies:
+        if isinstance(s, StudyStatus) and s.waiting_for:
+            console.print(f"study {s.id} ({s.name}): {waiting_text(s.waiting_for)}")
+
+
+def waiting_text(requires: Sequence[str]) -> str:
+    """What a study that no worker can serve waits for, in words (the dashboard says the same)."""
+    return f"waiting for a worker with {', '.join(requires)}"
 
 
 def _odd_status(exc: UnexpectedResponse, as_json: bool) -> int:
@@ -254,8 +269,9 @@ def delete_study(args: argparse.Namespace) -> int:
 
 
 def create_study(args: argparse.Namespace) -> int:
-    from autorl.rl.studies import build_study_spec
+    from autorl.rl.studies import build_study_spec, validate_config
 
+    env = task_cmds.env_from_args(args)
     spec, seed_trials = build_study_spec(
         task=args.task,
         algorithm=args.algorithm,
@@ -273,7 +289,9 @@ def create_study(args: argparse.Namespace) -> int:
         preset=args.preset,
         hyperparameters=parse_assignments(args.hyperparameter),
         quasi_random_start=args.quasi_random_start,
+        env=env,
     )
+    task_cmds.check_declared(validate_config(spec["config"]).resolved_task, skip=args.no_check)
     with client_from(args) as c:
         try:
             study = c.create_study(spec)

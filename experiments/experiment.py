@@ -17,6 +17,17 @@ The defaults are this model's, and they are the quick experiment's (`QUICK`, exa
 same values (tests/test_experiment.py compares them). In a file `name` defaults to the file's
 name.
 
+    [env]                      # any gymnasium env as `task` (rl/envs.py; none: a built-in task)
+    packages = ["my_envs"]     # imported by the worker before gymnasium.make
+    kwargs = {}                # gymnasium.make keyword arguments
+    complete = true            # the components are the whole reward (checked every step)
+    objective = {info = "x_position", reduce = "final_minus_initial"}   # or "return", or
+                               # {function = "my_envs.objectives:success"}
+    [env.components]           # name = the info key of the term (signed as the env reports it)
+    progress = "reward_forward"
+    ctrl = {key = "reward_ctrl", min = 0.01, max = 100.0, scale = "log"}
+    alive = 1.0                # a constant per step
+
 The file maps onto the `Experiment` model: an unknown key or a bad value is refused with its
 location in the file (`search.trials: Input should be greater than or equal to 1 (got 0)`).
 """
@@ -42,6 +53,7 @@ from pydantic import (
 )
 
 from autorl.rl.algorithms import hyperparameter_space
+from autorl.rl.envs import EnvSpec
 from autorl.rl.spec import (
     AlgorithmName,
     FixedHyperparameters,
@@ -93,6 +105,8 @@ class Experiment(BaseModel):
     # steps: docs/results/hopper-ppo-laptop/); 2 + 4 + 4 trials and one re-training seed per arm
     # take about 13 minutes on 2 quiet cores (docs/experiments.md).
     name: str
+    # Declares `task` when it is not a built-in task (before it: TaskName reads it).
+    env: EnvSpec | None = None
     task: TaskName = "Hopper-v5"
     algorithm: AlgorithmName = "ppo"
     objective: Literal["task", "standard"] = "task"
@@ -180,6 +194,7 @@ class Experiment(BaseModel):
             early_stopping="none" if arm == "ht" else self.early_stopping,
             preset=self.preset,
             quasi_random_start=self.quasi_random_start,
+            env=self.env,
         )
         if start and seeds:  # (without a seed trial, quasi_random_start, HP searches them)
             seeds = [{"parameters": {**body["parameters"], **start}} for body in seeds]
@@ -189,7 +204,9 @@ class Experiment(BaseModel):
     # --- (de)serialization --------------------------------------------------------------------
 
     def to_dict(self) -> dict[str, Any]:
-        return self.model_dump()
+        out = self.model_dump()
+        out["env"] = None if self.env is None else self.env.to_dict()
+        return out
 
     def definition(self) -> dict[str, Any]:
         """What makes two runs the same experiment: everything but the name, the description
@@ -261,6 +278,7 @@ _LATER_DEFAULTS: dict[str, Any] = {
     "preset": "default",
     "quasi_random_start": False,
     "retrain_seeds": 3,
+    "env": None,
 }
 
 
@@ -285,7 +303,9 @@ def experiment_from_toml(data: Mapping[str, Any], *, default_name: str) -> Exper
     """Build an experiment from parsed TOML (see the module docstring for the layout)."""
     values: dict[str, Any] = {}
     for key, value in data.items():
-        if key in _LAYOUT:  # a TOML key is a string: never the top level (None)
+        if key == "env":  # the env's declaration, whole (EnvSpec checks it)
+            values["env"] = value
+        elif key in _LAYOUT:  # a TOML key is a string: never the top level (None)
             if not isinstance(value, dict):
                 raise ExperimentError(f"{key}: must be a table [{key}]")
             for sub, subvalue in value.items():
@@ -300,7 +320,7 @@ def experiment_from_toml(data: Mapping[str, Any], *, default_name: str) -> Exper
         elif key in _LAYOUT[None]:
             values[key] = value
         else:
-            sections = ", ".join(f"[{s}]" for s in _LAYOUT if s)
+            sections = ", ".join([*(f"[{s}]" for s in _LAYOUT if s), "[env]"])
             raise ExperimentError(
                 f"{key}: unknown key; top-level keys are {', '.join(_LAYOUT[None])}, "
                 f"tables are {sections}"

@@ -38,8 +38,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from autorl.rl.algorithms import ALGORITHMS as REGISTRY
 from autorl.rl.algorithms import defaults, get_algorithm
+from autorl.rl.rewards import make_task_env
 from autorl.rl.spec import StudyConfig, check_hyperparameters, check_parameters, validate_config
-from autorl.rl.tasks import InvalidConfig
+from autorl.rl.tasks import InvalidConfig, Task
 
 from .algorithms import import_class
 from .artifact import (
@@ -220,9 +221,9 @@ class ObsNormalizer:
         except (KeyError, TypeError) as exc:
             raise ArtifactError(f"{NORMALIZER} lacks {exc}") from None
 
-    def vec_normalize(self, env_id: str) -> VecNormalize:
+    def vec_normalize(self, task: Task) -> VecNormalize:
         """An SB3 VecNormalize with these statistics (not training), for SB3's own tools."""
-        env = DummyVecEnv([lambda: gym.make(env_id)])
+        env = DummyVecEnv([lambda: make_task_env(task)])
         vn = VecNormalize(
             env,
             training=False,
@@ -396,8 +397,8 @@ def _difference(said: Any, expected: Any) -> str:
     )
 
 
-def _spaces(env_id: str) -> tuple[gym.Space[Any], gym.Space[Any]]:
-    env = gym.make(env_id)
+def _spaces(task: Task) -> tuple[gym.Space[Any], gym.Space[Any]]:
+    env = make_task_env(task)  # a declared env's packages and make kwargs too
     try:
         return env.observation_space, env.action_space
     finally:
@@ -459,7 +460,7 @@ def load_policy(
     meta.json, checked as a study config is. Raises ArtifactError (a ValueError) for anything
     but a well-formed artifact of this format that agrees with those settings."""
     s = _settings(blob, config, parameters)
-    obs_space, act_space = _spaces(s.cfg.task)
+    obs_space, act_space = _spaces(s.cfg.resolved_task)
     _check_shapes(s, obs_space, act_space)
     cls = ALGORITHMS[s.cfg.algorithm].sb3_class(s.hp)
     policy_cls = cls.policy_aliases[get_algorithm(s.cfg.algorithm).policy]
@@ -505,7 +506,8 @@ def load_model(
     at what a trial trained with. Built on the task's raw env, `n_envs` copies; checked as in
     load_policy."""
     s = _settings(blob, config, parameters)
-    venv = DummyVecEnv([lambda: gym.make(s.cfg.task)] * int(s.hp.get("n_envs", 1)))
+    task = s.cfg.resolved_task
+    venv = DummyVecEnv([lambda: make_task_env(task)] * int(s.hp.get("n_envs", 1)))
     _check_shapes(s, venv.observation_space, venv.action_space)
     cls = ALGORITHMS[s.cfg.algorithm].sb3_class(s.hp)
     model = cls(
@@ -551,11 +553,12 @@ def export_sb3(
     """SB3's own files for an artifact, built here from its safe parts: `model.zip`
     (`PPO.load` / `SAC.load` read it) and, where the run normalized observations,
     `vecnormalize.pkl` (`VecNormalize.load`). Both are SB3's pickle format."""
-    model, normalizer, meta = load_model(blob, config, parameters)
+    model, normalizer, _ = load_model(blob, config, parameters)
+    task = _settings(blob, config, parameters).cfg.resolved_task
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {"sb3_model": out_dir / "model.zip"}
     model.save(paths["sb3_model"])
     if normalizer is not None:
         paths["sb3_vecnormalize"] = out_dir / "vecnormalize.pkl"
-        normalizer.vec_normalize(meta["task"]).save(str(paths["sb3_vecnormalize"]))
+        normalizer.vec_normalize(task).save(str(paths["sb3_vecnormalize"]))
     return paths
