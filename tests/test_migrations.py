@@ -54,120 +54,73 @@ def test_foreign_database_is_refused(sqlite_url: str) -> None:
 
 def test_ids_are_never_reused_and_the_upgrade_keeps_every_row(db_url: str) -> None:
     """Migration 0006 (AUTOINCREMENT on SQLite) rebuilds tables that others refer to: every row
-    survives it, and from then on a deleted study's id (and its trials') is not given again."""
+    written at 0005 (plain SQL, in that revision's columns) survives it, and from then on a
+    deleted study's id (and its trials') is not given again."""
     from autorl.client import models as wire
     from autorl.server.store import Store
     from autorl.server.suggestions import Suggester
 
     db = Database(db_url)
     upgrade(db, "0005")
-    store, source = Store(db), Suggester(background=False)
+    now = "2026-12-17 00:00:00"
+    with db.engine.begin() as conn:  # no ids given: PostgreSQL's sequences hand them out
 
-    def spec(name: str) -> wire.StudySpec:
-        return wire.StudySpec.model_validate(
-            {
-                "name": name,
-                "algorithm": "random",
-                "max_trials": 3,
-                "parameters": [{"name": "x", "type": "float", "min": 0, "max": 1}],
-            }
+        def insert(sql: str, **values: object) -> int:
+            return int(conn.execute(text(sql + " RETURNING id"), values).scalar_one())
+
+        study = insert(
+            "INSERT INTO studies (name, state, goal, metric, algorithm, parameters, max_trials, "
+            "parallel_trials, seed, config, created_at, updated_at) VALUES ('kept', 'running', "
+            "'maximize', 'fitness', 'random', '[]', 3, 2, 0, '{}', :now, :now)",
+            now=now,
         )
-
-    # Rows written as the code of 0005 wrote them, through its tables as they are (today's
-    # models have columns that later migrations add): a study, a completed trial with its
-    # learning curve and policy, and an active one.
-    done, active = _rows_at_0005(db)
+        trial_sql = (
+            "INSERT INTO trials (study_id, number, state, parameters, is_seed, attempt, "
+            "expirations, value, created_at) VALUES (:study, :number, :state, '{}', false, "
+            ":number, 0, :value, :now)"
+        )
+        done = insert(trial_sql, study=study, number=1, state="completed", value=1.0, now=now)
+        queued = insert(trial_sql, study=study, number=0, state="queued", value=None, now=now)
+        insert(
+            "INSERT INTO measurements (trial_id, step, metrics, created_at) VALUES "
+            "(:trial, 10, '{\"fitness\": 0.5}', :now)",
+            trial=done,
+            now=now,
+        )
+        conn.execute(
+            text(
+                "INSERT INTO artifacts (trial_id, content, size, sha256, worker_id, created_at) "
+                "VALUES (:trial, :blob, 6, :digest, 'w', :now)"
+            ),
+            {"trial": done, "blob": b"policy", "digest": "0" * 64, "now": now},
+        )
     rows = ("studies", "trials", "measurements", "artifacts")
 
     def counts() -> dict[str, int]:
         with db.engine.connect() as conn:
             return {t: conn.execute(text(f"SELECT count(*) FROM {t}")).scalar_one() for t in rows}
 
-    before = counts()
     upgrade(db)
-    assert counts() == before == {"studies": 1, "trials": 2, "measurements": 1, "artifacts": 1}
-    assert store.get_trial(done).has_artifact and store.get_trial(active).state == "active"
+    assert counts() == {"studies": 1, "trials": 2, "measurements": 1, "artifacts": 1}
+    store, source = Store(db), Suggester(background=False)
+    assert store.get_trial(done).has_artifact and store.get_trial(queued).state == "queued"
 
-    newest = store.create_study(spec("newest"))
+    spec = wire.StudySpec.model_validate(
+        {
+            "name": "newest",
+            "algorithm": "random",
+            "max_trials": 1,
+            "parameters": [{"name": "x", "type": "float", "min": 0, "max": 1}],
+        }
+    )
+    newest = store.create_study(spec)
     (trial,) = store.lease(newest.id, worker_id="w", count=1, source=source)
     store.complete(trial.id, worker_id="w", metrics={"fitness": 1.0})
     store.delete_study(newest.id)
-    again = store.create_study(spec("again"))
+    again = store.create_study(spec)
     (second,) = store.lease(again.id, worker_id="w", count=1, source=source)
     assert again.id > newest.id and second.id > trial.id
-    with db.engine.connect() as conn:  # and the foreign keys are on again where they were
-        fk = conn.exec_driver_sql("PRAGMA foreign_keys").scalar() if db.backend == "sqlite" else 1
-    assert fk == 1
+    if db.backend == "sqlite":  # the foreign keys are on again, as before the upgrade
+        with db.engine.connect() as conn:
+            assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
     db.dispose()
-
-
-def _rows_at_0005(db: Database) -> tuple[int, int]:
-    """The rows of one study at revision 0005, written through the reflected tables; the ids
-    of its completed and its active trial."""
-    from datetime import datetime, timezone
-
-    from sqlalchemy import MetaData, insert
-
-    now = datetime.now(timezone.utc).replace(tzinfo=None)
-    tables = MetaData()
-    tables.reflect(db.engine, only=["studies", "trials", "measurements", "artifacts"])
-    space = [{"name": "x", "type": "float", "min": 0.0, "max": 1.0, "scale": "linear"}]
-    with db.engine.begin() as conn:
-
-        def insert_row(table: str, **values: object) -> int:
-            key = conn.execute(insert(tables.tables[table]).values(**values)).inserted_primary_key
-            assert key is not None
-            return int(key[0])
-
-        study = insert_row(
-            "studies",
-            name="kept",
-            state="running",
-            goal="maximize",
-            metric="fitness",
-            algorithm="random",
-            parameters=space,
-            max_trials=3,
-            parallel_trials=10,
-            seed=0,
-            config={},
-            created_at=now,
-            updated_at=now,
-        )
-        trial_ids = [
-            insert_row(
-                "trials",
-                study_id=study,
-                number=number,
-                state=state,
-                parameters={"x": 0.5},
-                is_seed=False,
-                worker_id="w",
-                attempt=1,
-                expirations=0,
-                lease_expires_at=now,
-                created_at=now,
-                started_at=now,
-                completed_at=now if state == "completed" else None,
-                metrics={"fitness": 1.0} if state == "completed" else None,
-                value=1.0 if state == "completed" else None,
-            )
-            for number, state in enumerate(("completed", "active"))
-        ]
-        done, active = trial_ids
-        conn.execute(
-            insert(tables.tables["measurements"]).values(
-                trial_id=done, step=1, metrics={"fitness": 0.5}, created_at=now
-            )
-        )
-        conn.execute(
-            insert(tables.tables["artifacts"]).values(
-                trial_id=done,
-                content=b"policy",
-                size=6,
-                sha256="0" * 64,
-                worker_id="w",
-                created_at=now,
-            )
-        )
-    return done, active

@@ -11,11 +11,11 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import pytest
-from sqlalchemy import update
+from sqlalchemy import text, update
 
 from autorl.client import models as wire
 from autorl.server import queries
-from autorl.server.db import Database, ensure_schema, upgrade
+from autorl.server.db import Database, ensure_schema
 from autorl.server.designers.space import FloatParam, SearchSpace
 from autorl.server.models import Trial
 from autorl.server.store import Store, StudyDefinition
@@ -127,12 +127,18 @@ def test_a_batch_is_a_function_of_the_history(tmp_path_factory: pytest.TempPathF
 
 
 def test_nothing_kept_for_a_deleted_study_reaches_its_successor(tmp_path: Path) -> None:
-    """A database whose ids are reused (SQLite before migration 0006, whose AUTOINCREMENT now
-    prevents it): the new study with the deleted one's id gets suggestions of its own, whether
-    or not the suggester was told of the delete (`forget`), and `forget` keeps nothing."""
+    """A database whose ids are reused (SQLite before migration 0006's AUTOINCREMENT; here its
+    sequence is set back): the new study with the deleted one's id gets suggestions of its own,
+    whether or not the suggester was told of the delete (`forget`), and `forget` keeps
+    nothing."""
     db = Database(f"sqlite:///{tmp_path / 'reused.db'}")
-    upgrade(db, "0005")
+    ensure_schema(db)
     store, suggester = Store(db), Suggester(background=False)
+
+    def forget_the_id() -> None:  # what SQLite did without AUTOINCREMENT
+        with db.engine.begin() as conn:
+            conn.execute(text("UPDATE sqlite_sequence SET seq = 0 WHERE name = 'studies'"))
+
     spec = wire.StudySpec.model_validate(
         {
             "name": "reused",
@@ -147,6 +153,7 @@ def test_nothing_kept_for_a_deleted_study_reaches_its_successor(tmp_path: Path) 
         (trial,) = store.lease(study.id, worker_id="w", count=1, source=suggester)
         store.complete(trial.id, worker_id="w", metrics={"fitness": 1.0})
         store.delete_study(study.id)
+        forget_the_id()
         if told:
             suggester.forget(store, study.id)
             kept = [*suggester._batches, *suggester._paces, *suggester._computing]
@@ -155,6 +162,7 @@ def test_nothing_kept_for_a_deleted_study_reaches_its_successor(tmp_path: Path) 
         again = store.create_study(spec)
         assert store.lease(again.id, worker_id="w", count=1, source=suggester)
         store.delete_study(again.id, force=True)
+        forget_the_id()
         ids += [study.id, again.id]
     assert len(set(ids)) == 1  # the same id every time: the case the caches must survive
     db.dispose()

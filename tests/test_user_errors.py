@@ -7,6 +7,7 @@ checks that need one; the worker runs as a real `autorl-worker` process."""
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import time
@@ -83,7 +84,7 @@ def test_reads_create_nothing(
     assert list(tmp_path.iterdir()) == []
     assert main(["db", "upgrade", "--db", "made.db"]) == 0  # the command that writes, writes
     assert main(["db", "current", "--db", "made.db"]) == 0
-    assert "database revision: 0006" in capsys.readouterr().out
+    assert re.search(r"database revision: (\w+) \(code head: \1\)", capsys.readouterr().out)
 
 
 def test_wrong_server_urls_are_refused_at_once(
