@@ -23,6 +23,7 @@ from autorl.client.models import (
     TrialPage,
 )
 from autorl.rl.algorithms import ALGORITHMS
+from autorl.rl.studies import EARLY_STOPPING
 
 from . import task_cmds
 from .console import console
@@ -107,7 +108,7 @@ def add_create_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", default=None)
     p.add_argument(
         "--early-stopping",
-        choices=["none", "median", "asha"],
+        choices=list(EARLY_STOPPING),
         default="none",
         help="stop unpromising trials from their learning curves (needs --eval-interval > 0)",
     )

@@ -81,6 +81,8 @@ MetricsField = Field(
 )
 WORKER_ID_PATTERN = r"^[\w.@:/+-]+$"
 WorkerId = Annotated[str, Field(min_length=1, max_length=200, pattern=WORKER_ID_PATTERN)]
+# A training's digest (server/reuse.py): lower-case hex, as long as the column holds.
+Fingerprint = Annotated[str, Field(min_length=16, max_length=64, pattern=r"^[0-9a-f]+$")]
 # Which lease of a trial a worker's call belongs to (wire.Trial.attempt, as it was leased): a
 # call of an attempt whose lease has since passed to another is refused, so a trial's metrics,
 # curve and policy all come from the attempt that completed it. None: a worker from before
@@ -152,7 +154,9 @@ class EarlyStopping(_Request):
     server/designers/stopping.py has the rules). A stopped trial's worker evaluates the policy it
     has and completes the trial with `stopped_early` 1.0 and the `train_steps` it reached."""
 
-    rule: Literal["none", "median", "asha"] = "none"
+    # median: Vizier's rule (running averages of completed trials); median_best: against every
+    # trial's best so far (stops more; autorl's `median` before 0.2); asha: the stopping variant.
+    rule: Literal["none", "median", "median_best", "asha"] = "none"
     # The curve metric judged; None: the study's metric. The study's goal says which way is better.
     metric: MetricName | None = None
     grace_steps: int = Field(default=0, ge=0, le=INT32_MAX)  # nothing is stopped before it
@@ -170,6 +174,10 @@ class EarlyStopping(_Request):
         return self
 
 
+class TrialCreate(_Request):
+    parameters: dict[str, ParamValue] = Field(max_length=100)
+
+
 MAX_CONFIG_BYTES = 64 * 1024
 
 
@@ -185,6 +193,10 @@ class StudySpec(_Request):
     config: dict[str, Any] = Field(default_factory=dict)
     executor: ShortName | None = None
     early_stopping: EarlyStopping = Field(default_factory=EarlyStopping)
+    # Trials with given parameters, created with the study in one transaction (numbers 0, 1,
+    # ...), so that no worker can lease a suggestion of the study before they exist: a study of
+    # given configurations only (a re-training, a confirmation) never runs a designer's pick.
+    trials: list[TrialCreate] = Field(default_factory=list, max_length=1000)
     # What a worker must advertise (WorkRequest.capabilities) to be handed this study's trials
     # through POST /work: opaque to the server, which only checks that each is among them
     # (autorl's RL studies say `package:NAME` for each package the env needs, `gpu`).
@@ -218,9 +230,11 @@ class StudySpec(_Request):
             raise ValueError(f"repeated requirements: {dupes}")
         return requires
 
-
-class TrialCreate(_Request):
-    parameters: dict[str, ParamValue] = Field(max_length=100)
+    @model_validator(mode="after")
+    def _trials_fit(self) -> StudySpec:
+        if len(self.trials) > self.max_trials:
+            raise ValueError(f"{len(self.trials)} trials given but max_trials is {self.max_trials}")
+        return self
 
 
 class SuggestRequest(_Request):
@@ -258,6 +272,11 @@ class Outcome(_Request):
         | None
     ) = None
 
+    # The training these metrics are a full result of (the worker's digest, server/reuse.py):
+    # a later identical training reuses them. Left out for a result that is not one (a trial
+    # stopped early) and for any infeasible outcome.
+    fingerprint: Fingerprint | None = None
+
     @model_validator(mode="after")
     def _one_outcome(self) -> Outcome:
         if (self.metrics is None) == (self.infeasible_reason is None):
@@ -270,6 +289,14 @@ class Outcome(_Request):
 class CompleteRequest(Outcome):
     worker_id: WorkerId
     attempt: Attempt = None
+
+
+class ClaimRequest(_Request):
+    """Before it trains a trial it holds, a worker names the training (server/reuse.py)."""
+
+    worker_id: WorkerId
+    attempt: Attempt = None
+    fingerprint: Fingerprint
 
 
 class FinishedTrial(Outcome):
@@ -346,6 +373,21 @@ class Trial(BaseModel):
     # /trials/{id}/measurements pages through all of them; the SDK's Client.trial_curve).
     measurements: list[Measurement] = Field(default_factory=list)
     measurements_more: bool = False
+    # A completed copy of an identical training (the trial it reused): nothing was trained.
+    reused_from: int | None = None
+    # Queued while an identical training (this trial) goes on: completed as its copy after it.
+    waiting_for: int | None = None
+
+
+class Claim(BaseModel):
+    """What to do with a claimed trial: `train` it; it was `reused` (completed now as a copy of
+    `source_trial_id`, a finished identical training: train nothing); or `deferred` (an
+    identical training, `source_trial_id`, is going on: the trial went back to the queue to
+    wait for it, and is completed as its copy when it ends). `trial` is the trial after it."""
+
+    action: Literal["train", "reused", "deferred"]
+    trial: Trial
+    source_trial_id: int | None = None
 
 
 # Points of a learning curve in one answer: GET /trials/{id} carries this many at most.

@@ -123,7 +123,7 @@ class Experiment(BaseModel):
     retrain_seeds: Annotated[Int, Field(ge=0)] = 1
     # A rule (rl.studies.early_stopping_spec) for the searching arms, HP and AutoRL; HT's
     # seeds always train to the end (they are the baseline's spread, not a search).
-    early_stopping: Literal["none", "median", "asha"] = "none"
+    early_stopping: Literal["none", "median", "median_best", "asha"] = "none"
     preset: PresetName = "default"
     hyperparameters: FixedHyperparameters = Field(default_factory=dict)
     description: str = ""

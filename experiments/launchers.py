@@ -26,6 +26,9 @@ class WorkerSpec:
     run_dir: Path
     token: str | None = None
     poll_max_s: float = 5.0
+    # Each worker exits after this many trials (`autorl confirm --max-trials`: a chunk of a long
+    # run that stops with nothing half trained); None: they run until stopped.
+    max_trials: int | None = None
 
 
 class Launcher(ABC):
@@ -67,6 +70,11 @@ class Launcher(ABC):
     @abstractmethod
     def describe(self) -> str:
         """A few words for the progress view's title: `2 local workers`."""
+
+    @property
+    def done(self) -> bool:
+        """Every worker has trained its `max_trials` and left (never, without a budget)."""
+        return False
 
 
 def launchers() -> dict[str, type[Launcher]]:

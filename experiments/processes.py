@@ -166,6 +166,10 @@ class WorkerPool(Launcher):
         self.token = spec.token
         self.max_restarts = 3 * spec.count
         self.poll_max_s = spec.poll_max_s
+        # A chunk of a long run (spec.max_trials): a worker that exits with status 0 after its
+        # share is done, not dead, and is not replaced.
+        self.max_trials = spec.max_trials
+        self.finished: set[str] = set()
         self.restarts = 0
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self._logs: dict[str, IO[bytes]] = {}
@@ -194,6 +198,8 @@ class WorkerPool(Launcher):
             "--poll-max",
             str(self.poll_max_s),
         ]
+        if self.max_trials is not None:
+            cmd += ["--max-trials", str(self.max_trials)]
         env = dict(os.environ)
         env.pop("AUTORL_TOKEN", None)
         if self.token:
@@ -203,7 +209,10 @@ class WorkerPool(Launcher):
     def check(self) -> None:
         """Replace workers that died; ProcessError when they keep dying."""
         for worker_id, proc in list(self.procs.items()):
-            if proc.poll() is None:
+            if proc.poll() is None or worker_id in self.finished:
+                continue
+            if self.max_trials is not None and proc.returncode == 0:
+                self.finished.add(worker_id)  # its share of the chunk is done
                 continue
             if self.restarts >= self.max_restarts:
                 raise ProcessError(
@@ -216,6 +225,11 @@ class WorkerPool(Launcher):
 
     def alive(self) -> list[str]:
         return [w for w, p in self.procs.items() if p.poll() is None]
+
+    @property
+    def done(self) -> bool:
+        """Every worker has trained its `max_trials` and exited (never, without a budget)."""
+        return self.max_trials is not None and self.finished == set(self.procs)
 
     def describe(self) -> str:
         return f"{self.count} local workers"

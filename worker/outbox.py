@@ -55,6 +55,7 @@ class Result:
     metrics: dict[str, float] | None = None
     infeasible_reason: str | None = None
     attempt: int | None = None  # the lease it was made in (None: a file from before attempts)
+    fingerprint: str | None = None  # the training it fully results from (server/reuse.py)
 
 
 @dataclass
@@ -194,6 +195,8 @@ class Outbox:
                 finished["infeasible_reason"] = result.infeasible_reason
             else:
                 finished["metrics"] = result.metrics
+                if result.fingerprint is not None:
+                    finished["fingerprint"] = result.fingerprint
             try:
                 work = lease(finished)
             except UnexpectedResponse as exc:
@@ -297,6 +300,7 @@ class Outbox:
             result.metrics,
             infeasible_reason=result.infeasible_reason,
             attempt=result.attempt,
+            fingerprint=result.fingerprint,
         )
         log.info("delivered the result of trial %d", result.trial_id)
 
