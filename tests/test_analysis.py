@@ -269,9 +269,9 @@ def test_one_value_has_no_spread_and_one_seed_is_singular() -> None:
         },
         console,
     )
-    out = console.export_text()
+    out = " ".join(console.export_text().split())  # (the title may wrap)
     assert "2.5 (n=1)" in out and "± 0" not in out
-    assert "1 fresh seed " in out and "1 fresh seeds" not in out
+    assert "1 fresh seed (" in out and "1 fresh seeds" not in out
 
 
 def test_best_fitness_against_the_steps_spent(tmp_path: Path) -> None:
