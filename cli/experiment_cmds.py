@@ -27,6 +27,7 @@ from autorl.rl.studies import EARLY_STOPPING
 
 from . import task_cmds
 from .console import console
+from .options import server_named, server_url
 
 
 def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], None]) -> None:
@@ -35,7 +36,9 @@ def add_parsers(sub: Any, client_options: Callable[[argparse.ArgumentParser], No
         help="run an experiment: HT vs HP vs AutoRL (local service and workers, or a server)",
         description="Run the paper's comparison for one task, algorithm and objective. Without "
         "--server: an embedded service on a SQLite file in the run folder and N local workers. "
-        "Running the same command again resumes.",
+        "Running the same command again resumes. The flags below override the file's values; "
+        "without a file they change the quick experiment's (examples/quick.toml), whose values "
+        "are the defaults shown.",
     )
     run.add_argument("experiment", nargs="?", help="experiment TOML file (default: the quick one)")
     run.add_argument(
@@ -138,33 +141,74 @@ def _run_option(p: argparse.ArgumentParser) -> None:
 
 
 def add_experiment_options(p: argparse.ArgumentParser) -> None:
-    """The flags of `autorl study create`, defining (or overriding) the experiment."""
+    """The flags that define (or override) the experiment; as for `autorl study create`. Each
+    help names its default as the experiment model holds it (the quick experiment's): the model
+    imports pydantic and the RL domain, no torch."""
+    from autorl.experiments.experiment import QUICK
+
+    def default(key: str) -> str:
+        return f"default {getattr(QUICK, key)}"
+
     p.add_argument("--name", default=None, help="experiment name (names the studies and folder)")
     p.add_argument(
         "--task",
         default=None,
-        help="default Hopper-v5; any gymnasium env id declared with --component (env flags)",
+        help=f"{default('task')}; any gymnasium env id declared with --component (env flags)",
     )
     p.add_argument(
-        "--algorithm", choices=list(ALGORITHMS), default=None, help="default ppo (docs/rl.md)"
+        "--algorithm",
+        choices=list(ALGORITHMS),
+        default=None,
+        help=f"{default('algorithm')} (docs/rl.md)",
     )
-    p.add_argument("--objective", choices=["task", "standard"], default=None, help="default task")
-    p.add_argument("--train-steps", type=int, default=None, help="per trial (default 30000)")
-    p.add_argument("--eval-episodes", type=int, default=None, help="per policy (default 5)")
-    p.add_argument("--eval-interval", type=int, default=None, help="default 5000; 0: no curve")
-    p.add_argument("--trials", type=int, default=None, help="n_g of HP and AutoRL (default 8)")
-    p.add_argument("--parallel", type=int, default=None, help="n_mc per arm (default 2)")
-    p.add_argument("--ht-seeds", type=int, default=None, help="HT trials (default 3)")
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--box", choices=["default", "paper"], default=None)
+    p.add_argument(
+        "--objective", choices=["task", "standard"], default=None, help=default("objective")
+    )
+    p.add_argument(
+        "--train-steps", type=int, default=None, help=f"per trial ({default('train_steps')})"
+    )
+    p.add_argument(
+        "--eval-episodes", type=int, default=None, help=f"per policy ({default('eval_episodes')})"
+    )
+    p.add_argument(
+        "--eval-interval",
+        type=int,
+        default=None,
+        help="steps between learning-curve points (default a tenth of --train-steps; 0: none)",
+    )
+    p.add_argument(
+        "--trials", type=int, default=None, help=f"n_g of HP and AutoRL ({default('trials')})"
+    )
+    p.add_argument(
+        "--parallel", type=int, default=None, help=f"n_mc per arm ({default('parallel')})"
+    )
+    p.add_argument("--ht-seeds", type=int, default=None, help=f"HT trials ({default('ht_seeds')})")
+    p.add_argument(
+        "--retrain-seeds",
+        type=int,
+        default=None,
+        help="fresh seeds each arm's best is re-trained on after the search; 0: none "
+        f"({default('retrain_seeds')})",
+    )
+    p.add_argument("--seed", type=int, default=None, help=f"the study seed ({default('seed')})")
+    p.add_argument(
+        "--box",
+        choices=["default", "paper"],
+        default=None,
+        help=f"the reward weights' box ({default('box')})",
+    )
     p.add_argument(
         "--early-stopping",
         choices=list(EARLY_STOPPING),
         default=None,
-        help="stop lagging HP and AutoRL trials from their learning curves (default none)",
+        help="stop lagging HP and AutoRL trials from their learning curves "
+        f"({default('early_stopping')})",
     )
     p.add_argument(
-        "--preset", choices=["default", "paper"], default=None, help="hand-tuned hyperparameters"
+        "--preset",
+        choices=["default", "paper"],
+        default=None,
+        help=f"hand-tuned hyperparameters ({default('preset')})",
     )
     p.add_argument(
         "--quasi-random-start",
@@ -191,6 +235,7 @@ def experiment_from_args(args: argparse.Namespace) -> Any:
         "trials": args.trials,
         "parallel": args.parallel,
         "ht_seeds": args.ht_seeds,
+        "retrain_seeds": args.retrain_seeds,
         "seed": args.seed,
         "box": args.box,
         "early_stopping": args.early_stopping,
@@ -227,6 +272,10 @@ def run_cmd(args: argparse.Namespace) -> int:
     from autorl.rl.spec import validate_config
     from autorl.rl.tasks import InvalidConfig
 
+    if args.server is not None:
+        from autorl.client._client import check_base_url
+
+        check_base_url(args.server)  # WrongServer before anything is made
     try:
         experiment = experiment_from_args(args)
         config = validate_config(experiment.arm_spec("autorl")[0]["config"])
@@ -322,6 +371,14 @@ def report_cmd(args: argparse.Namespace) -> int:
     from autorl.experiments.runner import save_report
 
     ref, out, args.run = args.target, args.out, None
+    if "/" in args.target and not Path(args.target).is_dir() and not server_named(args):
+        # A path (no experiment's name has a '/'), not a name to look up on the default server.
+        print(
+            f"autorl report: no run folder {args.target}{_runs_here()}; an experiment or "
+            "study on a server is named without a '/' (with --server URL)",
+            file=sys.stderr,
+        )
+        return 2
     if Path(args.target).is_dir():  # a run folder: its experiment, and the report goes there
         args.run = Path(args.target)
         experiment_file = args.run / "experiment.json"
@@ -396,6 +453,26 @@ def compare_cmd(args: argparse.Namespace) -> int:
 
 # --- policies ---------------------------------------------------------------------------------
 
+RUNS = Path("autorl-runs")  # where `autorl run` puts its run folders by default
+
+
+def _runs_here() -> str:
+    runs = sorted(str(p.parent) for p in RUNS.glob("*/autorl.db"))
+    shown = ", ".join(runs[:5]) + (", ..." if len(runs) > 5 else "")
+    return f" (run folders here: {shown})" if runs else ""
+
+
+def unreachable_hint(args: argparse.Namespace) -> str:
+    """What to add to "cannot reach" when no server was named: a local run's folder is what a
+    user who just ran `autorl run` most likely meant."""
+    if server_named(args):
+        return ""
+    if getattr(args, "command", None) == "report":
+        return f"; a local run's report: autorl report autorl-runs/NAME{_runs_here()}"
+    if getattr(args, "run", False) is None:
+        return f"; a local run's trials: add --run autorl-runs/NAME{_runs_here()}"
+    return ""
+
 
 @contextmanager
 def client_for(args: argparse.Namespace) -> Iterator[Any]:
@@ -405,7 +482,7 @@ def client_for(args: argparse.Namespace) -> Iterator[Any]:
     from autorl.experiments.processes import LocalServer, running_server_url
 
     if args.run is None:
-        with Client(args.server, token=args.token) as c:
+        with Client(server_url(args), token=args.token) as c:
             yield c
         return
     if not (args.run / "autorl.db").exists():

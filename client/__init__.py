@@ -15,6 +15,7 @@ from ._errors import (
     ServerUnavailable,
     Unauthorized,
     UnexpectedResponse,
+    WrongServer,
 )
 
 __all__ = [
@@ -31,6 +32,7 @@ __all__ = [
     "ServerUnavailable",
     "Unauthorized",
     "UnexpectedResponse",
+    "WrongServer",
     "models",
     "walk_pages",
 ]

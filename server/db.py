@@ -24,12 +24,12 @@ from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
-from sqlalchemy import Engine, create_engine, event, inspect, text
-from sqlalchemy.exc import DBAPIError, OperationalError
+from sqlalchemy import Engine, create_engine, event, inspect, make_url, text
+from sqlalchemy.exc import ArgumentError, DBAPIError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeout
 from sqlalchemy.orm import Session
 
-from .errors import SchemaOutdatedError, UnavailableError
+from .errors import DatabaseURLError, SchemaOutdatedError, UnavailableError
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +43,8 @@ POOL_TIMEOUT_S = 5.0
 # still acknowledges every packet: the client would wait forever. A transaction still running
 # this long after its statement timeout has its socket shut down (see _Watchdog).
 WATCHDOG_GRACE_S = 2.0
+BACKENDS = ("sqlite", "postgresql")
+_URL_FORMS = "sqlite:///PATH (or a file's path) or postgresql://USER:PASSWORD@HOST/DB"
 _PG_MIGRATION_LOCK = 0x6175746F726C  # "autorl": an advisory lock id for concurrent upgrades
 
 
@@ -54,6 +56,16 @@ def normalize_url(url: str) -> str:
         if url.startswith(prefix):
             return "postgresql+psycopg://" + url[len(prefix) :]
     return url
+
+
+def _sqlite_file(path: Path, *, create: bool) -> None:
+    if create:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    elif not path.is_file():
+        raise DatabaseURLError(
+            f"no SQLite database at {path} (nothing was created): give the file of an existing "
+            "one, or make one with `autorl db upgrade --db URL` or by starting `autorl server`"
+        )
 
 
 def _configure_sqlite(engine: Engine, busy_timeout_s: float) -> None:
@@ -92,9 +104,22 @@ class Database:
         connect_timeout: float = CONNECT_TIMEOUT_S,
         statement_timeout: float = STATEMENT_TIMEOUT_S,
         pool_timeout: float = POOL_TIMEOUT_S,
+        create: bool = True,
     ) -> None:
+        """`create=False` (a command that only reads): a SQLite file that does not exist is
+        DatabaseURLError, and neither it nor its folder is made. Raises DatabaseURLError for a
+        URL of another kind of database."""
         self.url = normalize_url(url)
         self.backend = self.url.split(":", 1)[0].split("+", 1)[0]
+        try:
+            self.safe_url = make_url(self.url).render_as_string(hide_password=True)
+        except ArgumentError as exc:
+            raise DatabaseURLError(f"cannot read the database URL {url!r}: {exc}") from None
+        if self.backend not in BACKENDS:
+            raise DatabaseURLError(
+                f"unsupported database {self.safe_url}: autorl stores its studies in SQLite or "
+                f"PostgreSQL; give --db (AUTORL_DATABASE_URL) as {_URL_FORMS}"
+            )
         self.statement_timeout = statement_timeout
         self.pool_timeout = pool_timeout
         kwargs: dict[str, Any] = {
@@ -106,8 +131,8 @@ class Database:
         if self.backend == "sqlite":
             kwargs["connect_args"] = {"timeout": statement_timeout, "check_same_thread": False}
             if self.url.rstrip("/") in ("sqlite:", "sqlite://") or ":memory:" in self.url:
-                raise ValueError("an in-memory SQLite database cannot be shared; give a file")
-            Path(self.url.split("///", 1)[-1]).parent.mkdir(parents=True, exist_ok=True)
+                raise DatabaseURLError("an in-memory SQLite database cannot be shared; give a file")
+            _sqlite_file(Path(self.url.split("///", 1)[-1]), create=create)
         else:
             # libpq's connect_timeout is whole seconds, at least 2.
             kwargs["connect_args"] = {
@@ -398,8 +423,22 @@ def head_revision(db: Database) -> str | None:
     return ScriptDirectory.from_config(alembic_config(db)).get_current_head()
 
 
+@contextmanager
+def reachable(db: Database) -> Iterator[None]:
+    """Start-up's first contact with the database: a database that is down or refuses the
+    connection is UnavailableError in one line that names it (password hidden)."""
+    try:
+        yield
+    except OperationalError as exc:
+        reason = str(exc.orig).strip().splitlines()[0] if exc.orig else str(exc)
+        raise UnavailableError(
+            f"cannot connect to the database {db.safe_url}: {reason} (is it running, and is "
+            "--db / AUTORL_DATABASE_URL right?)"
+        ) from None
+
+
 def current_revision(db: Database) -> str | None:
-    with db.engine.connect() as conn:
+    with reachable(db), db.engine.connect() as conn:
         return MigrationContext.configure(conn).get_current_revision()
 
 
@@ -407,7 +446,7 @@ def upgrade(db: Database, revision: str = "head") -> None:
     """Apply migrations, serialized across processes (PostgreSQL advisory lock; on SQLite each
     migration's own BEGIN IMMEDIATE does it)."""
     if db.backend == "postgresql":
-        with db.engine.connect() as conn:
+        with reachable(db), db.engine.connect() as conn:
             conn.execute(text("SELECT pg_advisory_lock(:k)"), {"k": _PG_MIGRATION_LOCK})
             conn.commit()
             try:
@@ -425,7 +464,7 @@ def _upgrade_sqlite(db: Database, revision: str) -> None:
     would empty the tables that refer to it. They are off for the upgrade (a pragma that acts
     only outside a transaction: the connection is in autocommit, see _configure_sqlite), checked
     after it, and on again."""
-    with db.engine.connect() as conn:
+    with reachable(db), db.engine.connect() as conn:
         raw = conn.connection.driver_connection
         assert raw is not None
         raw.execute("PRAGMA foreign_keys=OFF")

@@ -17,7 +17,7 @@ from pydantic import SecretStr
 from threadpoolctl import threadpool_limits
 
 from autorl.client import Client, Conflict, Invalid, NotFound, PayloadTooLarge, Unauthorized
-from helpers import ROOT, InProcess, server_process
+from helpers import ROOT, InProcess, free_port, server_process
 
 TOKEN = "test-token-0123456789abcdef"
 _names = count()
@@ -340,6 +340,11 @@ def test_missing_objective_and_ambiguous_outcome(client: Client, http: httpx.Cli
     (t,) = client.suggest(study.id, "w1", 1)
     with pytest.raises(Invalid, match="objective 'fitness'"):
         client.complete(t.id, "w1", {"return": 1.0})
+    r = http.post(f"/trials/{t.id}/complete", json={"worker_id": "w1", "metrics": {"x": 1}})
+    assert r.status_code == 422  # a 422 from the study's own checks lists its field too
+    assert r.json()["errors"] == [
+        {"loc": ["body", "metrics", "fitness"], "msg": r.json()["detail"], "type": "missing"}
+    ]
     r = http.post(f"/trials/{t.id}/complete", json={"worker_id": "w1"})
     assert r.status_code == 422 and "exactly one" in r.json()["detail"]
     r = http.post(
@@ -401,7 +406,7 @@ def test_refuses_public_address_without_token(tmp_path: Path) -> None:
             "--host",
             "0.0.0.0",
             "--port",
-            "0",
+            str(free_port()),  # refused before it listens
         ],
         cwd=ROOT,
         capture_output=True,
