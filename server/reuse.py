@@ -163,15 +163,18 @@ def claim(s: Session, trial: Trial, study: Study, fingerprint: str, now: datetim
             return Claimed("reused", done, source.id)
     twin = _twin(s, fingerprint, trial.id)
     if twin is not None:
-        state = QUEUED if study.state == "running" else TrialState.STOPPED.value
+        # A study stopped meanwhile: the trial stops as a release would stop it, finished.
+        running = study.state == "running"
+        finished: dict[str, object] = {} if running else {"completed_at": now}
         waiting = _write(
             s,
             seen,
-            state=state,
+            state=QUEUED if running else TrialState.STOPPED.value,
             worker_id=None,
             lease_expires_at=None,
             fingerprint=fingerprint,
-            waiting_for=twin,
+            waiting_for=twin if running else None,
+            **finished,
         )
         if waiting is not None:
             return Claimed("deferred", waiting, twin)

@@ -114,6 +114,19 @@ def test_a_twin_that_ends_without_a_full_training_frees_its_waiter(
     assert store.claim(b.id, worker_id="w3", fingerprint=FP).action == "train"
 
 
+def test_a_claim_in_a_stopped_study_stops_the_trial_as_a_release_would(store: Store) -> None:
+    a = lease(store, study(store, "a"), "w1")
+    store.claim(a.id, worker_id="w1", fingerprint=FP)
+    b_study = study(store, "b")
+    b = lease(store, b_study, "w2")
+    store.stop_study(b_study)
+    got = store.claim(b.id, worker_id="w2", fingerprint=FP)
+    assert got.action == "deferred"
+    stopped = store.get_trial(b.id)
+    assert (stopped.state, stopped.waiting_for) == ("stopped", None)
+    assert stopped.completed_at is not None  # finished, as every stopped trial is
+
+
 def test_a_copy_needs_the_objective_of_its_own_study(store: Store) -> None:
     a = lease(store, study(store, "a"), "w1")
     store.claim(a.id, worker_id="w1", fingerprint=FP)
