@@ -66,8 +66,25 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
+# The settings that flags give, by field: an error names the flag when the value came from one.
+FLAGS = {
+    "database_url": "--db",
+    "host": "--host",
+    "port": "--port",
+    "token": "--token",
+    "token_file": "--token-file",
+    "allowed_hosts": "--allowed-host",
+    "lease_seconds": "--lease-seconds",
+    "insecure": "--insecure",
+}
+
+
 def settings_from(args: argparse.Namespace) -> Any:
-    from autorl.server.config import Settings
+    """Settings from the flags over the AUTORL_* variables; ValueError in one line naming each
+    bad setting by its flag or variable (`--port: must be 1..65535 (got 99999)`)."""
+    from pydantic import ValidationError
+
+    from autorl.server.config import Settings, settings_error
 
     given = {
         "database_url": args.db,
@@ -79,12 +96,14 @@ def settings_from(args: argparse.Namespace) -> Any:
         "lease_seconds": args.lease_seconds,
         "insecure": args.insecure or None,
     }
-    return Settings(**{k: v for k, v in given.items() if v is not None})
+    given = {k: v for k, v in given.items() if v is not None}
+    try:
+        return Settings(**given)
+    except ValidationError as exc:
+        raise ValueError(settings_error(exc, {k: FLAGS[k] for k in given})) from None
 
 
 def run(args: argparse.Namespace) -> int:
-    from pydantic import ValidationError
-
     if args.token:
         print(
             "autorl server: warning: --token shows the token to every local user (ps, "
@@ -94,9 +113,6 @@ def run(args: argparse.Namespace) -> int:
     try:
         settings = settings_from(args)
         settings.check_exposure()
-    except ValidationError as exc:
-        print(f"autorl server: {_one_line(exc)}", file=sys.stderr)
-        return 2
     except ValueError as exc:
         print(f"autorl server: {exc}", file=sys.stderr)
         return 2
@@ -104,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
 
     from autorl.server.app import create_app
-    from autorl.server.errors import SchemaOutdatedError
+    from autorl.server.errors import DatabaseURLError, SchemaOutdatedError, UnavailableError
 
     _raise_open_files(settings.max_connections)
     common: dict[str, Any] = {
@@ -125,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
             )
         else:
             uvicorn.run(create_app(settings), **common)
-    except SchemaOutdatedError as exc:
+    except (SchemaOutdatedError, DatabaseURLError, UnavailableError) as exc:  # at start-up
         print(f"autorl server: {exc}", file=sys.stderr)
         return 2
     return 0
@@ -150,16 +166,6 @@ def _raise_open_files(connections: int) -> None:
                 f"AUTORL_MAX_CONNECTIONS + 256 ({want}); lower it, or raise the limit",
                 file=sys.stderr,
             )
-
-
-def _one_line(exc: Any) -> str:
-    """A settings error as one line per problem: the field and what is wrong with it."""
-    parts = []
-    for e in exc.errors():
-        where = ".".join(map(str, e["loc"]))
-        msg = e["msg"].removeprefix("Value error, ")
-        parts.append(f"{where}: {msg}" if where else msg)
-    return "; ".join(parts)
 
 
 def _as_environment(settings: Any) -> dict[str, str]:

@@ -14,6 +14,8 @@ from typing import Any
 
 from autorl.experiments.launchers import add_launcher_arguments, launcher_from_args
 
+from .options import server_url
+
 EXECUTOR = "autorl-worker"
 
 
@@ -63,7 +65,8 @@ def launch_cmd(args: argparse.Namespace) -> int:
         print("autorl workers launch: -n must be at least 1", file=sys.stderr)
         return 2
     kind, options = launcher_from_args(args)
-    with Client(args.server, token=args.token) as client:
+    server = server_url(args)  # --server, else AUTORL_SERVER, else the default
+    with Client(server, token=args.token) as client:
         if args.study:
             ids = [client.lookup_study(ref).id for ref in args.study]
         else:
@@ -71,7 +74,7 @@ def launch_cmd(args: argparse.Namespace) -> int:
         if not ids:
             print("autorl workers launch: no running study to work on", file=sys.stderr)
             return 1
-        spec = WorkerSpec(args.server, args.workers, args.out, token=args.token)
+        spec = WorkerSpec(server, args.workers, args.out, token=args.token)
         launcher = kind(spec, options)
         previous = signal.signal(signal.SIGTERM, _interrupt)
         try:

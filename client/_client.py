@@ -5,22 +5,26 @@ from __future__ import annotations
 import functools
 import hashlib
 import logging
+import os
 import random
 import ssl
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from typing import Any, TypeVar
+from pathlib import Path
+from typing import IO, Any, TypeVar
 
 import httpx
 from pydantic import BaseModel, ValidationError
 
 from . import models as m
+from . import study_file as sf
 from ._errors import (
     APIError,
     DigestMismatch,
     NotFound,
     ServerUnavailable,
     UnexpectedResponse,
+    WrongServer,
     error_for,
 )
 
@@ -68,7 +72,8 @@ class Client:
         headers = {"User-Agent": "autorl-client"}
         if token:
             headers["Authorization"] = f"Bearer {token}"
-        self.url = url.rstrip("/")
+        self.url = check_base_url(url)
+        self._base_checked = False  # whether /healthz answered as autorl's (see _not_found)
         self.retries = retries
         self.backoff = backoff
         self.max_backoff = max_backoff
@@ -365,6 +370,47 @@ class Client:
             "DELETE", f"{API}/trials/{trial_id}/checkpoint", params=_holder(worker_id, attempt)
         )
 
+    # --- moving studies (the file's format: autorl.client.study_file) ------------------------
+
+    def export_study(
+        self, study_id: int, out: IO[bytes], *, artifacts: bool = False
+    ) -> sf.EndRecord:
+        """Write the study's file to `out` as the server streams it (bounded memory, however
+        large the study): the study, its trials and curves, and with `artifacts` their policies.
+        The end line's counts are the answer; UnexpectedResponse when the file lacks it (the
+        stream was cut off: discard what was written)."""
+        params = {"artifacts": "true" if artifacts else "false"}
+        path = f"{API}/studies/{study_id}/export"
+        resp = self._request("GET", path, params=params, stream=True)
+        tail = b""
+        try:
+            for chunk in resp.iter_bytes():
+                out.write(chunk)
+                tail = (tail + chunk)[-_END_LINE_MAX:]
+        except httpx.TransportError as exc:
+            raise ServerUnavailable(f"the export of study {study_id} broke off: {exc}") from exc
+        finally:
+            resp.close()
+        return _end_line(tail, study_id)
+
+    def import_study(self, file: str | os.PathLike[str], *, name: str | None = None) -> m.Study:
+        """Create a study on this server from a study file (`export_study`'s), streamed from
+        disk: all of it, or nothing and Invalid naming the first bad line, or Conflict when the
+        name is taken (give `name`). Not retried once the file may have reached the server."""
+        path = Path(file)
+        size = path.stat().st_size
+        return self._call(
+            "POST",
+            "/studies/import",
+            m.Study,
+            params=None if name is None else {"name": name},
+            content=_FileChunks(path),
+            headers={"Content-Type": sf.MEDIA_TYPE, "Content-Length": str(size)},
+            # The server checks every line, then writes them all, before it answers.
+            timeout=httpx.Timeout(None, connect=DEFAULT_TIMEOUT.connect),
+            idempotent=False,
+        )
+
     # --- service ------------------------------------------------------------------------------
 
     def status(self) -> m.Status:
@@ -391,13 +437,16 @@ class Client:
         *,
         idempotent: bool = True,
         retries: int | None = None,
+        stream: bool = False,
         **kw: Any,
     ) -> httpx.Response:
+        """`stream`: answer once the head has come, the body left to read (close the response);
+        an error's body is read first."""
         attempts = (self.retries if retries is None else retries) + 1
         for attempt in range(attempts):
             last = attempt == attempts - 1
             try:
-                resp = self._http.request(method, path, **kw)
+                resp = self._http.send(self._http.build_request(method, path, **kw), stream=stream)
             except (httpx.ConnectError, httpx.ConnectTimeout) as exc:
                 # The request never reached the server: safe to repeat whatever it was.
                 if last:
@@ -412,13 +461,42 @@ class Client:
             retry = resp.status_code in _RETRY_ALWAYS or (
                 idempotent and resp.status_code in _RETRY_IF_IDEMPOTENT
             )
+            if stream and (retry or resp.status_code >= 400):
+                resp.read()
+                resp.close()
             if retry and not last:
                 self._sleep(attempt, f"{method} {path}: HTTP {resp.status_code}")
                 continue
+            if resp.status_code == 404:
+                raise self._not_found(resp)
             if resp.status_code >= 400:
                 raise _api_error(resp)
             return resp
         raise AssertionError("unreachable")
+
+    def _not_found(self, resp: httpx.Response) -> APIError | WrongServer:
+        """NotFound, or WrongServer when the 404 is not autorl's (no study or trial named: a
+        route this URL does not have) and /healthz does not answer as autorl's either, i.e. the
+        URL is no autorl server's base. Checked once per client, on the first such 404."""
+        err = _api_error(resp)
+        unnamed = err.code is None or err.message == "Not Found"  # Starlette's route miss
+        if self._base_checked or not unnamed or resp.request.url.path.endswith("/healthz"):
+            return err
+        try:
+            health = self._request("GET", "/healthz", retries=0)
+            ok = health.json() == {"status": "ok"}
+        except (ServerUnavailable, APIError, WrongServer, ValueError):
+            ok = False
+        if ok:
+            self._base_checked = True
+            return err
+        request = f"{resp.request.method} {resp.request.url.path}"
+        bare = self.url.removesuffix(API) if self.url.endswith(API) else None
+        form = f"{bare}, without {API}" if bare else "http://HOST:PORT (the server's own address)"
+        return WrongServer(
+            f"{self.url} is not an autorl server's address: {request} and /healthz answered "
+            f"404 there; give the base URL, {form}"
+        )
 
     def _sleep(self, attempt: int, why: str) -> None:
         # Full jitter: a hundred workers that lost the server together do not return together.
@@ -442,6 +520,22 @@ def _checked(resp: httpx.Response, what: str, sha256: str | None) -> bytes:
                 "or cut short: do not load it"
             )
     return resp.content
+
+
+def check_base_url(url: str) -> str:
+    """The server URL without a trailing slash; WrongServer if it cannot be one (no http:// or
+    https://, no host), saying the form it takes."""
+    base = url.strip().rstrip("/")
+    try:
+        parsed = httpx.URL(base)
+    except httpx.InvalidURL:
+        parsed = None
+    if parsed is None or parsed.scheme not in ("http", "https") or not parsed.host:
+        example = url.strip().split("://", 1)[-1].strip("/") or "HOST:PORT"
+        raise WrongServer(
+            f"server URL {url!r} needs http:// or https:// and a host: e.g. http://{example}"
+        )
+    return base
 
 
 def walk_pages(fetch: Callable[[int], tuple[Sequence[X], int]]) -> Iterator[X]:
@@ -504,6 +598,33 @@ def _frame_columns(rows: list[dict[str, Any]]) -> list[str]:
     names = sorted({k for row in rows for k in row} - {*_FRAME_HEAD, *_FRAME_TAIL})
     params = [n for n in names if n.startswith("params_")]
     return [*_FRAME_HEAD, *params, *(n for n in names if n not in params), *_FRAME_TAIL]
+
+
+# The end line of a study file is short: this much of the stream's tail holds it whole.
+_END_LINE_MAX = 4096
+
+
+def _end_line(tail: bytes, study_id: int) -> sf.EndRecord:
+    last = tail.rstrip(b"\n").rsplit(b"\n", 1)[-1]
+    try:
+        return sf.EndRecord.model_validate_json(last)
+    except ValidationError as exc:
+        reason = UnexpectedResponse.describe(exc)
+        message = f"the export of study {study_id} ended without its end line: it was cut off"
+        raise UnexpectedResponse(message, reason, None) from None
+
+
+class _FileChunks:
+    """A file's bytes a MiB at a time, from its start on each iteration (so that httpx can send
+    it again when a connection failed before the server saw it)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def __iter__(self) -> Iterator[bytes]:
+        with self.path.open("rb") as f:
+            while chunk := f.read(1 << 20):
+                yield chunk
 
 
 def _body(spec: BaseModel | Mapping[str, Any]) -> Any:

@@ -93,6 +93,12 @@ def early_stopping_spec(
         raise InvalidConfig(
             f"early_stopping={rule!r} judges learning curves: give an eval_interval > 0"
         )
+    if eval_interval > train_steps:
+        raise InvalidConfig(
+            f"early_stopping={rule!r} judges learning curves, and eval_interval={eval_interval} "
+            f"> train_steps={train_steps} draws none: give an eval_interval <= train_steps "
+            "(left out: a tenth of it)"
+        )
     if rule in ("median", "median_best"):
         return {"rule": rule, "grace_steps": train_steps // 4, "min_trials": 3}
     return {"rule": "asha", "min_step": max(train_steps // 9, 1), "eta": 3, "min_trials": 3}

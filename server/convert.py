@@ -3,12 +3,13 @@ object leaves the store. Pure: no queries (the store fetches what these need fir
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from pydantic import ValidationError
 
 from autorl.client import models as wire
+from autorl.client import study_file as sf
 
 from .designers.space import (
     CategoricalParam,
@@ -88,23 +89,48 @@ def worker_out(
 def study_out(study: Study, *, counts: dict[str, int], best: wire.Trial | None) -> wire.Study:
     return wire.Study(
         id=study.id,
-        name=study.name,
         state=study.state,  # type: ignore[arg-type]
-        goal=study.goal,  # type: ignore[arg-type]
-        metric=study.metric,
-        algorithm=study.algorithm,
-        parameters=[stored_parameter(p) for p in study.parameters],
-        max_trials=study.max_trials,
-        parallel_trials=study.parallel_trials,
-        seed=study.seed,
-        config=study.config,
-        executor=study.executor,
-        early_stopping=wire.EarlyStopping.model_validate(study.early_stopping or {}),
-        requires=list(study.requires or []),
+        **definition(study),
         counts=counts,
         best_trial=best,
         created_at=study.created_at,
     )
+
+
+def definition(study: Study) -> dict[str, Any]:
+    """The stored study as the fields of its definition (wire.StudySpec's)."""
+    return {
+        "name": study.name,
+        "goal": study.goal,
+        "metric": study.metric,
+        "algorithm": study.algorithm,
+        "parameters": [stored_parameter(p) for p in study.parameters],
+        "max_trials": study.max_trials,
+        "parallel_trials": study.parallel_trials,
+        "seed": study.seed,
+        "config": study.config,
+        "executor": study.executor,
+        "early_stopping": wire.EarlyStopping.model_validate(study.early_stopping or {}),
+        "requires": list(study.requires or []),
+    }
+
+
+def study_columns(spec: wire.StudySpec) -> dict[str, Any]:
+    """A definition as the columns of its row (the reverse of `definition`)."""
+    return {
+        "name": spec.name,
+        "goal": spec.goal,
+        "metric": spec.metric,
+        "algorithm": spec.algorithm,
+        "parameters": [p.model_dump(exclude_none=True) for p in spec.parameters],
+        "max_trials": spec.max_trials,
+        "parallel_trials": spec.parallel_trials,
+        "seed": spec.seed,
+        "config": spec.config,
+        "executor": spec.executor,
+        "early_stopping": early_stopping_column(spec.early_stopping),
+        "requires": list(spec.requires) or None,
+    }
 
 
 def trial_out(
@@ -122,26 +148,9 @@ def trial_out(
     return wire.Trial(
         id=t.id,
         study_id=t.study_id,
-        number=t.number,
-        state=t.state,  # type: ignore[arg-type]
-        parameters=t.parameters,
-        is_seed=t.is_seed,
-        worker_id=t.worker_id,
-        attempt=t.attempt,
-        lease_expires_at=t.lease_expires_at,
+        **_trial_fields(t, artifact),
         lease_seconds=lease_seconds if t.state == ACTIVE else None,
-        metrics=t.metrics,
-        value=t.value,
-        infeasible_reason=t.reason if t.state == TrialState.INFEASIBLE.value else None,
-        failure_reason=t.reason if t.state == TrialState.FAILED.value else None,
-        has_artifact=artifact is not None,
-        artifact_sha256=artifact,
         checkpoint=checkpoint,
-        created_at=t.created_at,
-        started_at=t.started_at,
-        completed_at=t.completed_at,
-        reused_from=t.reused_from,
-        waiting_for=t.waiting_for if t.state == TrialState.QUEUED.value else None,
         measurements=[
             wire.Measurement(step=step, metrics=metrics, created_at=at)
             for step, metrics, at in curve
@@ -162,6 +171,30 @@ def checkpoint_out(c: Checkpoint | Any) -> wire.CheckpointInfo:
     )
 
 
+def _trial_fields(t: Trial, artifact: str | None) -> dict[str, Any]:
+    """What the wire shows of a trial and a study file holds of it alike."""
+    return {
+        "number": t.number,
+        "state": t.state,
+        "parameters": t.parameters,
+        "is_seed": t.is_seed,
+        "worker_id": t.worker_id,
+        "attempt": t.attempt,
+        "lease_expires_at": t.lease_expires_at,
+        "metrics": t.metrics,
+        "value": t.value,
+        "infeasible_reason": t.reason if t.state == TrialState.INFEASIBLE.value else None,
+        "failure_reason": t.reason if t.state == TrialState.FAILED.value else None,
+        "has_artifact": artifact is not None,
+        "artifact_sha256": artifact,
+        "created_at": t.created_at,
+        "started_at": t.started_at,
+        "completed_at": t.completed_at,
+        "reused_from": t.reused_from,
+        "waiting_for": t.waiting_for if t.state == TrialState.QUEUED.value else None,
+    }
+
+
 def stored_parameter(raw: dict[str, Any]) -> wire.ParameterSpec:
     """A stored parameter as the wire has it. One that today's rules refuse (a row from an
     older server, or written by hand) is served as it is, not as a 500: the clients treat what
@@ -174,3 +207,33 @@ def stored_parameter(raw: dict[str, Any]) -> wire.ParameterSpec:
 
 def early_stopping_column(spec: wire.EarlyStopping) -> dict[str, Any] | None:
     return None if spec.rule == "none" else spec.model_dump(exclude_none=True)
+
+
+# --- the study file (client/study_file.py): built without validation, so that a row today's
+# rules refuse is still exported (and named, by line, when a server is asked to import it)
+
+
+def study_record(study: Study) -> sf.StudyRecord:
+    return sf.StudyRecord.model_construct(
+        **definition(study), state=study.state, created_at=study.created_at
+    )
+
+
+def trial_record(
+    t: Trial, *, artifact: str | None, refs: Mapping[int, sf.TrialRef]
+) -> sf.TrialRecord:
+    """The trial as its wire form shows it (trial_out), less ids and curve, plus expirations
+    and fingerprint; `artifact`: its policy's SHA-256, None if it has none; `refs`: the trials
+    it names (reused_from, waiting_for), by id (one that is gone: none)."""
+    fields = _trial_fields(t, artifact)
+    for name in ("reused_from", "waiting_for"):
+        fields[name] = None if fields[name] is None else refs.get(fields[name])
+    return sf.TrialRecord.model_construct(
+        **fields, expirations=t.expirations, fingerprint=t.fingerprint
+    )
+
+
+def measurement_record(number: int, step: int, metrics: Any, at: Any) -> sf.MeasurementRecord:
+    return sf.MeasurementRecord.model_construct(
+        trial=number, step=step, metrics=metrics, created_at=at
+    )

@@ -25,7 +25,7 @@ import hashlib
 import logging
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any, Protocol
@@ -35,8 +35,9 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from autorl.client import models as wire
+from autorl.client import study_file as sf
 
-from . import convert, reuse, transitions
+from . import convert, reuse, transfer, transitions
 from . import queries as q
 from .checkpoints import CheckpointHeader
 from .combiner import Combiner
@@ -183,30 +184,11 @@ class Store:
     def create_study(self, spec: wire.StudySpec) -> wire.Study:
         """Raises ConflictError when the name is taken, InvalidArgumentError when the study's
         designer cannot take its space."""
-        from .designers.registry import check_space  # scipy's import, paid at the server's start
-
-        try:
-            check_space(spec.algorithm, convert.search_space(spec.parameters))
-        except SpaceError as exc:
-            raise InvalidArgumentError(str(exc)) from exc
+        _check_designer(spec)
         with self.db.transaction(write=True) as s:
             if s.scalar(select(Study.id).where(Study.name == spec.name)) is not None:
                 raise ConflictError(f"a study named {spec.name!r} exists already")
-            study = Study(
-                name=spec.name,
-                goal=spec.goal,
-                metric=spec.metric,
-                algorithm=spec.algorithm,
-                parameters=[p.model_dump(exclude_none=True) for p in spec.parameters],
-                max_trials=spec.max_trials,
-                parallel_trials=spec.parallel_trials,
-                seed=spec.seed,
-                config=spec.config,
-                executor=spec.executor,
-                early_stopping=convert.early_stopping_column(spec.early_stopping),
-                requires=list(spec.requires) or None,
-                state=StudyState.RUNNING.value,
-            )
+            study = Study(**convert.study_columns(spec), state=StudyState.RUNNING.value)
             s.add(study)
             try:
                 s.flush()
@@ -307,7 +289,7 @@ class Store:
             try:
                 params = convert.search_space(study.parameters).check(parameters)
             except SpaceError as exc:
-                raise InvalidArgumentError(str(exc)) from exc
+                raise InvalidArgumentError(str(exc), loc=("body", "parameters")) from exc
             trial = self._new_seed_trial(s, study, params)
             return self._trial_out(s, trial)
 
@@ -666,7 +648,9 @@ class Store:
             self._check_holder(trial, worker_id, allow_requeued=True, attempt=attempt)
             if metrics is not None and study.metric not in metrics:
                 raise InvalidArgumentError(
-                    f"metrics lack the study's objective {study.metric!r} (got {sorted(metrics)})"
+                    f"metrics lack the study's objective {study.metric!r} (got {sorted(metrics)})",
+                    loc=("body", "metrics", study.metric),
+                    kind="missing",
                 )
             value = None if metrics is None else float(metrics[study.metric])
             done = transitions.complete(
@@ -829,6 +813,71 @@ class Store:
             trial = q.trial(s, trial_id, lock=True)
             self._check_holder(trial, worker_id, allow_requeued=False, attempt=attempt)
             s.execute(delete(Checkpoint).where(Checkpoint.trial_id == trial.id))
+
+    # --- moving studies (server/transfer.py; the file: client/study_file.py) -------------------
+
+    def export_study(self, study_id: int, *, artifacts: bool) -> Iterator[Any]:
+        """The study's record, then each trial's record followed by its measurements and (with
+        `artifacts`) its transfer.Policy, in number order: what server/api/study_file.write
+        makes a file of. NotFoundError at once; the rest is read as it is consumed, a page per
+        read transaction, so a study that runs meanwhile is exported as each page found it."""
+        with self.db.transaction(write=False) as s:
+            record = convert.study_record(q.study(s, study_id))
+        return self._export(study_id, record, artifacts=artifacts)
+
+    def _export(self, study_id: int, record: sf.StudyRecord, *, artifacts: bool) -> Iterator[Any]:
+        yield record
+        after = -1
+        while True:
+            with self.db.transaction(write=False) as s:
+                page = transfer.trial_page(s, study_id, after, transfer.TRIAL_PAGE)
+            if not page:
+                return
+            curve = transfer.curve_after(self._read, [trial_id for trial_id, _ in page])
+            point = next(curve, None)
+            for trial_id, t in page:
+                yield t
+                while point is not None and point.trial == t.number:
+                    yield point
+                    point = next(curve, None)
+                if artifacts and t.has_artifact:
+                    with self.db.transaction(write=False) as s:
+                        policy = transfer.policy(s, trial_id, t.number)
+                    if policy is None:  # the file would lack what its trial line promises
+                        raise NotFoundError(f"trial {trial_id}'s policy went during the export")
+                    yield policy
+            after = page[-1][1].number
+
+    def _read(self, fn: Callable[[Session], Any]) -> Any:
+        with self.db.transaction(write=False) as s:
+            return fn(s)
+
+    def import_study(self, items: Iterable[transfer.Item]) -> wire.Study:
+        """Create a study with its trials, curves and policies from a checked study file
+        (server/api/study_file.read: the study first), in one transaction: all of it or
+        nothing. Raises ConflictError when the name is taken, InvalidArgumentError when the
+        study's designer cannot take its space. An active trial comes in queued (stopped, in a
+        stopped study): its lease was the source's (transfer.trial_row)."""
+        it = iter(items)
+        record = next(it)
+        assert isinstance(record, sf.StudyRecord)
+        _check_designer(record)
+        taken = ConflictError(
+            f"a study named {record.name!r} exists already; import it under another name "
+            "(the `name` query parameter; `autorl study import FILE --name NEW_NAME`)"
+        )
+        now = self.clock()
+        with self.db.transaction(write=True) as s:
+            if s.scalar(select(Study.id).where(Study.name == record.name)) is not None:
+                raise taken
+            try:
+                study = transfer.add_study(s, record, now)
+            except IntegrityError as exc:  # a concurrent create of the same name
+                raise taken from exc
+            transfer.add_contents(s, study, it, now, progress=lambda: self.db.still_going(s))
+            out = self._study_out(s, study)
+        self._forget_running()
+        return out
 
     # --- status -------------------------------------------------------------------------------
 
@@ -1371,3 +1420,13 @@ class Store:
                     for w in workers
                 ],
             )
+
+
+def _check_designer(spec: wire.StudySpec) -> None:
+    """InvalidArgumentError when the study's designer cannot take its search space."""
+    from .designers.registry import check_space  # scipy's import, paid at the server's start
+
+    try:
+        check_space(spec.algorithm, convert.search_space(spec.parameters))
+    except SpaceError as exc:
+        raise InvalidArgumentError(str(exc)) from exc
