@@ -599,8 +599,16 @@ def test_the_file_carries_every_field_a_user_sees() -> None:
     assert {c.name for c in Study.__table__.columns} - study_fields == {"id", "updated_at"}
     trial_fields = set(sf.TrialRecord.model_fields) - {"kind"}
     # Ids; the curve (measurement lines); the lease's length (the server's setting) and whether
-    # the curve goes on past what GET /trials/{id} shows.
-    derived = {"id", "study_id", "measurements", "measurements_more", "lease_seconds"}
+    # the curve goes on past what GET /trials/{id} shows; a running trial's checkpoint (its
+    # training state, not a result: an imported active trial is queued, to train again).
+    derived = {
+        "id",
+        "study_id",
+        "measurements",
+        "measurements_more",
+        "lease_seconds",
+        "checkpoint",
+    }
     assert set(wire.Trial.model_fields) - trial_fields == derived
     # `reason` is the wire's infeasible_reason or failure_reason, by state.
     assert {c.name for c in Trial.__table__.columns} - trial_fields == {"id", "study_id", "reason"}
