@@ -277,9 +277,24 @@ class Client:
         metrics: Mapping[str, float],
         *,
         attempt: int | None = None,
+        diverged: bool = False,
     ) -> m.Lease:
-        body = {**_holder(worker_id, attempt), "step": step, "metrics": dict(metrics)}
+        """A learning-curve point (`diverged`: a population member's training diverged at
+        `step`; `metrics` then empty). The answer's `decision`, in a population study, says what
+        the member does next."""
+        body: dict[str, Any] = {
+            **_holder(worker_id, attempt),
+            "step": step,
+            "metrics": dict(metrics),
+        }
+        if diverged:
+            body["diverged"] = True
         return self._call("POST", f"/trials/{trial_id}/measurements", m.Lease, json=body)
+
+    def population_history(self, study_id: int) -> m.PopulationHistory:
+        """A population study's decisions in order: its members' parameters over their steps
+        and lineage."""
+        return self._call("GET", f"/studies/{study_id}/population", m.PopulationHistory)
 
     def complete(
         self,

@@ -174,6 +174,38 @@ class EarlyStopping(_Request):
         return self
 
 
+class Population(_Request):
+    """Population-based training of a study's trials (its members, trained at the same time;
+    server/designers/population.py has the rules). Every `interval` steps a member's
+    learning-curve point is answered with a decision: continue, or exploit (the checkpoint of a
+    member of the top `quantile` is copied into this one) and explore (new parameters: pbt
+    perturbs the donor's, pb2 picks them with a GP bandit). The members must take checkpoints
+    (config `checkpoint_every`)."""
+
+    rule: Literal["none", "pbt", "pb2"] = "none"
+    interval: int | None = Field(default=None, ge=1, le=INT32_MAX)  # steps between decisions
+    # The curve metric members are ranked by; None: the study's metric (its goal says which way).
+    metric: MetricName | None = None
+    quantile: float = Field(default=0.25, gt=0.0, le=0.5)  # the bottom (and top) share
+    window: int = Field(default=1, ge=1, le=100)  # recent fitness: the mean of the last points
+    # pbt's explore: each parameter resampled with this probability, else multiplied by one of
+    # `perturb` (and kept within its range).
+    perturb: list[Annotated[float, Field(gt=0.0, allow_inf_nan=False)]] = Field(
+        default_factory=lambda: [0.8, 1.2], min_length=2, max_length=2
+    )
+    resample_probability: float = Field(default=0.25, ge=0.0, le=1.0)
+    beta: float = Field(default=2.0, gt=0.0, le=100.0)  # pb2: mean + sqrt(beta) * std
+
+    @model_validator(mode="after")
+    def _interval(self) -> Population:
+        if self.rule != "none" and self.interval is None:
+            raise ValueError(
+                f"population rule {self.rule!r} needs interval, the steps between a member's "
+                "decisions (e.g. a tenth of train_steps)"
+            )
+        return self
+
+
 class TrialCreate(_Request):
     parameters: dict[str, ParamValue] = Field(max_length=100)
 
@@ -193,6 +225,7 @@ class StudySpec(_Request):
     config: dict[str, Any] = Field(default_factory=dict)
     executor: ShortName | None = None
     early_stopping: EarlyStopping = Field(default_factory=EarlyStopping)
+    population: Population = Field(default_factory=Population)
     # Trials with given parameters, created with the study in one transaction (numbers 0, 1,
     # ...), so that no worker can lease a suggestion of the study before they exist: a study of
     # given configurations only (a re-training, a confirmation) never runs a designer's pick.
@@ -252,6 +285,9 @@ class MeasurementRequest(_Request):
     attempt: Attempt = None
     step: int = Field(ge=0, le=INT32_MAX)
     metrics: dict[MetricName, float] = MetricsField
+    # A population study's member whose training diverged at `step` (metrics then empty): no
+    # point is kept, and the answer's decision replaces it by exploit when it can.
+    diverged: bool = False
 
     @field_validator("metrics")
     @classmethod
@@ -357,6 +393,8 @@ class CheckpointInfo(BaseModel):
     sha256: str
     attempt: int  # the lease it was uploaded under
     worker_id: str
+    # A population study's exploit copied it from this member's checkpoint; None: its own.
+    source_trial_id: int | None = None
     created_at: datetime | None = None
 
 
@@ -432,6 +470,7 @@ class Study(BaseModel):
     config: dict[str, Any]
     executor: str | None = None
     early_stopping: EarlyStopping = Field(default_factory=EarlyStopping)
+    population: Population = Field(default_factory=Population)
     requires: list[str] = Field(default_factory=list)
     counts: dict[str, int] = Field(default_factory=dict)
     best_trial: Trial | None = None
@@ -461,6 +500,20 @@ class Work(BaseModel):
     study: Study
 
 
+class PopulationDecision(BaseModel):
+    """A population study's answer to a member's report at `step`: what the member does next.
+    `exploit`: the trial's checkpoint is now a copy of `source_trial_id`'s (at its step
+    `source_step`): load it, go on at `step` with `parameters`. `continue`: go on as it is."""
+
+    step: int
+    action: Literal["continue", "exploit"]
+    parameters: dict[str, Any]  # in effect from `step` on
+    generation: int  # exploits in this member's line so far
+    reason: str
+    source_trial_id: int | None = None
+    source_step: int | None = None
+
+
 class Lease(BaseModel):
     should_stop: bool
     # Why: the study was stopped, or its early-stopping rule stopped this trial. None: go on (or
@@ -468,6 +521,33 @@ class Lease(BaseModel):
     stop_reason: Literal["study_stopped", "early_stopped"] | None = None
     lease_expires_at: datetime | None = None
     lease_seconds: float | None = None  # how long the lease now runs (None: an older server)
+    # A population study's decision for the point just posted, when one was due at its step.
+    decision: PopulationDecision | None = None
+
+
+class PopulationEvent(BaseModel):
+    """One decision of a population study, as kept (its lineage: parent, generation, step)."""
+
+    id: int
+    trial_id: int
+    trial_number: int
+    step: int
+    action: Literal["continue", "exploit"]
+    generation: int
+    parameters_before: dict[str, Any]
+    parameters: dict[str, Any]
+    reason: str
+    fitness: float | None = None  # the member's recent fitness it was judged on
+    source_trial_id: int | None = None
+    source_step: int | None = None
+    created_at: datetime | None = None
+
+
+class PopulationHistory(BaseModel):
+    """A population study's decisions in the order they were made."""
+
+    study_id: int
+    events: list[PopulationEvent]
 
 
 class ArtifactInfo(BaseModel):

@@ -49,7 +49,13 @@ def search_space(specs: Sequence[dict[str, Any] | wire.ParameterSpec]) -> Search
     return SearchSpace(tuple(params))
 
 
-def lease_out(held: Extended, *, lease_seconds: float, early_stop: bool = False) -> wire.Lease:
+def lease_out(
+    held: Extended,
+    *,
+    lease_seconds: float,
+    early_stop: bool = False,
+    decision: wire.PopulationDecision | None = None,
+) -> wire.Lease:
     """The answer to a heartbeat or a curve point of the trial `held` (whose lease was just
     extended, so it is active)."""
     stop = held.study_state != StudyState.RUNNING.value
@@ -59,6 +65,7 @@ def lease_out(held: Extended, *, lease_seconds: float, early_stop: bool = False)
         stop_reason=reason,  # type: ignore[arg-type]
         lease_expires_at=held.lease_expires_at,
         lease_seconds=lease_seconds,
+        decision=decision,
     )
 
 
@@ -111,6 +118,7 @@ def definition(study: Study) -> dict[str, Any]:
         "config": study.config,
         "executor": study.executor,
         "early_stopping": wire.EarlyStopping.model_validate(study.early_stopping or {}),
+        "population": wire.Population.model_validate(study.population or {}),
         "requires": list(study.requires or []),
     }
 
@@ -129,6 +137,9 @@ def study_columns(spec: wire.StudySpec) -> dict[str, Any]:
         "config": spec.config,
         "executor": spec.executor,
         "early_stopping": early_stopping_column(spec.early_stopping),
+        "population": None
+        if spec.population.rule == "none"
+        else spec.population.model_dump(exclude_none=True),
         "requires": list(spec.requires) or None,
     }
 
@@ -167,6 +178,7 @@ def checkpoint_out(c: Checkpoint | Any) -> wire.CheckpointInfo:
         sha256=c.sha256,
         attempt=c.attempt,
         worker_id=c.worker_id,
+        source_trial_id=c.source_trial_id,
         created_at=c.created_at,
     )
 

@@ -92,6 +92,8 @@ class Study(Base):
     executor: Mapped[str | None] = mapped_column(String(100), index=True)
     # The wire EarlyStopping as a dict; None: no early stopping (and studies from before it).
     early_stopping: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    # The wire Population as a dict; None: no population rule (and studies from before it).
+    population: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     # What a worker must advertise to lease its trials through POST /work (opaque strings);
     # None: nothing (and studies from before it).
     requires: Mapped[list[Any] | None] = mapped_column(JSON)
@@ -198,6 +200,38 @@ class Checkpoint(Base):
     # The policy network's tensor layout (names, dtypes, shapes), digested: a checkpoint of
     # another layout cannot replace this one (it could not be loaded where this one can).
     layout: Mapped[str] = mapped_column(String(64))
+    # A population study's exploit copied it from this member (migration 0011); None: its own.
+    source_trial_id: Mapped[int | None]
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class PopulationEvent(Base):
+    """One decision of a population study for one member's report (migration 0011): its
+    lineage. At most one per member and step (a unique constraint: two servers on one database
+    never decide twice for the same report); an exploit also copied the donor's checkpoint
+    into the member's and set its parameters, in the same transaction."""
+
+    __tablename__ = "population_events"
+    __table_args__ = (
+        UniqueConstraint("trial_id", "step", name="uq_population_events_trial_step"),
+        Index("ix_population_events_study", "study_id", "id"),
+        _NEVER_REUSED,
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"))
+    trial_id: Mapped[int] = mapped_column(ForeignKey("trials.id", ondelete="CASCADE"))
+    step: Mapped[int]
+    bucket: Mapped[int]  # step // interval: which of the member's decisions this is
+    action: Mapped[str] = mapped_column(String(16))
+    generation: Mapped[int]  # exploits in the member's line up to and with this one
+    parameters_before: Mapped[dict[str, Any]]
+    parameters: Mapped[dict[str, Any]]
+    reason: Mapped[str] = mapped_column(Text)
+    fitness: Mapped[float | None] = mapped_column(Float)
+    # Exploit: the donor and its checkpoint's step. Plain ids: the donor is of the same study.
+    source_trial_id: Mapped[int | None]
+    source_step: Mapped[int | None]
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 

@@ -262,6 +262,7 @@ _CHECKPOINTS = select(
     Checkpoint.sha256,
     Checkpoint.attempt,
     Checkpoint.worker_id,
+    Checkpoint.source_trial_id,
     Checkpoint.created_at,
 ).where(Checkpoint.trial_id.in_(bindparam("ids", expanding=True)))
 

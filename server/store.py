@@ -37,7 +37,7 @@ from sqlalchemy.orm import Session
 from autorl.client import models as wire
 from autorl.client import study_file as sf
 
-from . import convert, reuse, transfer, transitions
+from . import convert, population, reuse, transfer, transitions
 from . import queries as q
 from .checkpoints import CheckpointHeader
 from .combiner import Combiner
@@ -52,6 +52,7 @@ from .models import (
     Artifact,
     Checkpoint,
     Measurement,
+    PopulationEvent,
     Study,
     StudyState,
     Trial,
@@ -265,6 +266,7 @@ class Store:
             trial_ids = select(Trial.id).where(Trial.study_id == study.id).scalar_subquery()
             s.execute(delete(Artifact).where(Artifact.trial_id.in_(trial_ids)))
             s.execute(delete(Checkpoint).where(Checkpoint.trial_id.in_(trial_ids)))
+            s.execute(delete(PopulationEvent).where(PopulationEvent.study_id == study.id))
             s.execute(delete(Measurement).where(Measurement.trial_id.in_(trial_ids)))
             s.execute(delete(Trial).where(Trial.study_id == study.id))
             s.execute(delete(Study).where(Study.id == study.id))
@@ -531,24 +533,40 @@ class Store:
         step: int,
         metrics: dict[str, float],
         attempt: int | None = None,
+        diverged: bool = False,
     ) -> wire.Lease:
-        """Record a point of the learning curve (a repeat of the same step replaces it)."""
+        """Record a point of the learning curve (a repeat of the same step replaces it). In a
+        population study, answer the member's decision when one is due at `step`
+        (server/population.py); `diverged`: the member's training diverged at `step` (no point
+        is kept; the decision replaces it by exploit when a donor has a checkpoint)."""
         with self.db.transaction(write=True) as s:
             held = self._held_trial(s, trial_id, worker_id, attempt)
             study = q.study(s, held.study_id)
             # After the trial's compare-and-set, which holds its row until commit: a curve point
             # is only ever written for the attempt that holds the lease.
-            q.upsert_measurement(
-                s,
-                backend=self.db.backend,
-                trial_id=held.id,
-                step=step,
-                metrics=metrics,
-                at=self.clock(),
-            )
+            if not diverged:
+                q.upsert_measurement(
+                    s,
+                    backend=self.db.backend,
+                    trial_id=held.id,
+                    step=step,
+                    metrics=metrics,
+                    at=self.clock(),
+                )
             self._touch_worker(s, worker_id, held.id)
-            stop = q.early_stop(s, held.id, study, step, self._curves_of(study))
-            return convert.lease_out(held, lease_seconds=self._lease_s, early_stop=stop)
+            stop = not diverged and q.early_stop(s, held.id, study, step, self._curves_of(study))
+            decision = population.decide(
+                s, held, study, worker_id=worker_id, step=step, diverged=diverged, now=self.clock()
+            )
+            return convert.lease_out(
+                held, lease_seconds=self._lease_s, early_stop=stop, decision=decision
+            )
+
+    def population_history(self, study_id: int) -> wire.PopulationHistory:
+        """A population study's decisions in the order they were made (its members' lineage)."""
+        with self.db.transaction(write=False) as s:
+            q.study(s, study_id)
+            return wire.PopulationHistory(study_id=study_id, events=population.history(s, study_id))
 
     def complete(
         self,
@@ -664,8 +682,10 @@ class Store:
             )
             if done is None:  # cannot happen while we hold the row lock; refuse rather than guess
                 raise self._lost(s, trial_id, worker_id)
-            # Finished: nothing will resume from its checkpoint (its policy is the artifact).
-            s.execute(delete(Checkpoint).where(Checkpoint.trial_id == trial.id))
+            # Finished: nothing will resume from its checkpoint (its policy is the artifact);
+            # a population study's completed member stays a donor until the study is done.
+            if done.state != TrialState.COMPLETED.value or population.rule_of(study).rule == "none":
+                s.execute(delete(Checkpoint).where(Checkpoint.trial_id == trial.id))
             copied: set[int] = set()
             if done.fingerprint is not None:
                 copied = reuse.complete_waiters(s, done, self.clock())
@@ -791,6 +811,7 @@ class Store:
             kept.step, kept.attempt, kept.worker_id = step, trial.attempt, worker_id
             kept.content, kept.size = content, len(content)
             kept.sha256, kept.layout = hashlib.sha256(content).hexdigest(), header.layout
+            kept.source_trial_id = None
             kept.created_at = self.clock()
             s.flush()
             return convert.checkpoint_out(kept)
@@ -1177,6 +1198,9 @@ class Store:
         """Mark a finished study completed; `study` must be locked."""
         if study.state == StudyState.RUNNING.value and q.is_done(s, study):
             study.state = StudyState.COMPLETED.value
+            # No member resumes or is copied from any more (a population study's donors).
+            ids = select(Trial.id).where(Trial.study_id == study.id).scalar_subquery()
+            s.execute(delete(Checkpoint).where(Checkpoint.trial_id.in_(ids)))
 
     def _running_studies(
         self,

@@ -232,3 +232,16 @@ def stop_expired(s: Session, study_ids: Any, now: datetime) -> None:
         .values(state=STOPPED, lease_expires_at=None, completed_at=now)
         .execution_options(synchronize_session=False)
     )
+
+
+def explore(s: Session, trial_id: int, worker_id: str, parameters: dict[str, Any]) -> bool:
+    """active -> active with new parameters (a population study's exploit and explore), if
+    `worker_id` holds it (the decision's transaction holds the row already: the curve point it
+    answers extended the lease). False when it does not."""
+    done = s.execute(
+        update(Trial)
+        .where(Trial.id == trial_id, Trial.state == ACTIVE, Trial.worker_id == worker_id)
+        .values(parameters=parameters)
+        .execution_options(synchronize_session=False)
+    )
+    return bool(done.rowcount)  # type: ignore[attr-defined]

@@ -101,6 +101,17 @@ def list_trials(
 
 
 @router.get(
+    "/{study_id}/population",
+    response_model=wire.PopulationHistory,
+    responses=responses(404, 422),
+)
+def population_history(study_id: StudyId, store: StoreDep) -> wire.PopulationHistory:
+    """A population study's decisions (continue, exploit) in the order they were made: each
+    member's parameters over its steps and its lineage (the donor and step of each exploit)."""
+    return store.population_history(study_id)
+
+
+@router.get(
     "/{study_id}/measurements", response_model=wire.MeasurementPage, responses=responses(404, 422)
 )
 def list_measurements(

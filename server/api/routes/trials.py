@@ -51,13 +51,15 @@ def heartbeat(trial_id: TrialId, body: wire.WorkerRequest, store: StoreDep) -> w
 def add_measurement(
     trial_id: TrialId, body: wire.MeasurementRequest, store: StoreDep
 ) -> wire.Lease:
-    """A point of the learning curve; extends the lease."""
+    """A point of the learning curve; extends the lease. In a population study the answer's
+    `decision` says what the member does next, when one is due at this step."""
     return store.add_measurement(
         trial_id,
         worker_id=body.worker_id,
         step=body.step,
         metrics=body.metrics,
         attempt=body.attempt,
+        diverged=body.diverged,
     )
 
 
