@@ -128,6 +128,27 @@ def add_create_options(p: argparse.ArgumentParser) -> None:
         help="off-policy learners: keep the replay buffer in each checkpoint, for an exact "
         "resume (large); without it a resumed run refills an empty buffer",
     )
+    p.add_argument(
+        "--population",
+        choices=["none", "pbt", "pb2"],
+        default="none",
+        help="population-based training of the reward weights (--search reward): --trials "
+        "members trained at once, the worst copying the best every --population-interval steps",
+    )
+    p.add_argument(
+        "--population-interval",
+        type=int,
+        default=None,
+        metavar="STEPS",
+        help="steps between a member's decisions (default a tenth of --train-steps)",
+    )
+    p.add_argument(
+        "--population-hyperparameter",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="a hyperparameter the population evolves too (repeatable; learning_rate)",
+    )
     task_cmds.add_env_options(p)
 
 
@@ -308,6 +329,9 @@ def create_study(args: argparse.Namespace) -> int:
         quasi_random_start=args.quasi_random_start,
         checkpoint_every=args.checkpoint_every,
         checkpoint_replay_buffer=args.checkpoint_replay_buffer,
+        population=args.population,
+        population_interval=args.population_interval,
+        population_hyperparameters=args.population_hyperparameter,
         env=env,
     )
     task_cmds.check_declared(validate_config(spec["config"]).resolved_task, skip=args.no_check)

@@ -135,6 +135,11 @@ class ReweightedReward(gym.Wrapper):
     ) -> None:
         super().__init__(env)
         self.task = task if task is not None else get_task(env.spec.id if env.spec else "")
+        self.set_weights(weights)
+        self._steps = 0
+
+    def set_weights(self, weights: Mapping[str, float]) -> None:
+        """θ from now on (a population study's exploit changes it mid-training)."""
         names = self.task.component_names
         if sorted(weights) != sorted(names):
             raise ValueError(f"weights for {self.task.env_id} must be exactly {names}")
@@ -142,7 +147,6 @@ class ReweightedReward(gym.Wrapper):
         self._terms = tuple(
             (c.name, c.info_key, c.constant, self.weights[c.name]) for c in self.task.components
         )
-        self._steps = 0
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)

@@ -44,6 +44,7 @@ from .tasks import InvalidConfig, get_task, resolve_task
 
 __all__ = [
     "HYPERPARAMETERS",
+    "MUTABLE_HYPERPARAMETERS",
     "Int",
     "PositiveInt",
     "StudyConfig",
@@ -53,10 +54,16 @@ __all__ = [
     "error_lines",
     "explain",
     "hyperparameter_overrides",
+    "parameter_hyperparameters",
     "ppo_batch_size",
+    "reward_weights",
     "validate_config",
 ]
 
+
+# The hyperparameters a population study may change mid-training (worker/training.py sets
+# them on the running model; SB3 reads them afresh at every update).
+MUTABLE_HYPERPARAMETERS = frozenset({"learning_rate"})
 
 HYPERPARAMETERS: dict[str, type[BaseModel]] = {
     name: algo.hyperparameters for name, algo in ALGORITHMS.items()
@@ -145,6 +152,10 @@ class StudyConfig(BaseModel):
     # is most of a checkpoint's size: about train_steps x (2 observations + action + 3) floats).
     # False: a resumed run refills an empty buffer (learning_starts steps, as at the start).
     checkpoint_replay_buffer: bool = False
+    # A population study's (PBT, PB2) hyperparameters explored beside the reward weights: they
+    # are trial parameters too (search=reward), and an exploit sets them mid-training
+    # (MUTABLE_HYPERPARAMETERS: those SB3 lets change between updates).
+    population_hyperparameters: list[str] = Field(default_factory=list, max_length=10)
 
     @model_validator(mode="before")
     @classmethod
@@ -180,6 +191,31 @@ class StudyConfig(BaseModel):
         """The task this config trains on: the built-in one, or `task` declared by `env`."""
         return resolve_task(self.task, self.env)
 
+    @model_validator(mode="after")
+    def _population_hyperparameters(self) -> StudyConfig:
+        names = self.population_hyperparameters
+        bad = sorted(set(names) - MUTABLE_HYPERPARAMETERS)
+        if bad:
+            raise PydanticCustomError(
+                "rule",
+                "{reason}",
+                {
+                    "reason": f"population_hyperparameters: {bad} cannot change during training "
+                    f"(these can: {sorted(MUTABLE_HYPERPARAMETERS)})"
+                },
+            )
+        if names and self.search != "reward":
+            raise PydanticCustomError(
+                "rule",
+                "{reason}",
+                {"reason": "population_hyperparameters needs search=reward (its members' θ)"},
+            )
+        if len(set(names)) != len(names):
+            raise PydanticCustomError(
+                "rule", "{reason}", {"reason": "population_hyperparameters repeats a name"}
+            )
+        return self
+
     def to_dict(self) -> dict[str, Any]:
         # The preset, the env, the tag, the trackers and the checkpoint settings only when set:
         # earlier configs compare equal on resume (and experiment digests stay as they were).
@@ -187,6 +223,7 @@ class StudyConfig(BaseModel):
         unset |= {"trackers"} if not self.trackers else set()
         unset |= {"checkpoint_every"} if self.checkpoint_every is None else set()
         unset |= set() if self.checkpoint_replay_buffer else {"checkpoint_replay_buffer"}
+        unset |= set() if self.population_hyperparameters else {"population_hyperparameters"}
         out = self.model_dump(exclude=unset)
         if self.preset == "default":
             out.pop("preset")
@@ -290,7 +327,8 @@ def check_parameters(config: StudyConfig, parameters: Mapping[str, Any]) -> dict
     """Check a trial's parameters against its study's search; return them normalized.
 
     search=reward: exactly the task's component multipliers, finite numbers (any sign or size:
-    the box is the server's business; a weight that overflows surfaces as Diverged).
+    the box is the server's business; a weight that overflows surfaces as Diverged), and the
+    `population_hyperparameters`' values, checked as the algorithm's hyperparameters.
     search=hyperparameters: hyperparameters the algorithm knows (any subset).
     search=none: nothing.
     """
@@ -303,14 +341,31 @@ def check_parameters(config: StudyConfig, parameters: Mapping[str, Any]) -> dict
     if config.search == "hyperparameters":
         return check_hyperparameters(config.algorithm, parameters)
     names = config.resolved_task.component_names
-    if sorted(parameters) != sorted(names):
+    extra = config.population_hyperparameters
+    if sorted(parameters) != sorted([*names, *extra]):
         raise InvalidConfig(
-            f"reward parameters for {config.task} must be exactly {names}, got {sorted(parameters)}"
+            f"reward parameters for {config.task} must be exactly {[*names, *extra]}, got "
+            f"{sorted(parameters)}"
         )
-    bad = {k: v for k, v in parameters.items() if not _finite_number(v)}
+    weights = {k: parameters[k] for k in names}
+    bad = {k: v for k, v in weights.items() if not _finite_number(v)}
     if bad:
         raise InvalidConfig(f"reward multipliers must be finite numbers, got {bad}")
-    return {k: float(parameters[k]) for k in names}
+    hp = check_hyperparameters(config.algorithm, {k: parameters[k] for k in extra})
+    return {**{k: float(parameters[k]) for k in names}, **hp}
+
+
+def reward_weights(config: StudyConfig, parameters: Mapping[str, Any]) -> dict[str, float]:
+    """The reward multipliers among a reward trial's (checked) parameters."""
+    return {k: float(parameters[k]) for k in config.resolved_task.component_names}
+
+
+def parameter_hyperparameters(config: StudyConfig, parameters: Mapping[str, Any]) -> dict[str, Any]:
+    """The hyperparameters among a trial's (checked) parameters: all of an HP trial's, a
+    population member's `population_hyperparameters`, none of the others'."""
+    if config.search == "hyperparameters":
+        return dict(parameters)
+    return {k: parameters[k] for k in config.population_hyperparameters if k in parameters}
 
 
 def _finite_number(value: Any) -> bool:

@@ -7,7 +7,7 @@ studies with it on machines that have only the client installed.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from .algorithms import (
@@ -34,6 +34,7 @@ __all__ = [
     "check_hyperparameters",
     "check_parameters",
     "eval_seed",
+    "exploit_seed",
     "trial_seed",
     "validate_config",
 ]
@@ -60,6 +61,12 @@ def trial_seed(study_seed: int, trial_number: int) -> int:
     return _hash_int("train", study_seed, trial_number) % (_SEED_SPAN - _SEED_MARGIN)
 
 
+def exploit_seed(trial_seed: int, step: int) -> int:
+    """The training seed a population member goes on with after an exploit at `step`: its
+    donor's random generators are replaced, so the copy draws its own actions and episodes."""
+    return _hash_int("exploit", trial_seed, step) % (_SEED_SPAN - _SEED_MARGIN)
+
+
 def eval_seed(study_seed: int) -> int:
     """The first evaluation-episode seed of a study (episode k uses eval_seed + k).
 
@@ -72,6 +79,30 @@ def eval_seed(study_seed: int) -> int:
 # --- study definitions -----------------------------------------------------------------------
 
 EARLY_STOPPING: tuple[str, ...] = ("none", "median", "median_best", "asha")
+
+
+POPULATIONS: tuple[str, ...] = ("none", "pbt", "pb2")
+
+
+def _check_population(
+    population: str, search: str, early_stopping: str, hyperparameters: Sequence[str]
+) -> bool:
+    """Whether the study is a population one; InvalidConfig for one that cannot be."""
+    if population not in POPULATIONS:
+        raise InvalidConfig(f"population={population!r} must be one of {list(POPULATIONS)}")
+    if population == "none":
+        if hyperparameters:
+            raise InvalidConfig("population hyperparameters need population pbt or pb2")
+        return False
+    if search != "reward":
+        raise InvalidConfig(
+            f"population {population!r} evolves reward weights: it needs search=reward"
+        )
+    if early_stopping != "none":
+        raise InvalidConfig(
+            "a population study replaces its bad members by exploit: no early stopping"
+        )
+    return True
 
 
 def early_stopping_spec(
@@ -124,6 +155,9 @@ def build_study_spec(
     quasi_random_start: bool = False,
     checkpoint_every: int | None = None,
     checkpoint_replay_buffer: bool = False,
+    population: str = "none",
+    population_interval: int | None = None,
+    population_hyperparameters: Sequence[str] = (),
     env: EnvSpec | Mapping[str, Any] | None = None,
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """The wire-format study definition and its seed trials (TrialCreate bodies).
@@ -144,6 +178,13 @@ def build_study_spec(
     `checkpoint_every` (None: off) and `checkpoint_replay_buffer` are the config's checkpoint
     settings (spec.StudyConfig), left out of the config when off.
 
+    `population` "pbt" or "pb2" (search=reward only): a population study, `trials` members
+    trained at once (parallel_trials = trials) whose reward weights (and the
+    `population_hyperparameters`, searched in the HP baseline's box and seeded with the
+    hand-tuned value) evolve during training: every `population_interval` steps (default a
+    tenth of the budget; also the learning-curve and checkpoint interval unless given) the
+    server decides for each member (server/designers/population.py). No early stopping.
+
     `env` declares the env `task` names (rl/envs.py: packages, make kwargs, reward components,
     objective); None: `task` is a built-in task. The study then `requires` what a worker must
     have to run it (the packages, a GPU): the server hands its trials only to workers that
@@ -152,6 +193,12 @@ def build_study_spec(
     for key, value in (("trials", trials), ("parallel", parallel)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise InvalidConfig(f"{key}={value!r} must be a positive integer")
+    members = _check_population(population, search, early_stopping, population_hyperparameters)
+    if members and population_interval is None and isinstance(train_steps, int):
+        population_interval = max(train_steps // 10, 1)
+    if members:
+        eval_interval = population_interval if eval_interval is None else eval_interval
+        checkpoint_every = population_interval if checkpoint_every is None else checkpoint_every
     if eval_interval is None and isinstance(train_steps, int):
         eval_interval = max(train_steps // 10, 1)
     config = validate_config(
@@ -168,6 +215,7 @@ def build_study_spec(
             "hyperparameters": dict(hyperparameters or {}),
             "checkpoint_every": checkpoint_every,
             "checkpoint_replay_buffer": checkpoint_replay_buffer,
+            "population_hyperparameters": list(population_hyperparameters),
             **({} if env is None else {"env": env}),
         }
     )
@@ -178,6 +226,11 @@ def build_study_spec(
         seeds = [standard_weights(resolved)]
         if not quasi_random_start:
             _check_seed_in_box(parameters)
+        if members:
+            hand = hand_tuned_hyperparameters(algorithm, config.preset)
+            box_of = {p["name"]: p for p in hyperparameter_space(algorithm)}
+            parameters = [*parameters, *(box_of[n] for n in population_hyperparameters)]
+            seeds = [{**seeds[0], **{n: hand[n] for n in population_hyperparameters}}]
     elif search == "hyperparameters":
         unused = get_algorithm(algorithm).unused(
             defaults(algorithm, config.hyperparameters, config.preset)
@@ -192,18 +245,21 @@ def build_study_spec(
         parameters, seeds = [], []
     if quasi_random_start:
         seeds = []
+    kind = population if members else search
     spec: dict[str, Any] = {
-        "name": name or f"{task}-{algorithm}-{search}-{objective}-s{seed}".lower(),
+        "name": name or f"{task}-{algorithm}-{kind}-{objective}-s{seed}".lower(),
         "goal": "maximize",
         "metric": "fitness",
         "algorithm": "gp_bandit" if parameters else "random",
         "parameters": parameters,
         "max_trials": trials,
-        "parallel_trials": min(parallel, trials),
+        "parallel_trials": trials if members else min(parallel, trials),
         "seed": seed,
         "executor": EXECUTOR,
         "config": config.to_dict(),
     }
+    if members:
+        spec["population"] = {"rule": population, "interval": population_interval}
     stopping = early_stopping_spec(early_stopping, config.train_steps, config.eval_interval)
     if stopping is not None:
         spec["early_stopping"] = stopping

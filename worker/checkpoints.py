@@ -25,7 +25,7 @@ random actions, as at the start of training).
 from __future__ import annotations
 
 import random
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -63,6 +63,7 @@ __all__ = [
     "pack_checkpoint",
     "read_checkpoint",
     "read_checkpoint_meta",
+    "reseed",
     "resume",
 ]
 
@@ -218,10 +219,16 @@ class Checkpoint:
 
 
 def read_checkpoint(
-    blob: bytes, *, algorithm: str, task: str, hyperparameters: Mapping[str, Any]
+    blob: bytes,
+    *,
+    algorithm: str,
+    task: str,
+    hyperparameters: Mapping[str, Any],
+    mutable: Collection[str] = (),
 ) -> Checkpoint:
     """A checkpoint read within bounds and checked against the run that is to resume from it
-    (its algorithm, task and hyperparameters); ArtifactError, saying why, for any other."""
+    (its algorithm, task and hyperparameters, but for the `mutable` ones a population study
+    changes between members); ArtifactError, saying why, for any other."""
     meta = read_checkpoint_meta(blob, limits=LIMITS)
     said = (meta.get("algorithm"), meta.get("task"))
     if said != (algorithm, task):
@@ -229,7 +236,12 @@ def read_checkpoint(
             f"the checkpoint is of a {said[0]} run on {said[1]}; this trial trains {algorithm} "
             f"on {task}"
         )
-    if meta.get("hyperparameters") != _as_json(hyperparameters):
+    said_hp = meta.get("hyperparameters")
+    fixed = {k: v for k, v in _as_json(hyperparameters).items() if k not in mutable}
+    if (
+        not isinstance(said_hp, dict)
+        or {k: v for k, v in said_hp.items() if k not in mutable} != fixed
+    ):
         raise ArtifactError("the checkpoint's hyperparameters are not those of this trial")
     documents, tensors = unpack(blob, MEMBERS, limits=LIMITS)
     for member in (STATE, RUNTIME):
@@ -277,11 +289,14 @@ def resume(
     *,
     algorithm: str,
     hyperparameters: Mapping[str, Any],
+    at_step: int | None = None,
 ) -> Resumed:
     """Put a freshly built run (`model` on `venv`, as the trial's settings build it) into the
     checkpoint's state, so that `model.learn(remaining, reset_num_timesteps=False)` goes on
     where it was taken. ArtifactError when the checkpoint does not fit the run: what was set
-    before it stays set, so the caller rebuilds the run to start over."""
+    before it stays set, so the caller rebuilds the run to start over. `at_step`: the step the
+    run goes on at, when it is not the checkpoint's (a population member loading another
+    member's checkpoint keeps its own step count); also in place, into a run under way."""
     rt, tensors = ckpt.runtime, ckpt.runtime_tensors
     obs = venv.reset()  # the wrappers' first reset (gymnasium refuses a step before it)
     raw = obs if normalizer is None else normalizer.get_original_obs()
@@ -310,15 +325,17 @@ def resume(
             original = normalizer.get_original_obs()
             model._last_obs = normalizer.normalize_obs(original)  # type: ignore[assignment]
             model._last_original_obs = original  # type: ignore[assignment]
-    replay = _restore_replay(model, rt.get("replay"), ckpt.replay, ckpt.step)
+    step = ckpt.step if at_step is None else at_step
+    replay = _restore_replay(model, rt.get("replay"), ckpt.replay, step)
     counters = _mapping(rt.get("counters"), "counters")
     for name in _COUNTERS:
         value = counters.get(name)
         if isinstance(value, bool) or not isinstance(value, int) or value < 0:
             raise ArtifactError(f"{RUNTIME}: counter {name} is not a count")
         setattr(model, name, value)
+    model.num_timesteps = step
     _restore_rngs(model, _mapping(rt.get("rng"), "rng"), tensors)  # last: nothing may draw after
-    return Resumed(ckpt.step, dict(_mapping(rt.get("run"), "run")), envs_kept, replay)
+    return Resumed(step, dict(_mapping(rt.get("run"), "run")), envs_kept, replay)
 
 
 def _mapping(value: Any, what: str) -> Mapping[str, Any]:
@@ -458,3 +475,16 @@ def _restore_rngs(
         raise ArtifactError(f"{RUNTIME}: a random generator's state is not valid ({exc})") from None
     if space is not None:
         model.action_space._np_random = space  # type: ignore[attr-defined]
+
+
+def reseed(model: BaseAlgorithm, venv: VecEnv, seed: int) -> None:
+    """Fresh random generators for a run that goes on from another member's checkpoint (a
+    population's exploit): the global ones SB3 draws from, the action space's and each env's,
+    so that the copy does not draw the same actions and episodes as its donor."""
+    from stable_baselines3.common.utils import set_random_seed
+
+    set_random_seed(seed, using_cuda=model.device.type == "cuda")
+    model.action_space.seed(seed)
+    dummy = envstate.dummy_vec_env(venv)
+    for i, env in enumerate(dummy.envs if dummy is not None else ()):
+        env.unwrapped.np_random = np.random.default_rng(seed + i)

@@ -125,9 +125,9 @@ class _Wrapper:
 
 # Each wrapper a training env is made of (rl/rewards.make_env: gymnasium's make, the guard
 # that names an env's failures, then the reward); ReweightedReward's weights come from the
-# trial, GuardedEnv keeps nothing, the checker's flags only warn.
+# trial (its step count is kept), GuardedEnv keeps nothing, the checker's flags only warn.
 WRAPPERS: tuple[_Wrapper, ...] = (
-    _Wrapper(ReweightedReward),
+    _Wrapper(ReweightedReward, ("_steps",)),
     _Wrapper(GuardedEnv),
     _Wrapper(gym.wrappers.TimeLimit, ("_elapsed_steps",)),
     _Wrapper(gym.wrappers.OrderEnforcing, ("_has_reset",)),

@@ -138,9 +138,23 @@ class _DropCheckpoint:
     reason: str
 
 
+@dataclass(frozen=True)
+class _Diverged:
+    """A population member's training diverged at `step`: ask for its decision."""
+
+    step: int
+
+
+@dataclass(frozen=True)
+class _Unfetched:
+    """An exploit whose checkpoint could not be downloaded."""
+
+    reason: str
+
+
 # What the follower sends, in order: curve points (with where each is kept on disk: None, it
-# could not be written) and checkpoints.
-_Item = tuple[Point, Path | None] | _Checkpoint | _DropCheckpoint
+# could not be written), checkpoints and a population member's divergence.
+_Item = tuple[Point, Path | None] | _Checkpoint | _DropCheckpoint | _Diverged
 
 
 class _Follower(threading.Thread):
@@ -164,8 +178,15 @@ class _Follower(threading.Thread):
         *,
         total_steps: int | None = None,
         progress_every_s: float = 30.0,
+        population: bool = False,
     ):
         super().__init__(name=f"follow-trial-{trial.id}", daemon=True)
+        # A population member: each point's answer (its decision) is handed to the training
+        # thread, which waits for it (on_report).
+        self.population = population
+        self._answers: dict[int, Any] = {}
+        self._answered = threading.Condition()
+        self._last_lease: Lease | None = None
         self.client, self.trial, self.worker_id = client, trial, worker_id
         self.shutdown = shutdown
         self.outbox = outbox
@@ -229,6 +250,20 @@ class _Follower(threading.Thread):
                     return False
                 self._pending.pop(0)
                 continue
+            if isinstance(item, _Diverged):
+                if not self._post(
+                    self.client.add_measurement,
+                    self.trial.id,
+                    self.worker_id,
+                    item.step,
+                    {},
+                    attempt=self.trial.attempt,
+                    diverged=True,
+                ):
+                    return False
+                self._pending.pop(0)
+                self._answer(item.step)
+                continue
             point, path = item
             if not self._post(
                 self.client.add_measurement,
@@ -240,6 +275,8 @@ class _Follower(threading.Thread):
             ):
                 return False
             self._pending.pop(0)
+            if self.population:
+                self._answer(point.step)
             if path is not None:
                 path.unlink(missing_ok=True)
             log.info(
@@ -314,6 +351,7 @@ class _Follower(threading.Thread):
     def _post(self, call: Callable[..., Lease], *args: Any, **kw: Any) -> bool:
         """One call that renews the lease; True if the server took it. Never raises: this thread
         must go on heartbeating whatever one call met."""
+        self._last_lease = None
         try:
             lease = call(*args, **kw)
         except UnexpectedResponse as exc:
@@ -345,7 +383,23 @@ class _Follower(threading.Thread):
             log.info("trial %d: the server asked to stop (%s)", self.trial.id, lease.stop_reason)
             self.should_stop.set()
         self.interval = _heartbeat_interval(lease.lease_seconds, lease.lease_expires_at)
+        self._last_lease = lease
         return True
+
+    def _answer(self, step: int) -> None:
+        """Hand the decision for the point at `step` (if the server made one) to the training
+        thread, with the checkpoint an exploit copied into the trial."""
+        lease = self._last_lease
+        decision = lease.decision if lease is not None else None
+        answer: Any = decision if decision is not None and decision.step == step else None
+        if answer is not None and answer.action == "exploit":
+            try:
+                answer = (answer, self.client.download_checkpoint(self.trial.id))
+            except Exception as exc:  # the training thread gives the trial back
+                answer = _Unfetched(f"{type(exc).__name__}: {exc}")
+        with self._answered:
+            self._answers[step] = answer
+            self._answered.notify_all()
 
     # --- the training hooks (called on the training thread: flags and local disk, no network) --
 
@@ -378,6 +432,50 @@ class _Follower(threading.Thread):
             log.info(
                 "trial %d resumes from its checkpoint at step %d (%s)", self.trial.id, step, how
             )
+
+    def on_report(self, step: int, diverged: bool) -> Any:
+        """A population member's question at a learning-curve point (posted already) or a
+        divergence: wait for the server's decision and answer the Exploit to follow, or None.
+        The training thread waits while the server is away; the lease lost or a shutdown
+        abandons the run."""
+        from .training import Exploit
+
+        if diverged:
+            self.measurements.put(_Diverged(step))
+        with self._answered:
+            while step not in self._answers:
+                if self.shutdown.is_set() or self.lost.is_set():
+                    raise Interrupted("shutdown" if self.shutdown.is_set() else "lease lost")
+                self._answered.wait(0.5)
+            answer = self._answers.pop(step)
+        if isinstance(answer, _Unfetched):
+            raise Interrupted(
+                f"the checkpoint it was told to load cannot be fetched ({answer.reason})"
+            )
+        if answer is None:
+            if diverged:
+                log.warning(
+                    "trial %d diverged at step %d and no member can replace it", self.trial.id, step
+                )
+            return None
+        if not isinstance(answer, tuple):
+            log.info(
+                "trial %d: step %d: %s (%s)", self.trial.id, step, answer.action, answer.reason
+            )
+            return None
+        decision, blob = answer
+        log.info(
+            "trial %d: step %d: exploit (%s): loads trial %s's checkpoint of step %s, goes on "
+            "with %s (generation %d)",
+            self.trial.id,
+            step,
+            decision.reason,
+            decision.source_trial_id,
+            decision.source_step,
+            decision.parameters,
+            decision.generation,
+        )
+        return Exploit(step, decision.parameters, blob)
 
     def on_evaluation(self, num_timesteps: int, metrics: dict[str, float]) -> None:
         # The one write the training thread makes: a small file on local disk, once per
@@ -602,7 +700,9 @@ class Worker:
             trial.attempt,
             trial.parameters,
         )
-        fingerprint, settled = self._claim(trial, study)
+        # A population member's training is its own line, never another's twin: no reuse.
+        member = study.population.rule != "none"
+        fingerprint, settled = (None, False) if member else self._claim(trial, study)
         if settled:
             return
         follower = _Follower(
@@ -613,6 +713,7 @@ class Worker:
             self.outbox,
             total_steps=total if isinstance(total, int) else None,
             progress_every_s=self.opts.progress_every_s,
+            population=study.population.rule != "none",
         )
         follower.start()
         interrupted: Interrupted | None = None
@@ -704,6 +805,8 @@ class Worker:
         follower.trackers = trackers
         checkpoints = validate_config(study.config).checkpoint_every is not None
         resume_from = self._checkpoint_of(trial) if checkpoints else None
+        kept = trial.checkpoint
+        copied = kept if resume_from is not None and kept and kept.source_trial_id else None
         try:
             out = train(
                 study.config,
@@ -721,6 +824,9 @@ class Worker:
                     "trial_id": trial.id,
                     "attempt": trial.attempt,
                 },
+                # An exploit's copy (its worker died before following it): go on as it would.
+                resume_at=copied.step if copied is not None else None,
+                on_report=follower.on_report if follower.population else None,
             )
         except InvalidConfig as exc:
             log.error("trial %d is infeasible: invalid config: %s", trial.id, exc)
@@ -795,11 +901,12 @@ class Worker:
         if not configs:
             return None
         from autorl.rl.algorithms import effective_hyperparameters
+        from autorl.rl.spec import parameter_hyperparameters, reward_weights
 
         from .trackers import RunInfo, Trackers
 
         params = check_parameters(cfg, trial.parameters)
-        overrides = {**cfg.hyperparameters, **(params if cfg.search == "hyperparameters" else {})}
+        overrides = {**cfg.hyperparameters, **parameter_hyperparameters(cfg, params)}
         try:
             hp = effective_hyperparameters(cfg.algorithm, cfg.preset, overrides, cfg.train_steps)
         except InvalidConfig:
@@ -814,7 +921,7 @@ class Worker:
             algorithm=cfg.algorithm,
             task=cfg.task,
             search=cfg.search,
-            weights=params if cfg.search == "reward" else {},
+            weights=reward_weights(cfg, params) if cfg.search == "reward" else {},
             hyperparameters=hp,
         )
         try:

@@ -25,19 +25,26 @@ import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import KVWriter, Logger
+from stable_baselines3.common.utils import FloatSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecNormalize
 
 from autorl.rl import algorithms
 from autorl.rl.algorithms import Recipe, get_algorithm, recipe
 from autorl.rl.objectives import measure_for
-from autorl.rl.rewards import check_action_space, make_env, make_task_env
-from autorl.rl.spec import StudyConfig, check_parameters, validate_config
-from autorl.rl.studies import eval_seed
+from autorl.rl.rewards import ReweightedReward, check_action_space, make_env, make_task_env
+from autorl.rl.spec import (
+    StudyConfig,
+    check_parameters,
+    parameter_hyperparameters,
+    reward_weights,
+    validate_config,
+)
+from autorl.rl.studies import eval_seed, exploit_seed
 from autorl.rl.tasks import Diverged, InvalidConfig, Task, standard_weights
 
 from .algorithms import construct
 from .artifact import ArtifactError
-from .checkpoints import Resumed, pack_checkpoint, read_checkpoint, resume
+from .checkpoints import Resumed, pack_checkpoint, read_checkpoint, reseed, resume
 from .evaluation import Policy, evaluate, load_policy, pack_artifact, trial_metrics
 
 __all__ = [
@@ -138,8 +145,11 @@ class _HooksCallback(BaseCallback):
         eval_interval: int | None,
         checkpoint: Callable[[], None] | None = None,
         checkpoint_every: int | None = None,
+        report: Callable[[int], object] | None = None,
     ) -> None:
         super().__init__(verbose=0)
+        # A population member: each learning-curve point waits for the server's decision.
+        self._report = report
         self._step_hook = hooks.on_step
         self._hooks = hooks
         self._evaluate_now = evaluate_now
@@ -182,6 +192,8 @@ class _HooksCallback(BaseCallback):
         self.eval_cpu_s += time.process_time() - c0
         self.curve.append((n, metrics))
         self._hooks.on_evaluation(n, metrics)
+        if self._report is not None:
+            self._report(n)
 
     def _on_rollout_start(self) -> None:
         check_losses(self.model)
@@ -245,12 +257,56 @@ def sb3_kwargs(cfg: StudyConfig, hp: Mapping[str, Any]) -> dict[str, Any]:
 def effective_hyperparameters(cfg: StudyConfig, parameters: Mapping[str, Any]) -> dict[str, Any]:
     """The preset's hand-tuned values, then the study's fixed overrides, then the trial's HP
     parameters (rl.algorithms.effective_hyperparameters)."""
-    overrides = dict(cfg.hyperparameters)
-    if cfg.search == "hyperparameters":
-        overrides.update(parameters)
+    overrides = {**cfg.hyperparameters, **parameter_hyperparameters(cfg, parameters)}
     return algorithms.effective_hyperparameters(
         cfg.algorithm, cfg.preset, overrides, cfg.train_steps
     )
+
+
+@dataclass(frozen=True)
+class Exploit:
+    """A population study's exploit, for the member to follow: load `checkpoint` (another
+    member's, now this one's), go on at its own `step` with `parameters` (θ' and the explored
+    hyperparameters)."""
+
+    step: int
+    parameters: Mapping[str, Any]
+    checkpoint: bytes
+
+
+# What a population member asks at each learning-curve point (step, diverged): an Exploit to
+# follow, or None to go on. It may wait for the server.
+Report = Callable[[int, bool], Exploit | None]
+# Divergences a member may be rescued from by exploit in one run, before it is infeasible.
+_RESCUES = 10
+
+
+def set_parameters(
+    model: BaseAlgorithm, venv: VecEnv, weights: Mapping[str, float] | None, hp: Mapping[str, Any]
+) -> None:
+    """Switch a running model to new reward weights and (mutable) hyperparameters."""
+    from .envstate import dummy_vec_env
+
+    dummy = dummy_vec_env(venv)
+    if weights is not None and dummy is not None:
+        for env in dummy.envs:
+            layer: Any = env
+            while not isinstance(layer, ReweightedReward) and isinstance(layer, gym.Wrapper):
+                layer = layer.env
+            if isinstance(layer, ReweightedReward):
+                layer.set_weights(weights)
+    for name, value in hp.items():
+        MUTABLE[name](model, value)
+
+
+def _set_learning_rate(model: BaseAlgorithm, value: Any) -> None:
+    # SB3 sets every optimizer's rate from lr_schedule at each update (_update_learning_rate).
+    model.learning_rate = float(value)
+    model.lr_schedule = FloatSchedule(float(value))
+
+
+# How each of rl.spec.MUTABLE_HYPERPARAMETERS is set on a running model.
+MUTABLE: dict[str, Callable[[BaseAlgorithm, Any], None]] = {"learning_rate": _set_learning_rate}
 
 
 @dataclass
@@ -280,6 +336,32 @@ def _build(
     if log_outputs:
         model.set_logger(Logger(folder=None, output_formats=list(log_outputs)))
     return _Run(venv, normalizer, model)
+
+
+def _learn(model: BaseAlgorithm, callback: BaseCallback, budget: int, *, going_on: bool) -> None:
+    """SB3's learn up to `budget` steps: from the start, or (`going_on`) from where the model's
+    counters and envs are (a resumed or rescued run)."""
+    try:
+        if not going_on:
+            model.learn(total_timesteps=budget, callback=callback, progress_bar=False)
+        else:  # the rest of the budget, SB3's counters and envs going on where they were
+            model.learn(
+                total_timesteps=max(budget - model.num_timesteps, 0),
+                callback=callback,
+                progress_bar=False,
+                reset_num_timesteps=False,
+            )
+    except ValueError as e:
+        # torch.distributions validates its arguments: a NaN mean or a zero/inf scale of the
+        # action distribution (the network's weights blew up) arrives as this ValueError.
+        if "found invalid values" not in str(e):
+            raise
+        first_line = str(e).splitlines()[0] if str(e) else repr(e)
+        raise Diverged(f"the policy's action distribution became invalid: {first_line}") from e
+
+
+def _next_multiple(step: int, every: int | None) -> float | None:
+    return None if not every else (step // every + 1) * every
 
 
 def _finite_or_none(x: float) -> float | None:
@@ -318,7 +400,7 @@ def fingerprint(
     cfg = validate_config(config)
     params = check_parameters(cfg, parameters)
     hp = effective_hyperparameters(cfg, params)
-    weights = params if cfg.search == "reward" else standard_weights(cfg.task)
+    weights = reward_weights(cfg, params) if cfg.search == "reward" else standard_weights(cfg.task)
     spec = {
         "code": TRAINING_CODE_VERSION,
         "task": cfg.task,
@@ -366,6 +448,8 @@ def train(
     on_checkpoint: Callable[[int, bytes], None] | None = None,
     on_resume: Callable[[int | None, str | None, bool], None] | None = None,
     checkpoint_meta: Mapping[str, Any] | None = None,
+    resume_at: int | None = None,
+    on_report: Report | None = None,
 ) -> TrainResult:
     """Train one trial and evaluate it.
 
@@ -385,6 +469,13 @@ def train(
     training with the step resumed from, the error, and whether the resume is exact) and the
     run starts over, exactly as a fresh one. Without checkpoints and resume, the run is the one
     it always was (bit for bit).
+
+    A population member (PBT, PB2): `on_report` is asked at each learning-curve point, and when
+    a rollout meets NaN/inf; an Exploit it answers is followed in place (the checkpoint loaded,
+    the step kept, the random generators reseeded, the parameters switched), and a divergence
+    it rescues goes on from there. `resume_at`: `resume_from` is another member's checkpoint an
+    exploit copied into this trial at that step (a worker died before following it): go on as
+    the exploit would have.
     """
     t_start = time.perf_counter()
     cfg = validate_config(config)
@@ -394,7 +485,7 @@ def train(
     task = cfg.resolved_task
     measure_for(task.objective)  # a function objective imports now, not after training
     hp = effective_hyperparameters(cfg, params)
-    weights = params if cfg.search == "reward" else standard_weights(task)
+    weights = reward_weights(cfg, params) if cfg.search == "reward" else standard_weights(task)
     device = resolve_device(device, cfg.algorithm)
     if torch_threads is not None:
         torch.set_num_threads(torch_threads)
@@ -425,7 +516,11 @@ def train(
     if resume_from is not None:
         try:
             ckpt = read_checkpoint(
-                resume_from, algorithm=cfg.algorithm, task=task.env_id, hyperparameters=hp
+                resume_from,
+                algorithm=cfg.algorithm,
+                task=task.env_id,
+                hyperparameters=hp,
+                mutable=cfg.population_hyperparameters,
             )
             resumed = resume(
                 run.model,
@@ -434,7 +529,10 @@ def train(
                 ckpt,
                 algorithm=cfg.algorithm,
                 hyperparameters=hp,
+                at_step=resume_at,
             )
+            if resume_at is not None:  # another member's state: as the exploit would go on
+                reseed(run.model, run.venv, exploit_seed(seed, resume_at))
         except ArtifactError as exc:
             resume_error = str(exc)
             run.venv.close()
@@ -443,7 +541,15 @@ def train(
             step = resumed.step if resumed is not None else None
             on_resume(step, resume_error, resumed.exact if resumed is not None else False)
     model, venv, normalizer = run.model, run.venv, run.normalizer
-    prior: dict[str, Any] = resumed.run if resumed is not None else {}
+    prior: dict[str, Any] = resumed.run if resumed is not None and resume_at is None else {}
+    if resumed is not None and resume_at is not None:  # the member's own schedules from its step
+        prior = {
+            "next_eval": _next_multiple(resume_at, cfg.eval_interval),
+            "next_checkpoint": _next_multiple(resume_at, cfg.checkpoint_every),
+        }
+    # What a population's exploit changes mid-training.
+    current: dict[str, Any] = {"parameters": params, "hyperparameters": hp, "weights": weights}
+    exploits: list[int] = []
     policy = Policy(model, normalizer, meta)
     eval_env = make_task_env(task)
     first_eval_seed = eval_seed(cfg.seed)
@@ -493,12 +599,50 @@ def train(
                 "trial_id": 0,
                 "attempt": 0,
                 **(checkpoint_meta or {}),
-                "parameters": params,
+                "parameters": current["parameters"],
             },
             replay_buffer=cfg.checkpoint_replay_buffer,
             run=so_far(),
         )
         on_checkpoint(int(model.num_timesteps), blob)
+
+    def follow_exploit(e: Exploit) -> None:
+        """Go on as another member, at this member's step, with the explored parameters."""
+        new = check_parameters(cfg, e.parameters)
+        new_hp = effective_hyperparameters(cfg, new)
+        ckpt = read_checkpoint(
+            e.checkpoint,
+            algorithm=cfg.algorithm,
+            task=task.env_id,
+            hyperparameters=new_hp,
+            mutable=cfg.population_hyperparameters,
+        )
+        resume(
+            model,
+            venv,
+            normalizer,
+            ckpt,
+            algorithm=cfg.algorithm,
+            hyperparameters=new_hp,
+            at_step=e.step,
+        )
+        reseed(model, venv, exploit_seed(seed, e.step))
+        weights = reward_weights(cfg, new) if cfg.search == "reward" else None
+        set_parameters(model, venv, weights, {k: new_hp[k] for k in cfg.population_hyperparameters})
+        current.update(parameters=new, hyperparameters=new_hp)
+        meta["hyperparameters"] = new_hp
+        if weights is not None:
+            current["weights"] = meta["weights"] = weights
+        exploits.append(e.step)
+
+    def report(step: int, diverged: bool = False) -> bool:
+        """Ask the population what to do at `step`; True when it was an exploit (followed)."""
+        assert on_report is not None
+        e = on_report(step, diverged)
+        if e is None:
+            return False
+        follow_exploit(e)
+        return True
 
     callback = _HooksCallback(
         follow,
@@ -506,6 +650,7 @@ def train(
         cfg.eval_interval,
         checkpoint=take_checkpoint if on_checkpoint is not None else None,
         checkpoint_every=cfg.checkpoint_every,
+        report=report if on_report is not None else None,
     )
     if resumed is not None:
         callback.resume_at(_or_inf(prior.get("next_eval")), _or_inf(prior.get("next_checkpoint")))
@@ -513,23 +658,18 @@ def train(
         # process_time: the CPU time of the whole process (all threads, e.g. the worker's
         # heartbeat thread too), so a loaded machine's lost wall time shows apart from overhead.
         t0, c0 = time.perf_counter(), time.process_time()
-        try:
-            if resumed is None:
-                model.learn(total_timesteps=cfg.train_steps, callback=callback, progress_bar=False)
-            else:  # the rest of the budget, SB3's counters and envs going on where they were
-                model.learn(
-                    total_timesteps=max(cfg.train_steps - resumed.step, 0),
-                    callback=callback,
-                    progress_bar=False,
-                    reset_num_timesteps=False,
-                )
-        except ValueError as e:
-            # torch.distributions validates its arguments: a NaN mean or a zero/inf scale of the
-            # action distribution (the network's weights blew up) arrives as this ValueError.
-            if "found invalid values" not in str(e):
-                raise
-            first_line = str(e).splitlines()[0] if str(e) else repr(e)
-            raise Diverged(f"the policy's action distribution became invalid: {first_line}") from e
+        again = resumed is not None
+        for rescue in range(_RESCUES + 1):
+            try:
+                _learn(model, callback, cfg.train_steps, going_on=again)
+                break
+            except Diverged:
+                # A population member is replaced by exploit; anything else ends infeasible.
+                if on_report is None or rescue == _RESCUES:
+                    raise
+                if not report(int(model.num_timesteps), diverged=True):
+                    raise
+                again = True
         train_time_s = prior.get("train_time_s", 0.0) + (
             time.perf_counter() - t0 - callback.eval_time_s
         )
@@ -553,6 +693,8 @@ def train(
         eval_time_s=prior.get("eval_time_s", 0.0) + eval_time_s + callback.eval_time_s,
         wall_time_s=prior.get("wall_time_s", 0.0) + time.perf_counter() - t_start,
     )
+    if on_report is not None:
+        metrics["exploits"] = float(len(exploits))  # followed by this attempt
     if resumed is not None:
         # The steps the policy trained for are train_steps; this attempt trained the rest.
         metrics["resumed_from_step"] = float(resumed.step)
@@ -562,8 +704,8 @@ def train(
         artifact=artifact,
         curve=callback.curve,
         stopped_early=callback.stopped,
-        hyperparameters=hp,
-        weights=weights,
+        hyperparameters=current["hyperparameters"],
+        weights=current["weights"],
         resumed=resumed,
         resume_error=resume_error,
     )
