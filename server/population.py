@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 from datetime import datetime
+from typing import Any
 
 import numpy as np
 from sqlalchemy import delete, func, insert, literal, select
@@ -234,32 +235,31 @@ def _copy_checkpoint(
     return bool(copied.rowcount)  # type: ignore[attr-defined]
 
 
+def _fields(e: PopulationEvent) -> dict[str, Any]:
+    """What a decision says (the answer to a report and the recorded event alike)."""
+    return {
+        "step": e.step,
+        "action": e.action,
+        "parameters": e.parameters,
+        "generation": e.generation,
+        "reason": e.reason,
+        "source_trial_id": e.source_trial_id,
+        "source_step": e.source_step,
+    }
+
+
 def _decision_out(e: PopulationEvent) -> wire.PopulationDecision:
-    return wire.PopulationDecision(
-        step=e.step,
-        action=e.action,  # type: ignore[arg-type]
-        parameters=e.parameters,
-        generation=e.generation,
-        reason=e.reason,
-        source_trial_id=e.source_trial_id,
-        source_step=e.source_step,
-    )
+    return wire.PopulationDecision(**_fields(e))
 
 
 def event_out(e: PopulationEvent, number: int) -> wire.PopulationEvent:
     return wire.PopulationEvent(
+        **_fields(e),
         id=e.id,
         trial_id=e.trial_id,
         trial_number=number,
-        step=e.step,
-        action=e.action,  # type: ignore[arg-type]
-        generation=e.generation,
         parameters_before=e.parameters_before,
-        parameters=e.parameters,
-        reason=e.reason,
         fitness=e.fitness,
-        source_trial_id=e.source_trial_id,
-        source_step=e.source_step,
         created_at=e.created_at,
     )
 

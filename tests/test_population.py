@@ -213,10 +213,10 @@ def test_two_servers_on_one_database_decide_once_per_member_and_step(db: Databas
         answers.append(report(store, worst, 100, 1.0).decision)
 
     threads = [threading.Thread(target=post, args=(s,)) for s in (a, b) * 4]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(timeout=60)
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=60)
     assert len(answers) == 8 and all(x == answers[0] for x in answers)
     mine = [e for e in a.population_history(study.id).events if e.trial_id == worst.id]
     assert len(mine) == 1 and mine[0].action == "exploit"
