@@ -216,6 +216,25 @@ def add_experiment_options(p: argparse.ArgumentParser) -> None:
         default=None,
         help="the paper's protocol: no seed trials, the first n_mc trials quasi-random",
     )
+    p.add_argument(
+        "--population",
+        choices=["none", "pbt", "pb2"],
+        default=None,
+        help="a fourth arm: reward PBT (or PB2) with --trials members trained at once, the "
+        f"same total steps as AutoRL ({default('population')})",
+    )
+    p.add_argument(
+        "--population-interval",
+        type=int,
+        default=None,
+        help="steps between the PBT arm's decisions (default a tenth of --train-steps)",
+    )
+    p.add_argument(
+        "--population-hyperparameter",
+        action="append",
+        default=None,
+        help="a hyperparameter the PBT arm evolves beside θ (repeatable; learning_rate)",
+    )
     task_cmds.add_env_options(p)
 
 
@@ -241,6 +260,9 @@ def experiment_from_args(args: argparse.Namespace) -> Any:
         "early_stopping": args.early_stopping,
         "preset": args.preset,
         "quasi_random_start": args.quasi_random_start,
+        "population": args.population,
+        "population_interval": args.population_interval,
+        "population_hyperparameters": args.population_hyperparameter,
         "env": task_cmds.env_from_args(args),
     }
     base = load_experiment(args.experiment) if args.experiment else QUICK
@@ -503,6 +525,7 @@ def client_for(args: argparse.Namespace) -> Iterator[Any]:
 def best_cmd(args: argparse.Namespace) -> int:
     from autorl.client import NotFound
     from autorl.experiments.artifacts import save_best
+    from autorl.experiments.experiment import ARMS
     from autorl.experiments.report import find_experiment
 
     with client_for(args) as c:
@@ -511,7 +534,7 @@ def best_cmd(args: argparse.Namespace) -> int:
         except NotFound:
             name, _ = find_experiment(c, args.study)
             targets = []
-            for arm in ("ht", "hp", "autorl"):
+            for arm in ARMS:
                 study = c.find_study(f"{name}-{arm}")
                 if study is not None:
                     targets.append((study, args.out / arm))
@@ -534,6 +557,8 @@ def best_cmd(args: argparse.Namespace) -> int:
                 note = f", stopped early at {s['train_steps']:.0f} of {s['budget_steps']} steps"
             if "sb3_model" in s:  # built here from the safe parts, for SB3's own tools
                 note += f"; SB3's own format (pickles): {s['sb3_model']}"
+            if "schedule" in s:  # a population member: its θ over steps and its lineage
+                note += f"; its reward schedule and lineage: {s['schedule']}"
             console.print(
                 f"{s['study']}: trial {s['trial_id']} (fitness {fmt.number(s['fitness'])}) "
                 f"-> {s['policy']}{note}"

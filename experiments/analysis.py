@@ -26,7 +26,7 @@ from rich.table import Table
 from autorl.client import formatting as fmt
 
 from . import stats
-from .experiment import ARM_LABELS
+from .experiment import ARM_LABELS, ARMS
 from .report import ArmData
 
 __all__ = [
@@ -94,6 +94,8 @@ def parameter_importance(data: ArmData, *, seed: int = 0) -> dict[str, float] | 
 def importance_report(arms: Mapping[str, ArmData]) -> dict[str, dict[str, float]]:
     out = {}
     for arm, data in arms.items():
+        if data.population:  # a member's final θ is the end of its schedule, not what made it
+            continue
         imp = parameter_importance(data)
         if imp is not None:
             out[arm] = imp
@@ -154,7 +156,7 @@ def figure3(reports: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     if len(task) > 1 or len(algorithm) > 1:
         raise ValueError(f"Figure 3 compares one task and algorithm, got {task} and {algorithm}")
     rows = []
-    for arm in ("ht", "hp", "autorl"):
+    for arm in ARMS:
         # HT optimises nothing: one row, over the runs of both objectives.
         for objective in (None,) if arm == "ht" else ("task", "standard"):
             crosses: list[Mapping[str, Any]] = [
@@ -176,6 +178,8 @@ def figure3(reports: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 
 
 PAIRS = (("autorl", "ht"), ("autorl", "hp"), ("hp", "ht"))
+# With the fourth arm (reward PBT) in the runs: its differences too.
+PBT_PAIRS = (("pbt", "ht"), ("pbt", "hp"), ("pbt", "autorl"))
 
 
 def check_comparable(
@@ -233,14 +237,15 @@ def compare(
         )
     seeds = [r.get("seed") for r in reports]
     arms: dict[str, Any] = {}
-    for arm in ("ht", "hp", "autorl"):
+    for arm in ARMS:
         best = [r["arms"][arm]["best_fitness"] for r in reports if _has(r, arm, "best_fitness")]
         top = [r["arms"][arm]["top_mean"] for r in reports if _has(r, arm, "top_mean")]
         if best:
             arms[arm] = {"best": interval(best), "top_mean": interval(top)}
     paired: dict[str, Any] = {}
     retrained: dict[str, Any] = {}
-    for a, b in PAIRS:
+    with_pbt = any(_has(r, "pbt", "best_fitness") for r in reports)
+    for a, b in (*PAIRS, *(PBT_PAIRS if with_pbt else ())):
         key = f"{a}_minus_{b}"
         diffs = [
             r["arms"][a]["best_fitness"] - r["arms"][b]["best_fitness"]

@@ -14,6 +14,7 @@ from typing import Any
 
 from autorl.client import Client, NotFound
 from autorl.client.models import Study, Trial
+from autorl.client.population import lineage, schedules
 from autorl.worker.artifact import read_policy_meta
 
 log = logging.getLogger(__name__)
@@ -68,6 +69,9 @@ def save_trial(client: Client, trial: Trial, study: Study, out_dir: Path) -> dic
     }
     paths["trial"].write_text(json.dumps(record, indent=2))
     paths["meta"].write_text(json.dumps(meta, indent=2, sort_keys=True))
+    if study.population.rule != "none":
+        paths["schedule"] = out_dir / "schedule.json"
+        paths["schedule"].write_text(json.dumps(member_schedule(client, study, trial), indent=2))
     try:
         from autorl.worker.policies import export_sb3
     except ImportError as exc:  # a client-only install
@@ -75,6 +79,23 @@ def save_trial(client: Client, trial: Trial, study: Study, out_dir: Path) -> dic
         return paths
     paths.update(export_sb3(blob, out_dir, study.config, trial.parameters))
     return paths
+
+
+def member_schedule(client: Client, study: Study, trial: Trial) -> dict[str, Any]:
+    """A population member's reward schedule: its own θ over its steps, and the lineage its
+    network was trained through (client/population.py), with the study's decision rule."""
+    events = client.population_history(study.id).events
+    trials = client.all_trials(study.id)
+    own = schedules(events, trials).get(trial.number, [])
+    chain = lineage(events, trials, trial.id)
+    return {
+        "study": study.name,
+        "trial_id": trial.id,
+        "number": trial.number,
+        "population": study.population.model_dump(exclude_none=True),
+        "schedule": [{"step": step, "parameters": params} for step, params in own],
+        "lineage": [seg.to_dict() for seg in chain],
+    }
 
 
 def save_best(client: Client, study: Study, out_dir: Path) -> tuple[Trial, dict[str, Path]]:

@@ -6,7 +6,10 @@ Each arm is one study on the server, named `<experiment>-<arm>`:
   training seed (so HT has error bars);
 - hp: GP-bandit search over the learning hyperparameters, standard reward, `trials` trials;
 - autorl: GP-bandit search over the reward multipliers, hand-tuned hyperparameters, `trials`
-  trials.
+  trials;
+- pbt (only with `population = "pbt"` or `"pb2"`): population-based training of the reward
+  multipliers (docs/experiments.md, 'Population-based training'): `trials` members trained at
+  once whose θ evolves during training, so the same total training steps as AutoRL's search.
 
 Every arm has the same per-trial budget (training steps, evaluation episodes) and the same study
 seed, so all policies are scored on the same evaluation start states.
@@ -76,13 +79,17 @@ __all__ = [
     "load_experiment",
 ]
 
-ARMS: tuple[str, ...] = ("ht", "hp", "autorl")
-ARM_SEARCH = {"ht": "none", "hp": "hyperparameters", "autorl": "reward"}
-ARM_LABELS = {"ht": "HT", "hp": "HP", "autorl": "AutoRL"}
+# Every arm an experiment can have, in the order they are shown; `Experiment.arms` says which
+# one has (the fourth, reward PBT, only when asked for: earlier experiments keep three).
+ARMS: tuple[str, ...] = ("ht", "hp", "autorl", "pbt")
+BASE_ARMS: tuple[str, ...] = ("ht", "hp", "autorl")
+ARM_SEARCH = {"ht": "none", "hp": "hyperparameters", "autorl": "reward", "pbt": "reward"}
+ARM_LABELS = {"ht": "HT", "hp": "HP", "autorl": "AutoRL", "pbt": "PBT"}
 ARM_DESCRIPTIONS = {
     "ht": "hand-tuned baseline (default hyperparameters, standard reward)",
     "hp": "GP-bandit tuning of the learning hyperparameters (standard reward)",
     "autorl": "GP-bandit tuning of the reward weights (hand-tuned hyperparameters)",
+    "pbt": "population-based training of the reward weights during training (PBT or PB2)",
 }
 _NAME = re.compile(r"^[a-z0-9][a-z0-9._-]{0,150}$")
 
@@ -124,6 +131,13 @@ class Experiment(BaseModel):
     # A rule (rl.studies.early_stopping_spec) for the searching arms, HP and AutoRL; HT's
     # seeds always train to the end (they are the baseline's spread, not a search).
     early_stopping: Literal["none", "median", "median_best", "asha"] = "none"
+    # The fourth arm: reward PBT ("pbt") or PB2 ("pb2") with `trials` members, every member
+    # `train_steps` (the total is AutoRL's), deciding every `population_interval` steps (None:
+    # a tenth of train_steps); "none": no fourth arm.
+    population: Literal["none", "pbt", "pb2"] = "none"
+    population_interval: PositiveInt | None = None
+    # Hyperparameters the population evolves beside θ (rl.spec.MUTABLE_HYPERPARAMETERS).
+    population_hyperparameters: tuple[str, ...] = ()
     preset: PresetName = "default"
     hyperparameters: FixedHyperparameters = Field(default_factory=dict)
     description: str = ""
@@ -140,11 +154,26 @@ class Experiment(BaseModel):
 
     @model_validator(mode="after")
     def _arms(self) -> Experiment:
-        for arm in ARMS:  # the worker's own checks, on every arm, before anything reaches a server
+        if self.population == "none" and (
+            self.population_interval is not None or self.population_hyperparameters
+        ):
+            raise ValueError(
+                "population_interval and population_hyperparameters set the PBT arm: "
+                'give population = "pbt" or "pb2" too'
+            )
+        for arm in self.arms:  # the worker's own checks, on every arm, before any server
             self.arm_spec(arm)
         return self
 
     # --- the arms -----------------------------------------------------------------------------
+
+    @property
+    def arms(self) -> tuple[str, ...]:
+        """This experiment's arms, in ARMS order."""
+        return ARMS if self.population != "none" else BASE_ARMS
+
+    def arm_label(self, arm: str) -> str:
+        return self.population.upper() if arm == "pbt" else ARM_LABELS[arm]
 
     def study_name(self, arm: str) -> str:
         return f"{self.name}-{arm}"
@@ -163,7 +192,7 @@ class Experiment(BaseModel):
     @property
     def total_trials(self) -> int:
         """The search's trials (the re-training adds retrain_seeds per arm)."""
-        return sum(self.arm_trials(arm) for arm in ARMS)
+        return sum(self.arm_trials(arm) for arm in self.arms)
 
     def arm_spec(self, arm: str) -> tuple[dict[str, Any], list[dict[str, Any]]]:
         """The wire-format study of one arm and its seed trials (TrialCreate bodies).
@@ -172,6 +201,8 @@ class Experiment(BaseModel):
         there they become the starting point (the seed trial), so that HP's first trial is the
         same agent as HT's.
         """
+        if arm not in self.arms:
+            raise ExperimentError(f"experiment {self.name!r} has no arm {arm!r} ({self.arms})")
         searched = {p["name"] for p in hyperparameter_space(self.algorithm)}
         fixed = dict(self.hyperparameters)
         start = {}
@@ -191,15 +222,27 @@ class Experiment(BaseModel):
             name=self.study_name(arm),
             box=self.box,
             hyperparameters=fixed,
-            early_stopping="none" if arm == "ht" else self.early_stopping,
+            # HT's seeds always train to the end; a population replaces its bad members by
+            # exploit instead of stopping them.
+            early_stopping="none" if arm in ("ht", "pbt") else self.early_stopping,
             preset=self.preset,
             quasi_random_start=self.quasi_random_start,
             env=self.env,
+            **self._population_args(arm),
         )
         if start and seeds:  # (without a seed trial, quasi_random_start, HP searches them)
             seeds = [{"parameters": {**body["parameters"], **start}} for body in seeds]
         spec["config"]["experiment"] = {"name": self.name, "arm": arm}
         return spec, seeds
+
+    def _population_args(self, arm: str) -> dict[str, Any]:
+        if arm != "pbt":
+            return {}
+        return {
+            "population": self.population,
+            "population_interval": self.population_interval,
+            "population_hyperparameters": self.population_hyperparameters,
+        }
 
     # --- (de)serialization --------------------------------------------------------------------
 
@@ -267,6 +310,9 @@ _LAYOUT: dict[str | None, tuple[str, ...]] = {
         "early_stopping",
         "quasi_random_start",
         "retrain_seeds",
+        "population",
+        "population_interval",
+        "population_hyperparameters",
     ),
     "hyperparameters": ("preset",),  # and the hyperparameters themselves
 }
@@ -279,6 +325,9 @@ _LATER_DEFAULTS: dict[str, Any] = {
     "quasi_random_start": False,
     "retrain_seeds": 3,
     "env": None,
+    "population": "none",
+    "population_interval": None,
+    "population_hyperparameters": (),
 }
 
 

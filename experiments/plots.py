@@ -10,7 +10,10 @@
 - reward_weights.png: each reward weight of the AutoRL trials against their fitness;
 - hyperparameters.png: the same for the HP arm's hyperparameters;
 - parameter_importance.png: each searched parameter's random-forest importance, per arm
-  (experiments/analysis.py).
+  (experiments/analysis.py);
+- population_schedule.png (with the PBT arm): each member's θ over its training steps (the
+  learned reward schedules) and, in black, the schedule the best member's network was trained
+  through, its lineage (client/population.py).
 
 Trials stopped early by the study's rule are drawn hollow: their fitness is that of a policy
 trained less than the budget.
@@ -29,10 +32,10 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator, NullFormatter
 
 from .experiment import ARM_LABELS
-from .report import ArmData, stopped_early
+from .report import ArmData, population_summary, stopped_early
 
-# The paper's colours: HT green, HP blue, AutoRL orange.
-COLORS = {"ht": "#2CA02C", "hp": "#1F77C4", "autorl": "#FF7F0E"}
+# The paper's colours: HT green, HP blue, AutoRL orange; and PBT purple.
+COLORS = {"ht": "#2CA02C", "hp": "#1F77C4", "autorl": "#FF7F0E", "pbt": "#9467BD"}
 _METRIC_LABELS = {
     "task_objective_mean": "task objective",
     "standard_return_mean": "standard return",
@@ -312,7 +315,57 @@ def write_plots(arms: Mapping[str, ArmData], out_dir: Path) -> list[Path]:
             arms["hp"], out_dir / "hyperparameters.png", title="HP: hyperparameter vs fitness"
         )
         written += [p] if p else []
+    if "pbt" in arms and arms["pbt"].study.population.rule != "none":
+        p = population_schedule(arms["pbt"], out_dir / "population_schedule.png")
+        written += [p] if p else []
     return written
+
+
+def _step_line(points: Sequence[tuple[int, float]], end: int) -> tuple[list[int], list[float]]:
+    xs = [s for s, _ in points] + [end]
+    ys = [v for _, v in points] + [points[-1][1]]
+    return xs, ys
+
+
+def population_schedule(data: ArmData, path: Path) -> Path | None:
+    """One panel per parameter: every member's value over its own steps (thin), and the best
+    member's lineage over its network's steps (black): the reward schedule that made it."""
+    summary = population_summary(data)
+    names = [p.name for p in data.study.parameters if p.type != "categorical"]
+    if summary is None or not names:
+        return None
+    end = int(data.study.config.get("train_steps") or 1)
+    fig = Figure(figsize=(3.4 * len(names), 3.2), layout="constrained")
+    axes = fig.subplots(1, len(names), squeeze=False)[0]
+    color = COLORS["pbt"]
+    for ax, spec in zip(axes, [p for p in data.study.parameters if p.name in names], strict=True):
+        for points in summary["schedules"].values():
+            line = [(s, float(p[spec.name])) for s, p in points if spec.name in p]
+            if line:
+                ax.step(*_step_line(line, end), where="post", color=color, alpha=0.45, lw=1)
+        chain = [
+            (seg["network_start"], float(seg["parameters"][spec.name]))
+            for seg in summary["best_lineage"]
+            if spec.name in seg["parameters"]
+        ]
+        if chain:
+            last = summary["best_lineage"][-1]
+            stop = last["network_start"] + (last["end"] or end) - last["start"]
+            ax.step(*_step_line(chain, stop), where="post", color="black", lw=2, label="best")
+        if spec.scale == "log":
+            ax.set_yscale("log")
+        ax.set_xlabel("training steps")
+        ax.set_title(spec.name)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("value in effect")
+    if axes[0].has_data():
+        axes[0].legend(fontsize="small")
+    fig.suptitle(
+        f"{str(summary['rule']).upper()}: each member's schedule (purple) and the best "
+        f"member's lineage (black; {summary['exploits']} exploits)"
+    )
+    fig.savefig(path, dpi=110)
+    return path
 
 
 def confirm_plot(

@@ -25,7 +25,8 @@ from rich.table import Table
 
 from autorl.client import Client, NotFound
 from autorl.client import formatting as fmt
-from autorl.client.models import Measurement, Study, Trial
+from autorl.client.models import Measurement, PopulationEvent, Study, Trial
+from autorl.client.population import lineage, schedules
 from autorl.rl.envs import describe_objective
 from autorl.rl.spec import validate_config
 from autorl.rl.tasks import InvalidConfig
@@ -44,6 +45,15 @@ __all__ = [
 ]
 
 DEFAULT_TOP = 5
+# The arm pairs whose improvement in percent is reported (those with both arms present).
+IMPROVEMENTS = (
+    ("hp", "ht"),
+    ("autorl", "ht"),
+    ("autorl", "hp"),
+    ("pbt", "ht"),
+    ("pbt", "hp"),
+    ("pbt", "autorl"),
+)
 CROSS_KEYS = (
     "task_objective_mean",
     "task_objective_std",
@@ -66,6 +76,8 @@ class ArmData:
     study: Study
     trials: list[Trial]
     curves: dict[int, list[Measurement]] = field(default_factory=dict)  # trial id -> curve
+    # A population study's decisions (Client.population_history), in order; else empty.
+    population: list[PopulationEvent] = field(default_factory=list)
 
     @property
     def completed(self) -> list[Trial]:
@@ -119,6 +131,8 @@ def fetch_study(client: Client, study: Study, arm: str, *, curves: str = "best")
     wanted = data.completed if curves == "all" else data.completed[:1] if curves == "best" else []
     for t in wanted:
         data.curves[t.id] = client.trial_curve(t.id)
+    if study.population.rule != "none":
+        data.population = client.population_history(study.id).events
     return data
 
 
@@ -129,7 +143,9 @@ def fetch_experiment(client: Client, name: str) -> dict[str, ArmData]:
     for arm in ARMS:
         study = studies.get(f"{name}-{arm}")
         if study is not None:
-            out[arm] = fetch_study(client, study, arm, curves="all" if arm == "ht" else "best")
+            # HT: the spread over seeds; PBT: every member's curve (the population)
+            every = arm in ("ht", "pbt")
+            out[arm] = fetch_study(client, study, arm, curves="all" if every else "best")
     if not out:
         raise NotFound(404, f"no studies of experiment {name!r} on {client.url}")
     return out
@@ -229,7 +245,41 @@ def arm_summary(data: ArmData, top: int) -> dict[str, Any]:
         "compute": compute_used(
             data.trials, max_trials=study.max_trials, train_steps=study.config.get("train_steps")
         ),
+        "population": population_summary(data),
     }
+
+
+def population_summary(data: ArmData) -> dict[str, Any] | None:
+    """A population study's schedules and the lineage of its best member (None: not one).
+
+    `schedules`: per member (trial number), [step, θ in effect from it on]; `best_lineage`: the
+    segments of training the best member's network went through, oldest first (donors' stretches
+    before the member's own); `exploits`: how many decisions copied another member."""
+    rule = data.study.population
+    if rule.rule == "none":
+        return None
+    events, best = data.population, data.best
+    chain = lineage(events, data.trials, best.id) if best else []
+    return {
+        "rule": rule.rule,
+        "interval": rule.interval,
+        "members": len(data.trials),
+        "decisions": len(events),
+        "exploits": sum(1 for e in events if e.action == "exploit"),
+        "schedules": {
+            str(n): [[step, params] for step, params in points]
+            for n, points in schedules(events, data.trials).items()
+        },
+        "best_lineage": [seg.to_dict() for seg in chain],
+    }
+
+
+def arm_label(arm: str, summary: Mapping[str, Any] | None = None) -> str:
+    """HT, HP, AutoRL; the population arm by its rule (PBT or PB2) where the summary says."""
+    population = (summary or {}).get("population")
+    if arm == "pbt" and population:
+        return str(population["rule"]).upper()
+    return ARM_LABELS.get(arm, arm)
 
 
 def cross_evaluation(data: ArmData) -> dict[str, Any] | None:
@@ -252,7 +302,7 @@ def build_report(arms: Mapping[str, ArmData], *, name: str | None, top: int = DE
     tops = {arm: s["top_mean"] for arm, s in summaries.items()}
     improvement = {}
     improvement_top = {}
-    for arm, ref in (("hp", "ht"), ("autorl", "ht"), ("autorl", "hp")):
+    for arm, ref in IMPROVEMENTS:
         if arm in arms and ref in arms:
             improvement[f"{arm}_over_{ref}"] = percent(best[arm], best[ref])
             improvement_top[f"{arm}_over_{ref}"] = percent(tops[arm], tops[ref])
@@ -346,6 +396,9 @@ def comparison_table(report: Mapping[str, Any]) -> Table:
     has = report["arms"]
     table.add_column("vs HT", justify="right")
     table.add_column("vs HP", justify="right")
+    has_pbt = "pbt" in has
+    if has_pbt:
+        table.add_column("vs AutoRL", justify="right")
     imp = report["improvement_percent"]
     for arm, s in has.items():
         done = f"{s['completed']}/{s['max_trials']}"
@@ -355,14 +408,17 @@ def comparison_table(report: Mapping[str, Any]) -> Table:
         if stopped:
             done += f" ({stopped} stopped early)"
         best_stopped = bool(s["best"] and s["best"].get("stopped_early"))
-        table.add_row(
-            ARM_LABELS.get(arm, arm),
+        row = [
+            arm_label(arm, s),
             done,
             fmt.number(s["best_fitness"]) + (" †" if best_stopped else ""),
             _pm(s["top_mean"], s["top_std"], s["top_n"]),
             _pct(imp.get(f"{arm}_over_ht")) if arm != "ht" else "",
-            _pct(imp.get(f"{arm}_over_hp")) if arm == "autorl" else "",
-        )
+            _pct(imp.get(f"{arm}_over_hp")) if arm in ("autorl", "pbt") else "",
+        ]
+        if has_pbt:
+            row.append(_pct(imp.get("pbt_over_autorl")) if arm == "pbt" else "")
+        table.add_row(*row)
     return table
 
 
@@ -426,6 +482,36 @@ def compute_lines(report: Mapping[str, Any]) -> list[str]:
     return lines
 
 
+def lineage_table(arm: str, summary: Mapping[str, Any]) -> Table | None:
+    """The best member's lineage: each stretch of training its network went through."""
+    population = summary.get("population")
+    best = summary.get("best")
+    if not population or not best:
+        return None
+    table = Table(
+        "member",
+        "its steps",
+        "network steps",
+        "generation",
+        "θ",
+        title=f"{arm_label(arm, summary)}: the lineage of the best member #{best['number']} "
+        f"({population['exploits']} exploits in {population['decisions']} decisions)",
+    )
+    table.title_justify = "left"
+    for seg in population["best_lineage"]:
+        end = "end" if seg["end"] is None else str(seg["end"])
+        length = None if seg["end"] is None else seg["end"] - seg["start"]
+        at = seg["network_start"]
+        table.add_row(
+            f"#{seg['trial_number']}",
+            f"{seg['start']}-{end}",
+            f"{at}-{'end' if length is None else at + length}",
+            str(seg["generation"]),
+            ", ".join(f"{k}={fmt.number(v, 3)}" for k, v in seg["parameters"].items()),
+        )
+    return table
+
+
 def print_report(report: Mapping[str, Any], console: Console) -> None:
     console.print(comparison_title(report), highlight=False, soft_wrap=True)
     console.print(comparison_table(report))
@@ -433,3 +519,7 @@ def print_report(report: Mapping[str, Any], console: Console) -> None:
         console.print(line, highlight=False, soft_wrap=True)
     console.print("cross-evaluation: each arm's best policy on both objectives")
     console.print(cross_table(report))
+    for arm, summary in report["arms"].items():
+        table = lineage_table(arm, summary)
+        if table is not None:
+            console.print(table)

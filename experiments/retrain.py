@@ -10,6 +10,11 @@ Each arm's re-training is a study `<experiment>-<arm>-retrain`: the arm's own co
 budget, the same evaluation episodes), but the study seed `retrain_seed(seed)`, so that its
 trial n trains with `trial_seed(retrain_seed(seed), n)` in every arm (paired by seed), and
 `retrain_seeds` trials added with the best trial's parameters (HT: trials with none, as its arm).
+
+The PBT arm is not re-trained: its best policy was trained through a schedule of θ and copies
+of other members' networks (its lineage), not with one configuration that fresh seeds could
+train again, and its final θ alone is not what made it. Its comparison is the search's own, run
+against run (`autorl compare`); re-training its learned schedule on fresh seeds is left open.
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ from typing import Any
 from autorl.client import Client
 from autorl.client.models import Study
 
-from .experiment import ARMS, Experiment
+from .experiment import BASE_ARMS, Experiment
 from .report import ArmData, fetch_study
 
 __all__ = ["RETRAIN_SUFFIX", "ensure_retrain_studies", "fetch_retrain", "retrain_seed"]
@@ -61,7 +66,7 @@ def ensure_retrain_studies(client: Client, experiment: Experiment) -> dict[str, 
     if experiment.retrain_seeds < 1:
         return {}
     out: dict[str, Study] = {}
-    for arm in ARMS:
+    for arm in BASE_ARMS:  # (not PBT: see the module docstring)
         searched = client.find_study(experiment.study_name(arm))
         if searched is None or searched.best_trial is None or searched.state == "running":
             continue
@@ -82,7 +87,7 @@ def ensure_retrain_studies(client: Client, experiment: Experiment) -> dict[str, 
 def fetch_retrain(client: Client, name: str) -> dict[str, ArmData]:
     """The re-training studies of experiment `name` on the server (none: {})."""
     out = {}
-    for arm in ARMS:
+    for arm in BASE_ARMS:
         study = client.find_study(f"{name}-{arm}{RETRAIN_SUFFIX}")
         if study is not None:
             out[arm] = fetch_study(client, study, arm, curves="none")

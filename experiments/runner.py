@@ -1,4 +1,4 @@
-"""`autorl run`: an experiment's three arms from creation to report.
+"""`autorl run`: an experiment's arms (three, or four with reward PBT) from creation to report.
 
 Local mode (no server given): the run folder `<out>/` holds the SQLite database, the logs, the
 workers' outbox, report.json and plots/. The runner starts the embedded server and N workers,
@@ -29,7 +29,7 @@ from autorl.client import formatting as fmt
 from autorl.client.models import ParameterSpec, Study
 from autorl.server.process import is_loopback
 
-from .experiment import ARMS, Experiment, ExperimentError
+from .experiment import Experiment, ExperimentError
 from .launchers import Launcher, WorkerSpec
 from .processes import LocalServer, ProcessError, WorkerPool, running_server_url
 from .progress import LiveView, PlainView, Snapshot, Tracker
@@ -113,7 +113,7 @@ def ensure_studies(client: Client, experiment: Experiment) -> tuple[dict[str, St
     """Find each arm's study by name or create it with its seed trials. Returns the studies and
     the arms that were created now."""
     studies, created = {}, []
-    for arm in ARMS:
+    for arm in experiment.arms:
         spec, seeds = experiment.arm_spec(arm)
         study = client.find_study(spec["name"])
         if study is None:

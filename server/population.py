@@ -86,6 +86,11 @@ def decide(
     ).one()
     if not diverged and (bucket < 1 or bucket <= (last or 0)):
         return None
+    budget = study.config.get("train_steps")
+    if isinstance(budget, int) and step >= budget:
+        # The member's last point: its training is over, so an exploit now would only make it a
+        # copy of its donor, with parameters it never trained with (Jaderberg et al. stop too).
+        return None
     members, number = _members(s, study, spec)
     me = members[held.id]
     rng = np.random.default_rng([study.seed, number[held.id], step])

@@ -23,7 +23,7 @@ from autorl.cli.main import main
 from autorl.client import Client
 from autorl.client.models import StudySpec
 from autorl.experiments.experiment import (
-    ARMS,
+    BASE_ARMS,
     QUICK,
     Experiment,
     ExperimentError,
@@ -124,10 +124,13 @@ def wait_for(predicate: Any, timeout: float, what: str, proc: subprocess.Popen |
     raise AssertionError(f"timed out waiting for {what}")
 
 
-def check_report_against_db(report: dict[str, Any], db: Path, name: str, top: int) -> None:
+def check_report_against_db(
+    report: dict[str, Any], db: Path, name: str, top: int, arms: tuple[str, ...] = BASE_ARMS
+) -> None:
     trials = trials_by_study(db)
     best: dict[str, float] = {}
-    for arm in ARMS:
+    assert tuple(report["arms"]) == arms
+    for arm in arms:
         rows = trials[f"{name}-{arm}"]
         values = sorted((r["value"] for r in rows if r["state"] == "completed"), reverse=True)
         s = report["arms"][arm]
@@ -160,7 +163,7 @@ def check_retrain_against_db(report: dict[str, Any], db: Path, name: str, seeds:
     retrain = report["retrain"]
     assert retrain["seeds"] == seeds
     by_seed = {}
-    for arm in ARMS:
+    for arm in BASE_ARMS:
         rows = trials[f"{name}-{arm}-retrain"]
         assert [r["state"] for r in rows] == ["completed"] * seeds
         best_id = report["arms"][arm]["best"]["trial_id"]
@@ -171,7 +174,7 @@ def check_retrain_against_db(report: dict[str, Any], db: Path, name: str, seeds:
         assert retrain["arms"][arm]["values"] == pytest.approx(by_seed[arm])
         assert retrain["arms"][arm]["mean"] == pytest.approx(statistics.fmean(by_seed[arm]))
     # All arms' retrain studies share one study seed: trial n trains with the same seed.
-    assert len({study_seeds[f"{name}-{arm}-retrain"] for arm in ARMS}) == 1
+    assert len({study_seeds[f"{name}-{arm}-retrain"] for arm in BASE_ARMS}) == 1
     diff = retrain["differences"]["autorl_minus_ht"]
     assert diff["diff"] == pytest.approx(
         statistics.fmean(by_seed["autorl"]) - statistics.fmean(by_seed["ht"])
@@ -337,7 +340,7 @@ def test_run_against_a_separately_started_server(tmp_path: Path, sqlite_url: str
         assert rep.returncode == 0, rep.stderr.decode()
         assert json.loads(rep.stdout)["arms"] == report["arms"]  # a study names its experiment
         with Client(url) as c:
-            for arm in ARMS:
+            for arm in BASE_ARMS:
                 study = c.find_study(f"remote-{arm}")
                 assert study is not None and study.state == "completed"
                 values = [t.value for t in c.all_trials(study.id) if t.value is not None]
@@ -415,7 +418,7 @@ def test_early_stopping_without_curve_points_is_refused() -> None:
 def test_every_example_defines_three_comparable_arms(path: Path) -> None:
     exp = load_experiment(path)
     configs = {}
-    for arm in ARMS:
+    for arm in exp.arms:
         spec, seeds = exp.arm_spec(arm)
         StudySpec.model_validate(spec)
         assert spec["name"] == f"{exp.name}-{arm}"

@@ -1,20 +1,33 @@
 """Population-based training with real SB3 training: a member following an exploit in this
-process, and a population of 4 trained by real `autorl-worker` processes against a real
-server (one of them SIGKILLed right after an exploit of its member)."""
+process, a population of 4 trained by real `autorl-worker` processes against a real server (one
+of them SIGKILLed right after an exploit of its member), and an experiment with the fourth arm,
+reward PBT, run by `autorl run` from start to report."""
 
 from __future__ import annotations
 
+import itertools
+import json
 import os
 import signal
+import subprocess
 from pathlib import Path
 from typing import Any
 
 import pytest
 from test_checkpoints import PPO, WEIGHTS, _same_weights
+from test_experiment import (
+    _env,
+    autorl,
+    check_report_against_db,
+    db_rows,
+    trials_by_study,
+    write_tiny,
+)
 from test_worker import create, start_worker, wait_for
 
 from autorl.client import Client
 from autorl.client.models import PopulationEvent
+from autorl.experiments.experiment import ARMS, BASE_ARMS
 from autorl.worker.training import Exploit, train
 from helpers import server_process, stop_process
 
@@ -149,3 +162,78 @@ def test_a_population_of_4_trains_with_exploits_and_a_consistent_lineage(
     assert killed.attempt >= 2
     logs = "".join(p.read_text() for p in tmp_path.glob("w*.log"))
     assert f"trial {victim.id} resumes from its checkpoint" in logs
+
+
+def test_an_experiment_runs_the_fourth_arm_and_reports_its_schedules_and_lineage(
+    tmp_path: Path,
+) -> None:
+    """`autorl run` with `population = "pbt"`: HT, HP and AutoRL as always, and reward PBT of 3
+    members at AutoRL's total steps; the report, plots and `autorl best` show the members' θ
+    over their steps and the lineage of the best member, as the server recorded them."""
+    exp = write_tiny(tmp_path / "four.toml", "four", trials=3, ht_seeds=1, retrain_seeds=1)
+    exp.write_text(
+        exp.read_text().replace("retrain_seeds = 1\n", 'retrain_seeds = 1\npopulation = "pbt"\n')
+    )
+    run_dir, env = tmp_path / "run", _env(tmp_path)
+    done = subprocess.run(
+        autorl("run", str(exp), "--workers", "3", "--out", str(run_dir), "--plain"),
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        timeout=600,
+    )
+    text = done.stdout.decode() + done.stderr.decode()
+    assert done.returncode == 0, text
+    assert "PBT: the lineage of the best member" in text
+
+    db = run_dir / "autorl.db"
+    report = json.loads((run_dir / "report.json").read_text())
+    check_report_against_db(report, db, "four", top=5, arms=ARMS)
+    studies = dict(db_rows(db, "SELECT name, state FROM studies"))
+    # The PBT arm is not re-trained (its policy came from a schedule and copies, not one θ).
+    assert set(studies) == {f"four-{a}" for a in ARMS} | {f"four-{a}-retrain" for a in BASE_ARMS}
+    assert set(studies.values()) == {"completed"}
+    members = trials_by_study(db)["four-pbt"]
+    assert [m["metrics"]["train_steps"] for m in members] == [256] * 3  # each its own budget
+    assert report["improvement_percent"]["pbt_over_autorl"] is not None
+
+    pbt = report["arms"]["pbt"]["population"]
+    rows = db_rows(
+        db,
+        "SELECT e.trial_id, e.step, e.action, e.source_trial_id, e.source_step "
+        "FROM population_events e JOIN trials t ON t.id = e.trial_id "
+        "JOIN studies s ON s.id = t.study_id WHERE s.name = 'four-pbt'",
+    )
+    assert (pbt["rule"], pbt["decisions"]) == ("pbt", len(rows)) and rows
+    assert pbt["exploits"] == sum(1 for r in rows if r[2] == "exploit")
+    assert set(pbt["schedules"]) == {"0", "1", "2"}
+    chain = pbt["best_lineage"]
+    best = report["arms"]["pbt"]["best"]
+    assert (chain[-1]["trial_id"], chain[-1]["end"]) == (best["trial_id"], 256)
+    assert chain[0]["start"] == chain[0]["network_start"] == 0
+    exploits = {(r[0], r[1]): (r[3], r[4]) for r in rows if r[2] == "exploit"}
+    for before, after in itertools.pairwise(chain):
+        # contiguous in the network's steps, and each change of member is an exploit that copied
+        # the member before it at the step its stretch ends
+        assert after["network_start"] == before["network_start"] + before["end"] - before["start"]
+        if after["trial_id"] != before["trial_id"]:
+            source = exploits[(after["trial_id"], after["start"])]
+            assert source == (before["trial_id"], before["end"])
+    png = (run_dir / "plots" / "population_schedule.png").read_bytes()
+    assert png.startswith(b"\x89PNG") and len(png) > 5000
+
+    out = tmp_path / "best"
+    saved = subprocess.run(
+        autorl("best", "four-pbt", "--run", str(run_dir), "--out", str(out), "--json"),
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        timeout=120,
+    )
+    assert saved.returncode == 0, saved.stderr.decode()
+    schedule = json.loads((out / "schedule.json").read_text())
+    assert schedule["trial_id"] == best["trial_id"] and schedule["lineage"] == chain
+    assert schedule["schedule"][0]["step"] == 0
+    assert schedule["schedule"] == [
+        {"step": s, "parameters": p} for s, p in pbt["schedules"][str(best["number"])]
+    ]

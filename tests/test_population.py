@@ -137,8 +137,8 @@ def population_spec(**rule: Any) -> wire.StudySpec:
     )
 
 
-def four(store: Store) -> tuple[wire.Study, list[wire.Trial]]:
-    study = store.create_study(population_spec())
+def four(store: Store, **spec: Any) -> tuple[wire.Study, list[wire.Trial]]:
+    study = store.create_study(population_spec().model_copy(update=spec))
     trials = [
         store.lease(study.id, worker_id=f"w{i}", count=1, source=SUGGEST)[0] for i in range(4)
     ]
@@ -182,6 +182,24 @@ def test_the_worst_member_copies_the_best_checkpoint_and_the_lineage_is_kept(db:
     ]
     assert mine[0].parameters_before == worst.parameters and mine[0].fitness == 1.0
     assert mine[1].parameters_before == d.parameters
+
+
+def test_no_decision_at_the_end_of_a_members_budget(db: Database) -> None:
+    """An exploit at a member's last point would make it a copy of its donor, evaluated as if
+    it had trained with the explored parameters: none is made there."""
+    store = Store(db, clock=Clock())
+    _, trials = four(store, config={"train_steps": 200})
+    for t, fitness in zip(trials, (4.0, 3.0, 2.0, 1.0), strict=True):
+        put(store, t, t.worker_id or "", 100)
+        report(store, t, 100, fitness)
+    worst = trials[3]
+    assert store.get_trial(worst.id).parameters != worst.parameters  # exploited at 100...
+    put(store, worst, "w3", 200)
+    for t, fitness in zip(trials[:3], (4.0, 3.0, 2.0), strict=True):
+        put(store, t, t.worker_id or "", 200)
+        report(store, t, 200, fitness)
+    assert report(store, worst, 200, 0.5).decision is None  # ...but not at its end
+    assert report(store, worst, 250, 0.5).decision is None  # (nor past it)
 
 
 def test_a_diverged_member_is_replaced_and_keeps_no_point(db: Database) -> None:
