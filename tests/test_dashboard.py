@@ -18,6 +18,7 @@ from urllib.parse import parse_qs, urlsplit
 
 import httpx
 import pytest
+from test_checkpoint_store import checkpoint
 
 from autorl.client import Client
 from helpers import server_process
@@ -309,6 +310,149 @@ def test_study_page_charts_and_table(tab: Page, site: tuple[str, dict[str, int]]
     ]
     assert values == sorted(values, reverse=True)
     tab.shot("study")
+
+
+class Population:
+    """A population (PBT) study whose members report through the API as workers would: real
+    checkpoint containers and curve points, so the server makes its real decisions."""
+
+    WORKER = "pbt-worker"
+
+    def __init__(self, c: Client) -> None:
+        self.c = c
+        self.id = c.create_study(
+            {
+                "name": "pbt-hopper",
+                "algorithm": "random",
+                "max_trials": 5,
+                "parallel_trials": 5,
+                "parameters": REWARD_PARAMS,
+                "config": RL_CONFIG,
+                "population": {"rule": "pbt", "interval": 100},
+            }
+        ).id
+        self.members = sorted(c.suggest(self.id, self.WORKER, 5), key=lambda t: t.number)
+
+    def report(self, member: int, step: int, fitness: float) -> str | None:
+        """Member number `member` takes a checkpoint and posts a point: the decision's action."""
+        t = self.members[member]
+        self.c.upload_checkpoint(t.id, self.WORKER, step, checkpoint(self.id, t.id, step))
+        decision = self.c.add_measurement(t.id, self.WORKER, step, {"fitness": fitness}).decision
+        return None if decision is None else decision.action
+
+
+def theta_data(page: Any, param: int) -> dict[str, list[list[float]]]:
+    """The schedule chart of parameter `param`: each member's (step, value) points by label."""
+    return dict(
+        page.evaluate(
+            f"""() => Chart.getChart('chart-theta-{param}').data.datasets
+            .map((d) => [d.label, d.data.map((p) => [p.x, p.y])])"""
+        )
+    )
+
+
+def points(*xy: tuple[float, float]) -> list[Any]:
+    return [pytest.approx(list(p)) for p in xy]
+
+
+def lineage_rows(page: Any) -> list[list[int]]:
+    """The lineage table's segments: [member's trial id, from step, to step], oldest first."""
+    return list(
+        page.eval_on_selector_all(
+            "#lineage tbody tr",
+            "(rows) => rows.map((r) => [r.dataset.trialId, r.dataset.from, r.dataset.to]"
+            ".map(Number))",
+        )
+    )
+
+
+def test_population_study_shows_schedules_and_lineage(
+    tab: Page, site: tuple[str, dict[str, int]]
+) -> None:
+    with Client(site[0]) as c:
+        pop = Population(c)
+        m = pop.members
+        # Step 100, the worst first: nobody is below the one reporting, so all continue.
+        assert [pop.report(i, 100, f) for i, f in ((3, 1.0), (2, 2.0), (1, 3.0), (0, 4.0))] == [
+            "continue"
+        ] * 4
+        # Step 200: member 3 is still the worst and copies member 0's checkpoint of step 100.
+        assert pop.report(3, 200, 1.5) == "exploit"
+        assert [pop.report(i, 200, f) for i, f in ((0, 4.5), (1, 3.0), (2, 2.0))] == [
+            "continue"
+        ] * 3
+        # Step 300: member 3 leads; member 0, now the worst, copies its checkpoint of step 300.
+        assert pop.report(3, 300, 9.0) == "continue"
+        assert pop.report(0, 300, 1.0) == "exploit"
+        # Member 4 has reported once, before its first decision is due.
+        c.add_measurement(m[4].id, pop.WORKER, 50, {"fitness": 2.5})
+        events = c.population_history(pop.id).events
+        exploits = [
+            (e.trial_id, e.step, e.source_trial_id, e.source_step)
+            for e in events
+            if e.action == "exploit"
+        ]
+        assert exploits == [(m[3].id, 200, m[0].id, 100), (m[0].id, 300, m[3].id, 300)]
+
+        page = tab.open(f"#/studies/{pop.id}")
+        page.wait_for_selector("#lineage tbody tr")
+        # One schedule chart per parameter, one line per member.
+        assert page.locator("#population canvas").count() == len(REWARD_PARAMS)
+        first = {e.trial_id: e for e in reversed(events)}  # each member's first decision
+        explored = next(e for e in events if e.trial_id == m[3].id and e.action == "exploit")
+        for i, p in enumerate(REWARD_PARAMS):
+            lines = theta_data(page, i)
+            assert sorted(lines) == [f"trial {t.number}" for t in m]
+            name = str(p["name"])
+            start = first[m[3].id].parameters_before[name]
+            after = explored.parameters[name]
+            assert lines[f"trial {m[3].number}"] == points(
+                (0, start), (100, start), (200, after), (300, after)
+            )
+            # Member 2 never exploited: flat at its first θ, out to its last report.
+            flat = m[2].parameters[name]
+            assert lines[f"trial {m[2].number}"] == points((0, flat), (100, flat), (200, flat))
+            # Member 4, with no decision yet: flat at its trial's parameters up to its point's step.
+            assert lines[f"trial {m[4].number}"] == points(
+                (0, m[4].parameters[name]), (50, m[4].parameters[name])
+            )
+        # No member has completed: the best latest fitness is member 3's, whose network member 0
+        # trained up to step 100 (the checkpoint member 3 copied at its step 200).
+        assert lineage_rows(page) == [[m[0].id, 0, 100], [m[3].id, 200, 300]]
+        member_cells = page.locator("#lineage tbody tr td:first-child").all_inner_texts()
+        assert member_cells == [f"trial {m[0].number}", f"trial {m[3].number}"]
+        assert page.locator("#lineage a").first.get_attribute("href") == f"#/trials/{m[0].id}"
+        assert page.locator("#exploit-count").inner_text() == "2 exploits"
+        assert page.locator("#exploits tbody tr").all_inner_texts()[0].split("\t")[:3] == [
+            "200",
+            f"trial {m[3].number} ← trial {m[0].number}",
+            "100",
+        ]
+        tab.shot("population")
+
+        # Live: member 0 goes on from member 3's network and finishes best; the page follows.
+        page.evaluate("() => { window.notReloaded = true; }")
+        assert pop.report(0, 400, 10.0) == "continue"
+        for i, f in ((0, 10.0), (1, 3.0), (2, 2.0), (3, 9.0), (4, 2.5)):
+            c.complete(m[i].id, pop.WORKER, {"fitness": f})
+        page.wait_for_selector("#lineage tbody tr:nth-child(3)")
+        assert lineage_rows(page) == [
+            [m[0].id, 0, 100],
+            [m[3].id, 200, 300],
+            [m[0].id, 300, 400],
+        ]
+        gens = page.locator("#lineage tbody tr td:last-child").all_inner_texts()
+        assert gens == ["0", "1", "1"]
+        assert "best completed" in page.locator("#lineage-note").inner_text()
+        assert page.evaluate("() => window.notReloaded") is True
+
+
+def test_other_studies_show_no_population(tab: Page, site: tuple[str, dict[str, int]]) -> None:
+    sid = site[1]["hopper-reward"]
+    page = tab.open(f"#/studies/{sid}")
+    page.wait_for_selector("#trials tbody tr")
+    assert page.locator("#population").count() == 0
+    assert not [u for u in tab.requests if "/api/v1/studies/" in u and "/population" in u]
 
 
 def test_study_page_follows_the_study_without_reload(

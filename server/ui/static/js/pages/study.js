@@ -4,6 +4,7 @@
 import { all, get, post } from "../api.js";
 import { chart, color, setData } from "../charts.js";
 import { MIN_TRIALS, importance } from "../importance.js";
+import * as population from "../population.js";
 import { progress } from "./studies.js";
 import {
   FINISHED, armLabel, armOf, duration, h, label, link, num, paramValue, stateBadge,
@@ -32,6 +33,7 @@ export function mount(root, id) {
     textFilter: h("input", { id: "text-filter", type: "search", placeholder: "filter: worker, parameter, number" }),
     table: h("div", { class: "table-wrap", id: "trial-table" }),
     count: h("span", { class: "muted small", id: "trial-count" }),
+    population: h("div"), // a population study's section, once the study says it is one
   };
   const panel = (title, canvas, ...extra) => h("section", { class: "card chart-card" },
     h("div", { class: "chart-title" }, h("h2", {}, title), ...extra.filter((e) => e.tagName === "SELECT")),
@@ -42,13 +44,14 @@ export function mount(root, id) {
       panel("Learning curves", el.curves, el.curveMetric, el.curveNote),
       panel("Parameter vs fitness", el.scatter, el.param),
       panel("Parameter importance", el.importance, el.importanceNote)),
+    el.population,
     h("section", { class: "card" },
       h("div", { class: "chart-title" }, h("h2", {}, "Trials"), el.count),
       h("div", { class: "filters" }, el.stateFilter, el.textFilter),
       el.table));
   const st = {
     id, el, study: null, trials: new Map(), curves: new Map(), since: 0, cursors: [],
-    sort: { key: "number", dir: 1 }, charts: null, dirty: true, curvesDirty: false,
+    sort: { key: "number", dir: 1 }, charts: null, dirty: true, curvesDirty: false, pop: null,
   };
   const rerender = () => { st.dirty = true; render(st); };
   for (const c of [el.curveMetric, el.param, el.stateFilter]) c.addEventListener("change", rerender);
@@ -58,14 +61,21 @@ export function mount(root, id) {
 
 export function unmount(st) {
   if (st.charts) Object.values(st.charts).forEach((c) => c.destroy());
+  if (st.pop) population.unmount(st.pop);
 }
 
 export async function refresh(st) {
   const study = await get(`/studies/${st.id}`);
-  if (!st.study || study.state !== st.study.state || JSON.stringify(study.counts) !== JSON.stringify(st.study.counts)) st.dirty = true;
+  const changed = !st.study || study.state !== st.study.state || JSON.stringify(study.counts) !== JSON.stringify(st.study.counts);
+  if (changed) st.dirty = true;
   st.study = study;
   await loadTrials(st);
   await loadPoints(st);
+  if (population.isPopulation(study)) {
+    if (!st.pop) st.pop = population.mount(st.el.population, study);
+    // A finished study makes no more decisions: read them once more when it finishes, then stop.
+    if (changed || study.state === "running") await population.load(st.pop, st.id);
+  }
   render(st);
 }
 
@@ -119,13 +129,15 @@ async function loadPoints(st) {
 // --- rendering -----------------------------------------------------------------------------
 
 function render(st) {
-  if (!st.study || !(st.dirty || st.curvesDirty)) return;
+  if (!st.study || !(st.dirty || st.curvesDirty || st.pop?.dirty)) return;
   const s = st.study;
   const unit = unitOf(s, s.metric);
   const trials = [...st.trials.values()].sort((a, b) => a.number - b.number);
   const done = trials.filter((t) => t.state === "completed" && t.value !== null);
   if (!st.charts) st.charts = makeCharts(st, s, unit);
   renderCurves(st, s, trials);
+  // Each member's last step comes from its curve, so new points redraw this section too.
+  if (st.pop) population.render(st.pop, s, trials, st.curves);
   st.curvesDirty = false;
   if (!st.dirty) return; // new points only: the trials, and so the rest, are as they were
   st.dirty = false;
