@@ -435,7 +435,8 @@ def test_population_study_shows_schedules_and_lineage(
         assert pop.report(0, 400, 10.0) == "continue"
         for i, f in ((0, 10.0), (1, 3.0), (2, 2.0), (3, 9.0), (4, 2.5)):
             c.complete(m[i].id, pop.WORKER, {"fitness": f})
-        page.wait_for_selector("#lineage tbody tr:nth-child(3)")
+        # Member 0's report at 400 makes it the best by fitness before its completion does.
+        page.wait_for_selector("#lineage-note:has-text('the best completed trial')")
         assert lineage_rows(page) == [
             [m[0].id, 0, 100],
             [m[3].id, 200, 300],
@@ -443,7 +444,6 @@ def test_population_study_shows_schedules_and_lineage(
         ]
         gens = page.locator("#lineage tbody tr td:last-child").all_inner_texts()
         assert gens == ["0", "1", "1"]
-        assert "best completed" in page.locator("#lineage-note").inner_text()
         assert page.evaluate("() => window.notReloaded") is True
 
 

@@ -94,7 +94,7 @@ function bestMember(s, members) {
 // Its last exploit at or before `end` (made before decision `before`, the one that copied this
 // member's checkpoint) replaced the network by the donor's at the donor's `source_step`, so the
 // stretches before it are the donor's, found the same way; decision ids only fall, so it ends.
-export function lineage(members, id, end, before = Infinity) {
+function lineage(members, id, end, before = Infinity) {
   const mine = (members.get(id) || []).filter((e) => e.id < before && e.step <= end);
   const last = mine.findLast((e) => e.action === "exploit" && e.source_trial_id !== null);
   const own = { trialId: id, from: last ? last.step : 0, to: end };
@@ -115,8 +115,9 @@ export function render(pop, s, trials, curves) {
     : `${pop.events.length} decisions (${exploits.length} exploits) over ${shown.length} members; every ${steps(s.population.interval)} steps a member of the bottom ${num(s.population.quantile)} copies one of the top. The best member's line is drawn thick.`;
   const best = bestMember(s, members);
   s.parameters.forEach((p, i) => setData(pop.charts[i], schedule(p, shown, members, curves, best)));
-  renderLineage(pop, s, trials, members, curves, best);
-  renderExploits(pop, trials, exploits);
+  const byId = new Map(trials.map((t) => [t.id, t]));
+  renderLineage(pop, s, byId, members, curves, best);
+  renderExploits(pop, byId, exploits);
 }
 
 function schedule(p, shown, members, curves, best) {
@@ -135,13 +136,12 @@ function schedule(p, shown, members, curves, best) {
   });
 }
 
-function renderLineage(pop, s, trials, members, curves, best) {
+function renderLineage(pop, s, byId, members, curves, best) {
   if (!best) {
     pop.el.lineageNote.textContent = "Shown from the first report on.";
     pop.el.lineage.replaceChildren();
     return;
   }
-  const byId = new Map(trials.map((t) => [t.id, t]));
   const top = byId.get(best.id);
   const segments = lineage(members, best.id, lastStep(curves.get(best.id), members.get(best.id) || []));
   pop.el.lineageNote.textContent = `The network of trial ${top ? top.number : best.id} (${best.why}) was trained by these members in turn, oldest first: each exploit copied a donor's checkpoint.`;
@@ -161,8 +161,7 @@ function renderLineage(pop, s, trials, members, curves, best) {
   pop.el.lineage.replaceChildren(h("table", { class: "grid", id: "lineage" }, h("thead", {}, head), h("tbody", {}, rows)));
 }
 
-function renderExploits(pop, trials, exploits) {
-  const byId = new Map(trials.map((t) => [t.id, t]));
+function renderExploits(pop, byId, exploits) {
   pop.el.exploitCount.textContent = `${exploits.length} exploit${exploits.length === 1 ? "" : "s"}`;
   const head = h("tr", {}, h("th", { class: "num" }, "step"), h("th", {}, "member ← donor"),
     h("th", { class: "num" }, "donor's step"), h("th", {}, "why"));
