@@ -3,7 +3,7 @@ training steps (its reward schedule) and the lineage of a member's policy.
 
 Pure functions of `Client.population_history` and the study's trials; `autorl report`, `autorl
 best` and the experiment's plots use them (the dashboard walks the same events in
-server/ui/static/js/pages/population.js).
+server/ui/static/js/population.js).
 
 An exploit at a member's step s_e copied a donor's checkpoint taken at the donor's step s_d: the
 network the member goes on with was trained by the donor up to s_d (and, before the donor's own

@@ -222,7 +222,8 @@ def compare(
     configuration a search picks is a property of its run, so a run's re-training seeds are
     averaged within it and each run gives one difference per pair of arms.
 
-    Per arm, the best and top-k fitness over runs; per pair (AutoRL - HT, AutoRL - HP, HP - HT)
+    Per arm, the best and top-k fitness over runs; per pair (AutoRL - HT, AutoRL - HP, HP - HT,
+    and where the runs have the fourth arm PBT - HT, PBT - HP, PBT - AutoRL)
     the per-run differences of the best fitness and of the re-trained means, each with mean,
     wins / losses / ties, a t interval from 3 runs on, an exact sign-flip permutation test, a
     sign test and the smallest effect the runs could detect at 80% power (experiments/stats.py);

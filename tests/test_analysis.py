@@ -195,6 +195,20 @@ def test_compare_takes_the_run_as_the_unit() -> None:
     assert two["ci"] is None and "fewer than 3" in two["why_no_ci"]
 
 
+def test_compare_adds_the_pbt_arm_where_the_runs_have_it() -> None:
+    three = [report(s, "task", {"ht": 1.0 + s, "hp": 2.0, "autorl": 3.0}) for s in range(3)]
+    assert set(compare(three)["paired"]) == {"autorl_minus_ht", "autorl_minus_hp", "hp_minus_ht"}
+    four = [
+        report(s, "task", {"ht": 1.0, "hp": 2.0, "autorl": 3.0, "pbt": 3.0 + s}) for s in range(3)
+    ]
+    out = compare(four)
+    assert out["arms"]["pbt"]["best"]["mean"] == pytest.approx(4.0)
+    vs_autorl = out["paired"]["pbt_minus_autorl"]  # 0, 1, 2
+    assert (vs_autorl["mean"], vs_autorl["wins"], vs_autorl["ties"]) == (pytest.approx(1.0), 2, 1)
+    assert out["paired"]["pbt_minus_ht"]["mean"] == pytest.approx(3.0)
+    assert "pbt_minus_ht" not in out["retrained"]  # the PBT arm is never re-trained
+
+
 def test_compare_refuses_what_is_not_one_experiment_unless_forced() -> None:
     a = report(0, "task", {"ht": 1.0})
     b = report(1, "task", {"ht": 2.0})

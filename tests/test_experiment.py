@@ -385,7 +385,8 @@ def test_one_source_for_the_defaults() -> None:
     for key in shown:
         value = QUICK.curve_interval if key == "eval_interval" else getattr(QUICK, key)
         assert f"default {value}" in helps[key] or (
-            key == "eval_interval" and "default a tenth of --train-steps" in helps[key]
+            key in ("eval_interval", "population_interval")  # None: a tenth of train_steps
+            and "default a tenth of --train-steps" in helps[key]
         ), key
     a_file = Experiment(name="x", train_steps=2048)  # eval_interval left out: a tenth
     assert (

@@ -95,11 +95,16 @@ export function paramValue(v) {
 }
 
 // The experiment an `autorl run` study is an arm of: its config tag, else its name.
-const ARM_LABELS = { ht: "HT", hp: "HP", autorl: "AutoRL" };
+const ARM_LABELS = { ht: "HT", hp: "HP", autorl: "AutoRL", pbt: "PBT" };
 export function armOf(study) {
   const tag = study.config && study.config.experiment;
   if (tag && tag.name && tag.arm) return { experiment: tag.name, arm: tag.arm };
-  const m = /^(.+)-(ht|hp|autorl)$/.exec(study.name);
+  const m = /^(.+)-(ht|hp|autorl|pbt)$/.exec(study.name);
   return m ? { experiment: m[1], arm: m[2], byName: true } : null;
 }
-export const armLabel = (arm) => ARM_LABELS[arm] || arm;
+// The population arm by its rule (PBT or PB2), as `autorl report` names it.
+export function armLabel(arm, study) {
+  const rule = study && study.population && study.population.rule;
+  if (arm === "pbt" && rule && rule !== "none") return rule.toUpperCase();
+  return ARM_LABELS[arm] || arm;
+}

@@ -36,7 +36,7 @@ function card(title, value) {
     h("div", { class: "stat-label" }, title));
 }
 
-// Experiments first (their arms in HT, HP, AutoRL order), then the other studies.
+// Experiments first (their arms in HT, HP, AutoRL, PBT order), then the other studies.
 function grouped(studies) {
   const groups = new Map();
   for (const s of studies) {
@@ -45,7 +45,7 @@ function grouped(studies) {
     if (!groups.has(key)) groups.set(key, []);
     groups.get(key).push({ study: s, arm });
   }
-  const order = ["ht", "hp", "autorl"];
+  const order = ["ht", "hp", "autorl", "pbt"];
   const out = [];
   for (const [key, rows] of groups) {
     // A name that only looks like an arm, with no sibling, is not an experiment.
@@ -89,7 +89,7 @@ function studyRow(s, arm, rate, waiting) {
   const eta = s.state !== "running" ? "—" : rate > 0 ? duration((remaining / rate) * 3600) : "—";
   const best = s.best_trial ? withUnit(s.best_trial.value, unitOf(s, s.metric)) : "—";
   return h("tr", { dataset: { studyId: s.id } },
-    h("td", {}, arm ? h("span", { class: "arm" }, armLabel(arm.arm)) : null,
+    h("td", {}, arm ? h("span", { class: "arm" }, armLabel(arm.arm, s)) : null,
       link(`#/studies/${s.id}`, s.name)),
     h("td", {}, stateBadge(s.state), waitingNote(waiting)),
     h("td", { class: "progress-cell" }, progress(s, finished)),

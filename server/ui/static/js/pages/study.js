@@ -158,7 +158,7 @@ function renderHead(st, s, unit) {
   document.title = `${s.name} · autorl`;
   st.el.head.replaceChildren(
     h("div", { class: "crumbs" }, link("#/", "Studies"), " / ",
-      arm ? `${arm.experiment} · ${armLabel(arm.arm)}` : s.name),
+      arm ? `${arm.experiment} · ${armLabel(arm.arm, s)}` : s.name),
     h("div", { class: "title-row" }, h("h1", {}, s.name), stateBadge(s.state), stop),
     h("dl", { class: "facts" },
       fact("objective", `${s.goal} ${label(s.metric, unit)}`),
