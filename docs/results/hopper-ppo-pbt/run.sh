@@ -10,6 +10,7 @@ SEED=$1
 DIR=docs/results/hopper-ppo-pbt
 RUN=${AUTORL_PBT_RUN:-autorl-runs/hopper-ppo-pbt}/s$SEED
 export MUJOCO_GL=${MUJOCO_GL:-egl}
+mkdir -p "$(dirname "$RUN")"
 t0=$(date +%s)
 echo "$(date -u +%FT%TZ) start seed $SEED commit $(git rev-parse --short HEAD) on $(hostname) ($(nproc) cores, $(lscpu | sed -n 's/^Model name: *//p'))" >> "$DIR/runs.log"
 nice -n 19 .venv/bin/autorl run "$DIR/experiment.toml" --seed "$SEED" --name "hopper-ppo-pbt-s$SEED" \
