@@ -172,9 +172,6 @@ class Experiment(BaseModel):
         """This experiment's arms, in ARMS order."""
         return ARMS if self.population != "none" else BASE_ARMS
 
-    def arm_label(self, arm: str) -> str:
-        return self.population.upper() if arm == "pbt" else ARM_LABELS[arm]
-
     def study_name(self, arm: str) -> str:
         return f"{self.name}-{arm}"
 

@@ -357,7 +357,20 @@ def run_remote(experiment: Experiment, opts: RunOptions, console: Console) -> in
     return 0
 
 
+def _say_population_workers(experiment: Experiment, opts: RunOptions, console: Console) -> None:
+    # PBT's rule ranks members as they report: members that wait for a worker start when others
+    # have finished, and then copy finished networks (trained further than their own).
+    needed = experiment.trials
+    if "pbt" in experiment.arms and 0 < opts.workers < needed:
+        _say(
+            console,
+            f"note: the PBT arm's {needed} members train at once only with {needed} or more "
+            f"workers (this run has {opts.workers}); the others wait and start later",
+        )
+
+
 def run_experiment(experiment: Experiment, opts: RunOptions, console: Console) -> int:
+    _say_population_workers(experiment, opts, console)
     if opts.server is None:
         return run_local(experiment, opts, console)
     return run_remote(experiment, opts, console)

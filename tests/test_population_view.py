@@ -5,6 +5,7 @@ real `autorl run` with the arm."""
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 from typing import Any
 
@@ -154,3 +155,18 @@ def test_an_experiment_file_declares_the_fourth_arm(tmp_path: Path) -> None:
     assert "learning_rate" in {p["name"] for p in spec["parameters"]}
     assert spec["config"]["population_hyperparameters"] == ["learning_rate"]
     assert Experiment.from_dict(exp.to_dict()) == exp  # as experiment.json stores it
+
+
+def test_a_run_with_too_few_workers_for_the_members_says_so() -> None:
+    from rich.console import Console
+
+    from autorl.experiments.runner import RunOptions, _say_population_workers
+
+    def said(exp: Experiment, workers: int) -> str:
+        console = Console(file=io.StringIO(), width=200)
+        _say_population_workers(exp, RunOptions(run_dir=Path("."), workers=workers), console)
+        return console.file.getvalue()  # type: ignore[attr-defined]
+
+    four = QUICK.with_overrides(population="pbt", trials=4)
+    assert "members train at once only with 4 or more workers (this run has 2)" in said(four, 2)
+    assert said(four, 4) == said(QUICK, 1) == ""
