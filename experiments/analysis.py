@@ -26,7 +26,7 @@ from rich.table import Table
 from autorl.client import formatting as fmt
 
 from . import stats
-from .experiment import ARM_LABELS, ARMS
+from .experiment import ARMS, arm_label
 from .report import ArmData
 
 __all__ = [
@@ -259,6 +259,11 @@ def compare(
             retrained[key] = {**stats.paired(per_run), "by_run": per_run}
     saved, of_budget = _saved_fractions(reports)
     first = reports[0] if reports else {}
+    # The fourth arm is PBT or PB2 (runs of one experiment share the rule; pooled ones may not).
+    rules = {
+        r["arms"]["pbt"]["population"]["rule"] for r in reports if _has(r, "pbt", "population")
+    }
+    rule = next(iter(rules)) if len(rules) == 1 else None
     return {
         "runs": [r.get("experiment") for r in reports],
         "seeds": seeds,
@@ -268,6 +273,7 @@ def compare(
         "top": first.get("top"),
         "unit": "run (study seed); re-training seeds averaged within a run",
         "arms": arms,
+        "labels": {a: arm_label(a, rule) for a in arms},
         "paired": paired,
         "retrained": retrained,
         "compute_saved_fraction": interval(saved) if saved else None,
@@ -350,13 +356,13 @@ def _two_sample_cell(d: Mapping[str, Any]) -> str:
     return text
 
 
-def _label(arm: str) -> str:
-    return ARM_LABELS.get(arm, arm)
+def _label(arm: str, labels: Mapping[str, str] | None = None) -> str:
+    return (labels or {}).get(arm) or arm_label(arm)
 
 
-def _pair_label(key: str) -> str:
+def _pair_label(key: str, labels: Mapping[str, str] | None = None) -> str:
     a, b = key.split("_minus_")
-    return f"{_label(a)} - {_label(b)}"
+    return f"{_label(a, labels)} - {_label(b, labels)}"
 
 
 def print_importance(importance: Mapping[str, Mapping[str, float]], console: Console) -> None:
@@ -423,7 +429,7 @@ def print_compare(result: Mapping[str, Any], console: Console) -> None:
         console.print(f"POOLED DESPITE: {problem}", highlight=False, soft_wrap=True, markup=False)
     table = Table("arm", "best fitness", f"top-{result['top']} mean")
     for arm, s in result["arms"].items():
-        table.add_row(_label(arm), _ci(s["best"]), _ci(s["top_mean"]))
+        table.add_row(_label(arm, result.get("labels")), _ci(s["best"]), _ci(s["top_mean"]))
     console.print(table)
     pairs = Table(
         "difference",
@@ -434,7 +440,11 @@ def print_compare(result: Mapping[str, Any], console: Console) -> None:
     )
     pairs.title_justify = "left"
     for key, s in result["paired"].items():
-        pairs.add_row(_pair_label(key), _paired_cell(s), _paired_cell(result["retrained"].get(key)))
+        pairs.add_row(
+            _pair_label(key, result.get("labels")),
+            _paired_cell(s),
+            _paired_cell(result["retrained"].get(key)),
+        )
     console.print(pairs)
     for key, what in (
         ("compute_saved_fraction", "of what the trials would have used trained to the end"),

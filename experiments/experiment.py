@@ -75,6 +75,7 @@ __all__ = [
     "QUICK",
     "Experiment",
     "ExperimentError",
+    "arm_label",
     "arm_of_study_name",
     "load_experiment",
 ]
@@ -91,6 +92,15 @@ ARM_DESCRIPTIONS = {
     "autorl": "GP-bandit tuning of the reward weights (hand-tuned hyperparameters)",
     "pbt": "population-based training of the reward weights during training (PBT or PB2)",
 }
+
+
+def arm_label(arm: str, rule: str | None = None) -> str:
+    """HT, HP, AutoRL; the population arm by its rule (PBT or PB2) where the rule is known."""
+    if arm == "pbt" and rule and rule != "none":
+        return rule.upper()
+    return ARM_LABELS.get(arm, arm)
+
+
 _NAME = re.compile(r"^[a-z0-9][a-z0-9._-]{0,150}$")
 
 

@@ -31,7 +31,7 @@ from matplotlib.colors import to_rgba
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator, NullFormatter
 
-from .experiment import ARM_LABELS
+from .experiment import ARM_LABELS, arm_label
 from .report import ArmData, population_summary, stopped_early
 
 # The paper's colours: HT green, HP blue, AutoRL orange; and PBT purple.
@@ -40,6 +40,23 @@ _METRIC_LABELS = {
     "task_objective_mean": "task objective",
     "standard_return_mean": "standard return",
 }
+
+
+def _label(arm: str, data: ArmData) -> str:
+    return arm_label(arm, data.study.population.rule)
+
+
+def steps_text(value: float, _pos: object = None) -> str:
+    """Training steps on an axis, short enough that 6 ticks never run into each other."""
+    for scale, suffix in ((1e6, "M"), (1e3, "k")):
+        if abs(value) >= scale:
+            return f"{value / scale:g}{suffix}"
+    return f"{value:g}"
+
+
+def _steps_axis(ax: Axes, label: str) -> None:
+    ax.xaxis.set_major_formatter(FuncFormatter(steps_text))
+    ax.set_xlabel(label)
 
 
 def _curve(points: list[Any], key: str) -> tuple[list[int], list[float]]:
@@ -77,7 +94,7 @@ def _best_curve(arm: str, data: ArmData, key: str) -> tuple[list[int], list[floa
     final = _final_point(data, best.id, key)
     if final is not None and (not steps or final[0] > steps[-1]):
         steps, values = [*steps, final[0]], [*values, final[1]]
-    label = f"{ARM_LABELS[arm]} best (#{best.number})"
+    label = f"{_label(arm, data)} best (#{best.number})"
     if stopped_early(best):
         label += ", stopped early"
     return steps, values, label
@@ -92,7 +109,7 @@ def _plot_best_curves(ax: Axes, arms: Mapping[str, ArmData], key: str) -> None:
         same = [a for a, c in curves.items() if (c[0], c[1]) == (steps, values)]
         later = len(same) - 1 - same.index(arm)  # identical curves still to be drawn over it
         if same.index(arm) > 0:
-            label += f" = {ARM_LABELS[same[0]]}'s"
+            label += f" = {_label(same[0], arms[same[0]])}'s"
         ax.plot(
             steps,
             values,
@@ -118,7 +135,7 @@ def learning_curves(arms: Mapping[str, ArmData], path: Path, *, objective: str) 
         if ht is not None and len(ht.curves) > 1:
             _plot_seed_band(ax, ht, key, COLORS["ht"])
         _plot_best_curves(ax, arms, key)
-        ax.set_xlabel("training steps")
+        _steps_axis(ax, "training steps")
         ax.set_ylabel(_METRIC_LABELS[key])
         ax.set_title(f"{title}: {_METRIC_LABELS[key]}")
         ax.grid(alpha=0.3)
@@ -138,7 +155,7 @@ def optimization_history(arms: Mapping[str, ArmData], path: Path) -> Path:
             continue
         color = COLORS.get(arm, "grey")
         xs, ys = zip(*points, strict=True)
-        _scatter(ax, xs, ys, [stopped_early(t) for t in done], color, label=ARM_LABELS[arm])
+        _scatter(ax, xs, ys, [stopped_early(t) for t in done], color, label=_label(arm, data))
         running, best = [], float("-inf")
         for v in ys:
             best = max(best, v)
@@ -237,7 +254,7 @@ def sorted_trials(arms: Mapping[str, ArmData], path: Path) -> Path:
         ys = [float(t.value or 0.0) for t in done]
         xs = list(range(1, len(ys) + 1))
         color = COLORS.get(arm, "grey")
-        ax.plot(xs, ys, color=color, alpha=0.8, label=f"{ARM_LABELS.get(arm, arm)} ({len(ys)})")
+        ax.plot(xs, ys, color=color, alpha=0.8, label=f"{_label(arm, data)} ({len(ys)})")
         _scatter(ax, xs, ys, [stopped_early(t) for t in done], color)
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("rank (1: the arm's best trial)")
@@ -283,9 +300,9 @@ def best_vs_steps(arms: Mapping[str, ArmData], path: Path) -> Path:
         xs, ys = best_by_steps(data)
         if not xs:
             continue
-        ax.step(xs, ys, where="post", color=COLORS.get(arm, "grey"), label=ARM_LABELS.get(arm, arm))
+        ax.step(xs, ys, where="post", color=COLORS.get(arm, "grey"), label=_label(arm, data))
         ax.scatter(xs[-1:], ys[-1:], color=COLORS.get(arm, "grey"), s=18)
-    ax.set_xlabel("training steps spent by the arm")
+    _steps_axis(ax, "training steps spent by the arm")
     ax.set_ylabel("best fitness so far")
     ax.set_title("best fitness against compute (trials in the order they finished)")
     ax.grid(alpha=0.3)
@@ -354,7 +371,7 @@ def population_schedule(data: ArmData, path: Path) -> Path | None:
             ax.step(*_step_line(chain, stop), where="post", color="black", lw=2, label="best")
         if spec.scale == "log":
             ax.set_yscale("log")
-        ax.set_xlabel("training steps")
+        _steps_axis(ax, "training steps")
         ax.set_title(spec.name)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("value in effect")

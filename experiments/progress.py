@@ -18,7 +18,7 @@ from autorl.client import Client
 from autorl.client import formatting as fmt
 from autorl.client.models import FINISHED_STATES, Study, Trial
 
-from .experiment import ARM_LABELS
+from .experiment import arm_label
 
 _MAX_WORKER_ROWS = 12
 
@@ -26,6 +26,7 @@ _MAX_WORKER_ROWS = 12
 @dataclass
 class ArmProgress:
     arm: str
+    label: str  # HT, HP, AutoRL, PBT or PB2
     study_id: int
     name: str
     state: str
@@ -50,6 +51,7 @@ class ArmProgress:
 @dataclass
 class TrialProgress:
     arm: str
+    label: str
     number: int
     worker_id: str
     step: int
@@ -107,6 +109,7 @@ class Tracker:
             arms.append(
                 ArmProgress(
                     arm=arm,
+                    label=arm_label(arm, study.population.rule),
                     study_id=study.id,
                     name=study.name,
                     state=st.state if st else study.state,
@@ -151,7 +154,8 @@ class Tracker:
         if index < _MAX_WORKER_ROWS:  # one more request per row: only for the rows shown
             full = self.client.get_trial(trial.id)
             step = max((m.step for m in full.measurements), default=0)
-        return TrialProgress(arm, trial.number, trial.worker_id or "?", step, train_steps)
+        label = arm_label(arm, study.population.rule)
+        return TrialProgress(arm, label, trial.number, trial.worker_id or "?", step, train_steps)
 
     def _eta(self, snap: Snapshot) -> float | None:
         """Remaining trial-seconds over the workers that can run at once."""
@@ -186,7 +190,7 @@ def render(snap: Snapshot, title: str) -> Group:
         arms.add_column(col, justify="left" if col in ("arm", "study") else "right")
     for a in snap.arms:
         arms.add_row(
-            ARM_LABELS.get(a.arm, a.arm),
+            a.label,
             a.name,
             f"{a.done}/{a.total}",
             str(a.active),
@@ -198,7 +202,7 @@ def render(snap: Snapshot, title: str) -> Group:
         # As of the trial's last learning-curve point (every eval_interval steps).
         pct = f" ({100 * t.step / t.train_steps:.0f}%)" if t.train_steps else ""
         progress = f"{t.step}/{t.train_steps} steps{pct}"
-        workers.add_row(t.worker_id, f"{ARM_LABELS.get(t.arm, t.arm)} #{t.number}", progress)
+        workers.add_row(t.worker_id, f"{t.label} #{t.number}", progress)
     hidden = len(snap.running) - _MAX_WORKER_ROWS
     if hidden > 0:
         workers.add_row(f"... {hidden} more", "", "")
@@ -212,10 +216,7 @@ def render(snap: Snapshot, title: str) -> Group:
 
 
 def plain_line(snap: Snapshot) -> str:
-    arms = "  ".join(
-        f"{ARM_LABELS.get(a.arm, a.arm)} {a.done}/{a.total} best {fmt.number(a.best)}"
-        for a in snap.arms
-    )
+    arms = "  ".join(f"{a.label} {a.done}/{a.total} best {fmt.number(a.best)}" for a in snap.arms)
     return (
         f"[{fmt.duration(snap.elapsed_s)}] {arms}  | {len(snap.running)} running, "
         f"{snap.workers} workers, ETA {fmt.duration(snap.eta_s)}"

@@ -31,7 +31,7 @@ from autorl.rl.envs import describe_objective
 from autorl.rl.spec import validate_config
 from autorl.rl.tasks import InvalidConfig
 
-from .experiment import ARM_LABELS, ARMS, arm_of_study_name
+from .experiment import ARMS, arm_label, arm_of_study_name
 
 __all__ = [
     "ArmData",
@@ -274,12 +274,9 @@ def population_summary(data: ArmData) -> dict[str, Any] | None:
     }
 
 
-def arm_label(arm: str, summary: Mapping[str, Any] | None = None) -> str:
-    """HT, HP, AutoRL; the population arm by its rule (PBT or PB2) where the summary says."""
-    population = (summary or {}).get("population")
-    if arm == "pbt" and population:
-        return str(population["rule"]).upper()
-    return ARM_LABELS.get(arm, arm)
+def summary_label(arm: str, summary: Mapping[str, Any] | None = None) -> str:
+    """An arm's label from its report summary (the population arm's rule is in it)."""
+    return arm_label(arm, ((summary or {}).get("population") or {}).get("rule"))
 
 
 def cross_evaluation(data: ArmData) -> dict[str, Any] | None:
@@ -409,7 +406,7 @@ def comparison_table(report: Mapping[str, Any]) -> Table:
             done += f" ({stopped} stopped early)"
         best_stopped = bool(s["best"] and s["best"].get("stopped_early"))
         row = [
-            arm_label(arm, s),
+            summary_label(arm, s),
             done,
             fmt.number(s["best_fitness"]) + (" †" if best_stopped else ""),
             _pm(s["top_mean"], s["top_std"], s["top_n"]),
@@ -428,10 +425,10 @@ def cross_table(report: Mapping[str, Any]) -> Table:
         table.add_column(col, justify="left" if col == "arm" else "right")
     for arm, c in report["cross_evaluation"].items():
         if c is None:
-            table.add_row(ARM_LABELS.get(arm, arm), "-", "-", "-", "-")
+            table.add_row(summary_label(arm, report["arms"].get(arm)), "-", "-", "-", "-")
             continue
         table.add_row(
-            ARM_LABELS.get(arm, arm),
+            summary_label(arm, report["arms"].get(arm)),
             f"#{c['number']} (id {c['trial_id']})",
             _pm(c["task_objective_mean"], c["task_objective_std"], report.get("eval_episodes")),
             _pm(c["standard_return_mean"], c["standard_return_std"], report.get("eval_episodes")),
@@ -458,12 +455,12 @@ def compute_lines(report: Mapping[str, Any]) -> list[str]:
         best = s["best"]
         if best and best.get("stopped_early"):
             lines.append(
-                f"† {ARM_LABELS.get(arm, arm)}'s best trial #{best['number']} was stopped early "
+                f"† {summary_label(arm, s)}'s best trial #{best['number']} was stopped early "
                 f"at {best['train_steps']:.0f} of {report['train_steps']} steps: its policy "
                 "trained less than the budget (its configuration may do better trained to the end)"
             )
     rules = ", ".join(
-        f"{ARM_LABELS.get(a, a)} {r}" for a, r in total["rules"].items() if r != "none"
+        f"{summary_label(a, arms.get(a))} {r}" for a, r in total["rules"].items() if r != "none"
     )
     budget = total["train_steps_budget"]
     line = (
@@ -494,7 +491,7 @@ def lineage_table(arm: str, summary: Mapping[str, Any]) -> Table | None:
         "network steps",
         "generation",
         "θ",
-        title=f"{arm_label(arm, summary)}: the lineage of the best member #{best['number']} "
+        title=f"{summary_label(arm, summary)}: the lineage of the best member #{best['number']} "
         f"({population['exploits']} exploits in {population['decisions']} decisions)",
     )
     table.title_justify = "left"

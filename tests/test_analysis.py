@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from rich.console import Console
 
 from autorl.cli.main import main
 from autorl.client.models import Study, Trial
@@ -20,9 +21,10 @@ from autorl.experiments.analysis import (
     figure3,
     interval,
     parameter_importance,
+    print_compare,
     retrain_summary,
 )
-from autorl.experiments.plots import importance_plot
+from autorl.experiments.plots import importance_plot, steps_text
 from autorl.experiments.report import ArmData
 from autorl.rl.tasks import reward_space
 
@@ -207,6 +209,38 @@ def test_compare_adds_the_pbt_arm_where_the_runs_have_it() -> None:
     assert (vs_autorl["mean"], vs_autorl["wins"], vs_autorl["ties"]) == (pytest.approx(1.0), 2, 1)
     assert out["paired"]["pbt_minus_ht"]["mean"] == pytest.approx(3.0)
     assert "pbt_minus_ht" not in out["retrained"]  # the PBT arm is never re-trained
+
+
+@pytest.mark.parametrize("rule", ["pbt", "pb2"])
+def test_compare_names_the_fourth_arm_by_its_rule(rule: str) -> None:
+    four = [
+        report(
+            s,
+            "task",
+            {"ht": 1.0, "hp": 2.0, "autorl": 3.0, "pbt": 3.0 + s},
+        )
+        for s in range(3)
+    ]
+    for r in four:
+        r["arms"]["pbt"]["population"] = {"rule": rule}
+    out = compare(four)
+    assert out["labels"] == {"ht": "HT", "hp": "HP", "autorl": "AutoRL", "pbt": rule.upper()}
+    console = Console(record=True, width=200)
+    print_compare(out, console)
+    text = console.export_text()
+    assert f"{rule.upper()} - AutoRL" in text
+    assert ("PB2" in text) == (rule == "pb2")
+
+
+def test_steps_on_a_plot_axis_are_short() -> None:
+    assert [steps_text(v) for v in (0, 512, 20_000, 100_000, 150_500, 2_500_000)] == [
+        "0",
+        "512",
+        "20k",
+        "100k",
+        "150.5k",
+        "2.5M",
+    ]
 
 
 def test_compare_refuses_what_is_not_one_experiment_unless_forced() -> None:
