@@ -106,6 +106,18 @@ class PostgresCluster:
             conn.execute(f'CREATE DATABASE "{name}"')
         return f"postgresql+psycopg://postgres@{self.host}:{self.port}/{name}"
 
+    def drop_database(self, url: str) -> None:
+        """Drop a database of new_database's, cutting its connections. Each is a copy of the
+        template (about 8 MB): a test suite's hundreds, kept, are gigabytes written to disk and
+        a cluster removal that waited 80 s at the end of the suite."""
+        import psycopg
+
+        name = url.rsplit("/", 1)[1]
+        with psycopg.connect(
+            f"host={self.dir} port={self.port} user=postgres", autocommit=True
+        ) as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
 
 @contextlib.contextmanager
 def throwaway_database(backend: str, name: str = "autorl") -> Iterator[str]:
