@@ -108,7 +108,7 @@ class PostgresCluster:
 
     def drop_database(self, url: str) -> None:
         """Drop a database of new_database's, cutting its connections. Each is a copy of the
-        template (about 8 MB): a test suite's hundreds, kept, are gigabytes written to disk and
+        template (about 8 MB): the suite's 170-odd, kept, were 1.5 GB or more written to disk and
         a cluster removal that waited 80 s at the end of the suite."""
         import psycopg
 
