@@ -95,28 +95,27 @@ class PostgresCluster:
     def admin_url(self) -> str:
         return f"postgresql+psycopg://postgres@{self.host}:{self.port}/postgres"
 
-    def new_database(self) -> str:
+    def _admin(self, statement: str) -> None:
+        """One statement through the cluster's Unix socket (reached from every namespace)."""
         import psycopg
 
-        self._n += 1
-        name = f"autorl_test_{os.getpid()}_{self._n}"
         with psycopg.connect(
             f"host={self.dir} port={self.port} user=postgres", autocommit=True
         ) as conn:
-            conn.execute(f'CREATE DATABASE "{name}"')
+            conn.execute(statement)
+
+    def new_database(self) -> str:
+        self._n += 1
+        name = f"autorl_test_{os.getpid()}_{self._n}"
+        self._admin(f'CREATE DATABASE "{name}"')
         return f"postgresql+psycopg://postgres@{self.host}:{self.port}/{name}"
 
     def drop_database(self, url: str) -> None:
         """Drop a database of new_database's, cutting its connections. Each is a copy of the
         template (about 8 MB): the suite's 170-odd, kept, were 1.5 GB or more written to disk and
         a cluster removal that waited 80 s at the end of the suite."""
-        import psycopg
-
         name = url.rsplit("/", 1)[1]
-        with psycopg.connect(
-            f"host={self.dir} port={self.port} user=postgres", autocommit=True
-        ) as conn:
-            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+        self._admin(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
 
 @contextlib.contextmanager
