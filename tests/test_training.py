@@ -5,6 +5,7 @@ steps with the default networks."""
 from __future__ import annotations
 
 import math
+import tempfile
 from typing import Any
 
 import pytest
@@ -359,3 +360,17 @@ def test_the_last_curve_point_is_the_trained_policy(algorithm: str) -> None:
     }
     if algorithm == "ppo":  # every point after an update: at the rollout boundaries
         assert [n for n, _ in result.curve] == [128, 256]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algorithm", ["sac", "ppo"])
+def test_training_leaves_no_folder_in_the_temp_dir(
+    algorithm: str, tmp_path: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SB3's learn() without a logger of ours makes an empty SB3-<time> folder in the temp dir
+    on every call: one per trial, thousands on a worker's /tmp."""
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    result = train(tiny_config("Hopper-v5", algorithm), standard_weights("Hopper-v5"), seed=3)
+    assert result.metrics["train_steps"] >= TINY[algorithm]["train_steps"]
+    # (torch may keep one cache folder of its own there, torchinductor_<user>: one, reused.)
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith("SB3-")] == []

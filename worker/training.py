@@ -333,8 +333,10 @@ def _build(
         normalizer = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=how.gamma)
         venv = normalizer
     model = construct(how, venv, seed=seed, device=device)
-    if log_outputs:
-        model.set_logger(Logger(folder=None, output_formats=list(log_outputs)))
+    # Always a logger of our own: without one, SB3's learn() makes an (empty) SB3-<time> folder
+    # in the temp dir every time, thousands of them on a worker's /tmp over a study. No folder:
+    # the outputs are the trackers' (none at verbose 0, as SB3's default logger has then).
+    model.set_logger(Logger(folder=None, output_formats=list(log_outputs)))
     return _Run(venv, normalizer, model)
 
 
