@@ -404,6 +404,21 @@ def _batch_rule(name: str) -> Callable[[Mapping[str, Any]], None]:
     return rule
 
 
+# The hyperparameters PPO and RecurrentPPO pass to their constructors as they are (one update).
+_PPO_KEYS = (
+    "learning_rate",
+    "n_steps",
+    "batch_size",
+    "n_epochs",
+    "gamma",
+    "gae_lambda",
+    "clip_range",
+    "ent_coef",
+    "vf_coef",
+    "max_grad_norm",
+    "target_kl",
+)
+
 _ROLLOUT_LIBRARY = {"n_envs": 1, "normalize": False, "net_arch": None}
 
 _ENTRIES: tuple[Algorithm, ...] = (
@@ -428,19 +443,7 @@ _ENTRIES: tuple[Algorithm, ...] = (
         PPOHyperparameters,
         PPO_DEFAULTS,
         PPO_SPACE,
-        (
-            "learning_rate",
-            "n_steps",
-            "batch_size",
-            "n_epochs",
-            "gamma",
-            "gae_lambda",
-            "clip_range",
-            "ent_coef",
-            "vf_coef",
-            "max_grad_norm",
-            "target_kl",
-        ),
+        _PPO_KEYS,
         presets={"paper": PPO_PAPER},
         deviations=_PAPER_PPO,
         not_exposed=_ROLLOUT_HIDDEN | _not_exposed("clip_range_vf", "normalize_advantage"),
@@ -618,19 +621,7 @@ _ENTRIES: tuple[Algorithm, ...] = (
         },
         # zoo: sample_ppo_lstm_params is sample_ppo_params.
         PPO_SPACE,
-        (
-            "learning_rate",
-            "n_steps",
-            "batch_size",
-            "n_epochs",
-            "gamma",
-            "gae_lambda",
-            "clip_range",
-            "ent_coef",
-            "vf_coef",
-            "max_grad_norm",
-            "target_kl",
-        ),
+        _PPO_KEYS,
         policy_keys=("net_arch", "lstm_hidden_size"),
         policy="MlpLstmPolicy",
         not_exposed=_not_exposed("use_sde", "sde_sample_freq", "stats_window_size")
