@@ -109,21 +109,6 @@ def trials_by_study(db: Path) -> dict[str, list[dict[str, Any]]]:
     return out
 
 
-def wait_for(predicate: Any, timeout: float, what: str, proc: subprocess.Popen | None = None):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if proc is not None and proc.poll() is not None:
-            raise AssertionError(f"the process exited with {proc.returncode} before {what}")
-        try:
-            value = predicate()
-        except sqlite3.OperationalError:  # the database is not there yet
-            value = None
-        if value:
-            return value
-        time.sleep(0.3)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
 def check_report_against_db(
     report: dict[str, Any], db: Path, name: str, top: int, arms: tuple[str, ...] = BASE_ARMS
 ) -> None:
@@ -198,29 +183,62 @@ def check_plots(folder: Path) -> None:
 # --- end to end -------------------------------------------------------------------------------
 
 
+def _completed_now(db: Path) -> int:
+    """Completed trials; 0 while the database is not there yet or SQLite is busy. A short
+    timeout: a read-only reader of a WAL database waiting on its busy handler (up to 30 s in
+    db_rows) could look while the run goes past the moment it was waiting for."""
+    sql = "SELECT count(*) FROM trials WHERE state = 'completed'"
+    try:
+        with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=0.2) as conn:
+            return int(conn.execute(sql).fetchone()[0])
+    except sqlite3.OperationalError:
+        return 0
+
+
+def _interrupted_early(
+    cmd: list[str], cwd: Path, env: dict[str, str], search_trials: int
+) -> tuple[subprocess.Popen[bytes], bytes, Path]:
+    """Ctrl-C as soon as one trial has completed. The interrupt must land in the search; the
+    tiny search lasts seconds, so on a machine busy enough to delay it past the search's end
+    (the run then finishes, or stops in its re-training) the run is made once more, in a fresh
+    folder: at most 3 times. A run that ignores Ctrl-C fails all 3. Returns the interrupted
+    run's process, output and folder."""
+    out = b""
+    for attempt in range(3):
+        run_dir = cwd / f"run{attempt}"
+        db = run_dir / "autorl.db"
+        first = subprocess.Popen(
+            [*cmd, "--out", str(run_dir)],
+            cwd=cwd,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            deadline = time.monotonic() + 180
+            while first.poll() is None and not _completed_now(db):
+                assert time.monotonic() < deadline, "timed out waiting for a first completed trial"
+                time.sleep(0.2)
+            first.send_signal(signal.SIGINT)
+            out, _ = first.communicate(timeout=90)
+        finally:
+            stop_process(first)
+        done = db_rows(db, "SELECT count(*) FROM trials WHERE state = 'completed'")[0][0]
+        if first.returncode == 130 and done < search_trials:
+            return first, out, run_dir
+    raise AssertionError(f"3 runs were not interrupted in their search: {out.decode()}")
+
+
 @pytest.mark.slow
 def test_run_is_interrupted_resumed_and_reported(tmp_path: Path) -> None:
     exp = write_tiny(tmp_path / "tiny.toml", "tiny", trials=3, ht_seeds=2, retrain_seeds=2)
-    run_dir = tmp_path / "run"
-    db = run_dir / "autorl.db"
-    cmd = autorl("run", str(exp), "--workers", "2", "--out", str(run_dir), "--plain")
     env = _env(tmp_path)
 
     # First run: Ctrl-C as soon as one trial has completed.
-    first = subprocess.Popen(
-        cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
-    )
-    try:
-        wait_for(
-            lambda: db_rows(db, "SELECT count(*) FROM trials WHERE state = 'completed'")[0][0],
-            180,
-            "a first completed trial",
-            first,
-        )
-        first.send_signal(signal.SIGINT)
-        out, _ = first.communicate(timeout=90)
-    finally:
-        stop_process(first)
+    base = autorl("run", str(exp), "--workers", "2", "--plain")
+    first, out, run_dir = _interrupted_early(base, tmp_path, env, search_trials=2 + 3 + 3)
+    db = run_dir / "autorl.db"
+    cmd = [*base, "--out", str(run_dir)]
     assert first.returncode == 130, out.decode()
     assert b"run the same command to resume" in out
     before = trials_by_study(db)
