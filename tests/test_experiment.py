@@ -5,6 +5,7 @@ database; the same against a separately started server; and the experiment file 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import signal
@@ -13,6 +14,7 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -195,6 +197,20 @@ def _completed_now(db: Path) -> int:
         return 0
 
 
+@contextlib.contextmanager
+def _ctrl_c_reaches_children() -> Iterator[None]:
+    """Python's own Ctrl-C handler in this process while children start. A child inherits an
+    ignored SIGINT (bash ignores it for `cmd &` without job control, so a suite started in the
+    background has it), and a Python started with SIGINT ignored never raises KeyboardInterrupt:
+    the run would finish as if no Ctrl-C came. A handler (unlike an ignore) is reset to the
+    default on exec, so the child starts as it would at a terminal."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _interrupted_early(
     cmd: list[str], cwd: Path, env: dict[str, str], search_trials: int
 ) -> tuple[subprocess.Popen[bytes], bytes, Path]:
@@ -207,13 +223,14 @@ def _interrupted_early(
     for attempt in range(3):
         run_dir = cwd / f"run{attempt}"
         db = run_dir / "autorl.db"
-        first = subprocess.Popen(
-            [*cmd, "--out", str(run_dir)],
-            cwd=cwd,
-            env=env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-        )
+        with _ctrl_c_reaches_children():
+            first = subprocess.Popen(
+                [*cmd, "--out", str(run_dir)],
+                cwd=cwd,
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+            )
         try:
             deadline = time.monotonic() + 180
             while first.poll() is None and not _completed_now(db):
