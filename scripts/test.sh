@@ -26,9 +26,9 @@ if [ "$(uname -m)" = x86_64 ]; then
     tests/test_designers.py tests/test_suggestions.py::test_a_batch_is_a_function_of_the_history
 fi
 # Three processes on two cores (pytest-xdist): run one at a time, the suite keeps the CPU only
-# about a third busy (servers, workers and training wait on each other in child processes), and
-# three take about two thirds of the time one does (README, Development). --dist loadfile keeps a file's
-# tests in one process, so a module's fixtures (a server, a PostgreSQL cluster, the Slurm
+# about a third busy (servers, workers and training wait on each other in child processes),
+# and three take about two thirds of the time one does (README, Development). --dist loadfile
+# keeps a file's tests in one process, so a module's fixtures (a server, a PostgreSQL cluster, the Slurm
 # cluster, the network namespaces) start once and never twice at the same time.
 # AUTORL_TEST_WORKERS=0 runs it in this process (and `-n 0` after the script's name does too).
 .venv/bin/python -m pytest -n "${AUTORL_TEST_WORKERS:-3}" --dist loadfile "$@"
