@@ -28,7 +28,8 @@ fi
 # Three processes on two cores (pytest-xdist): run one at a time, the suite keeps the CPU only
 # about a third busy (servers, workers and training wait on each other in child processes),
 # and three take about two thirds of the time one does (README, Development). --dist loadfile
-# keeps a file's tests in one process, so a module's fixtures (a server, a PostgreSQL cluster, the Slurm
-# cluster, the network namespaces) start once and never twice at the same time.
+# keeps a file's tests in one process: a module's fixtures start once, and the Slurm cluster
+# and the network namespaces (one file each) never run twice at once. Each process starts its
+# own PostgreSQL cluster (tests/conftest.py), on a free port and in a folder of its own.
 # AUTORL_TEST_WORKERS=0 runs it in this process (and `-n 0` after the script's name does too).
 .venv/bin/python -m pytest -n "${AUTORL_TEST_WORKERS:-3}" --dist loadfile "$@"

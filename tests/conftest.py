@@ -45,7 +45,8 @@ def unlinked_modules() -> list[str]:
 
 @pytest.fixture(scope="session")
 def postgres() -> Iterator[PostgresCluster]:
-    """One PostgreSQL cluster for the whole run; each test gets its own database in it."""
+    """One PostgreSQL cluster per test process (scripts/test.sh runs 3); each test gets its own
+    database in it."""
     try:
         cluster = PostgresCluster()
         cluster.start()
